@@ -1,0 +1,29 @@
+# ramgen: set-up, generation, tests.  Every target creates the local venv if needed.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+ROBOTS := robots/paper_arm.toml robots/planar2.toml robots/planar4.toml
+
+.PHONY: all venv generate test test-slow clean
+
+all: test
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+venv: $(VENV)/.installed
+
+generate: venv
+	PYTHONHASHSEED=0 $(PY) -m derive $(ROBOTS)
+
+test: venv
+	$(PY) -m pytest -q -m "not slow"
+
+test-slow: venv
+	$(PY) -m pytest -q -m slow
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,0 +1,186 @@
+"""Rigid-body dynamics of the planar chain, linear in the dynamic parameters theta_d.
+
+Each body j (link j; the last link merged with the tool into Appendix 2's equivalent
+link) has its centre of mass at ``p_cj = sum_{i<j} l_i e(phi_i) + lc_j e(phi_j + d_j)``,
+so its velocity is a sum of rotating vectors and its kinetic energy expands exactly into
+``Omega_a Omega_b cos(angle difference)`` terms (``Omega_j = qd_1 + ... + qd_j``).  The
+coefficients of those terms are the dynamic parameters, grouped as in Appendix 2:
+
+* ``theta_d,j`` (j = 1..n): the constant part of ``M_jj``;
+* one parameter per body j and inner link i < j: ``m_j l_i lc_j`` (COM term), and
+  ``m_j l_i l_k`` for i < k < j (length term), ordered by (i, j, COM first, k);
+* with gravity: ``(m_{i+1} + ... + m_n) l_i`` and ``m_j lc_j``.
+
+M follows from the Lagrangian (Hessian of T in qd), C from Christoffel symbols, g from
+the potential.  The offsets ``d_j`` (0 for a plain link, ``delta_ne`` for the equivalent
+link) are known constants, as Appendix 2 assumes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from .kinematics import Param, angles
+from .robot import Robot
+
+
+def physical_symbols(robot: Robot) -> dict:
+    """Symbols for masses, inertias, lengths, COM distances (and the tool), with values."""
+    phys, values = {}, {}
+    for i, lk in enumerate(robot.links, start=1):
+        for key, attr in (("m", "mass"), ("I", "inertia"), ("l", "length"), ("lc", "com")):
+            s = sp.Symbol(f"{key}{i}", positive=True)
+            phys[f"{key}{i}"] = s
+            values[s] = sp.Float(getattr(lk, attr), 17)
+    if robot.tool is not None:
+        for key, attr in (("me", "mass"), ("Ie", "inertia"), ("le", "length"), ("lce", "com")):
+            s = sp.Symbol(key, positive=True)
+            phys[key] = s
+            values[s] = sp.Float(getattr(robot.tool, attr), 17)
+        s = sp.Symbol("de", real=True)
+        phys["de"] = s
+        values[s] = sp.Float(robot.tool.deflection, 17)
+    phys["values"] = values
+    return phys
+
+
+@dataclass(frozen=True)
+class Body:
+    """Body j of the dynamic chain, as formulas in the physical symbols."""
+
+    mass: sp.Expr
+    com: sp.Expr       # distance joint j -> COM
+    offset: sp.Expr    # angle of the COM from the link axis (a known constant)
+    inertia: sp.Expr   # about the body's own COM
+
+
+def _equivalent_formulas(robot: Robot, phys: dict) -> dict:
+    """Appendix 2's equivalent last link (last link + tool) in the physical symbols."""
+    n = robot.n
+    m, lc, I, ln = phys[f"m{n}"], phys[f"lc{n}"], phys[f"I{n}"], phys[f"l{n}"]
+    me, Ie, le_c, de = phys["me"], phys["Ie"], phys["lce"], phys["de"]
+    tool_x, tool_y = ln + le_c * sp.cos(de), le_c * sp.sin(de)  # tool COM in the link frame
+    m_e = m + me
+    x_e = (m * lc + me * tool_x) / m_e
+    y_e = me * tool_y / m_e
+    I_e = I + m * ((lc - x_e) ** 2 + y_e ** 2) + Ie + me * ((tool_x - x_e) ** 2 + (tool_y - y_e) ** 2)
+    return {"m": m_e, "lc": sp.sqrt(x_e ** 2 + y_e ** 2), "delta": sp.atan2(y_e, x_e), "I": I_e}
+
+
+def bodies(robot: Robot, phys: dict) -> list[Body]:
+    """The dynamic chain; with a tool the last body is the equivalent link, written with
+    its own symbols (m3e, lc3e, I3e for a 3-link arm) whose values come from Appendix 2."""
+    out = []
+    n = robot.n
+    for j in range(1, n + 1):
+        out.append(Body(phys[f"m{j}"], phys[f"lc{j}"], sp.Integer(0), phys[f"I{j}"]))
+    if robot.tool is not None:
+        eq = equivalent_link(robot, phys)
+        out[-1] = Body(eq["m"].symbol, eq["lc"].symbol, sp.Float(eq["delta"].value, 17), eq["I"].symbol)
+        for key in ("m", "lc", "I"):
+            phys["values"][eq[key].symbol] = sp.Float(eq[key].value, 17)
+    return out
+
+
+def equivalent_link(robot: Robot, phys: dict) -> dict:
+    """Appendix 2's equivalent last link (m_ne, l_cne, delta_ne, I_ne) as named Params."""
+    if robot.tool is None:
+        return {}
+    n = robot.n
+    vals = phys["values"]
+    return {key: Param(f"{key}{n}e", sp.Symbol(f"{key}{n}e", positive=key != "delta"), f,
+                       float(f.subs(vals).evalf(30)))
+            for key, f in _equivalent_formulas(robot, phys).items()}
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    theta_d: list          # [Param]
+    M: sp.Matrix           # M(q; theta_d symbols)
+    C: sp.Matrix           # Christoffel-form C(q, qd; theta_d)
+    g: sp.Matrix           # gravity vector g(q; theta_d)
+    Mdot: sp.Matrix        # dM/dt along qd
+
+
+def _kinetic_terms(n: int):
+    """The kinetic-energy structure: (key, a, b, angle-offset) per cross parameter."""
+    cross = []
+    for i in range(n - 1):
+        for j in range(i + 1, n):
+            cross.append(((i, j, 0, 0), i, j, ("com", j)))
+            for k in range(i + 1, j):
+                cross.append(((i, j, 1, k), i, k, ("len", j)))
+    cross.sort(key=lambda c: c[0])
+    return cross
+
+
+def derive_dynamics(robot: Robot, phys: dict, q, qd) -> Dynamics:
+    n = robot.n
+    B = bodies(robot, phys)
+    vals = phys["values"]
+    l = [phys[f"l{i + 1}"] for i in range(n)]
+    phi = angles(q)
+    Omega = angles(qd)
+    offsets = [b.offset for b in B]
+
+    params = []  # (name, formula)
+    # Diagonal groups: theta_d,j = sum_{i>=j} A_i,  A_i = m_i lc_i^2 + I_i + (sum_{k>i} m_k) l_i^2
+    A = []
+    for i in range(n):
+        heavier = sum((B[k].mass for k in range(i + 1, n)), sp.Integer(0))
+        A.append(B[i].mass * B[i].com ** 2 + B[i].inertia + heavier * l[i] ** 2)
+    for j in range(n):
+        params.append(sum(A[j:], sp.Integer(0)))
+    cross = _kinetic_terms(n)
+    for key, i, k, (what, j) in cross:
+        if what == "com":
+            params.append(B[j].mass * l[i] * B[j].com)
+        else:
+            params.append(B[j].mass * l[i] * l[k])
+    gravity = sp.Matrix([sp.Float(robot.gravity[0], 17), sp.Float(robot.gravity[1], 17)])
+    has_gravity = any(v != 0.0 for v in robot.gravity)
+    grav_terms = []
+    if has_gravity:
+        for i in range(n - 1):
+            heavier = sum((B[k].mass for k in range(i + 1, n)), sp.Integer(0))
+            grav_terms.append((phi[i]))
+            params.append(heavier * l[i])
+        for j in range(n):
+            grav_terms.append((phi[j] + offsets[j]))
+            params.append(B[j].mass * B[j].com)
+
+    theta = [sp.Symbol(f"theta_d{p + 1}", real=True) for p in range(len(params))]
+    theta_d = [Param(f"theta_d{p + 1}", s, f, float(f.subs(vals).evalf(30)))
+               for p, (s, f) in enumerate(zip(theta, params))]
+
+    # Kinetic energy in theta_d.
+    T = sp.Integer(0)
+    for i in range(n):
+        Ai = theta[i] - (theta[i + 1] if i + 1 < n else 0)
+        T += sp.Rational(1, 2) * Ai * Omega[i] ** 2
+    for p, (key, i, k, (what, j)) in enumerate(cross):
+        th = theta[n + p]
+        if what == "com":
+            T += th * Omega[i] * Omega[j] * sp.cos(phi[j] + offsets[j] - phi[i])
+        else:
+            T += th * Omega[i] * Omega[k] * sp.cos(phi[k] - phi[i])
+    M = sp.Matrix(n, n, lambda a, b: sp.expand(sp.diff(T, qd[a], qd[b])))
+
+    # Potential energy U = -sum m_j g . p_cj, in theta_d.
+    U = sp.Integer(0)
+    if has_gravity:
+        base = n + len(cross)
+        for t, ang in enumerate(grav_terms):
+            U -= theta[base + t] * (gravity[0] * sp.cos(ang) + gravity[1] * sp.sin(ang))
+    g = sp.Matrix([sp.expand(sp.diff(U, qi)) for qi in q])
+
+    dM = [M.diff(qi) for qi in q]
+    C = sp.zeros(n, n)
+    for k in range(n):
+        for j in range(n):
+            C[k, j] = sp.expand(sum((sp.Rational(1, 2) * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * qd[i]
+                                     for i in range(n)), sp.Integer(0)))
+    Mdot = sp.Matrix(n, n, lambda a, b: sp.expand(sum((dM[i][a, b] * qd[i] for i in range(n)),
+                                                      sp.Integer(0))))
+    return Dynamics(theta_d, M, C, g, Mdot)

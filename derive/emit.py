@@ -1,0 +1,156 @@
+"""Emission of generated/<robot>/: serialized CasADi Functions, a manifest and C99 sources.
+
+The output is a pure function of the robot files, the generator sources and the
+templates: no timestamps, sorted keys, fixed names.  Everything is rendered into a
+temporary folder first and moved into place only when every robot succeeded, so a bad
+input leaves ``generated/`` untouched.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+import sympy
+
+from .functions import FunctionSpec
+
+ROOT = Path(__file__).resolve().parent.parent
+TEMPLATES = ROOT / "templates"
+GENERATOR = "ramgen derive (derive/emit.py)"
+
+_OP_CLASSES = {
+    "add": ("OP_ADD", "OP_SUB", "OP_NEG"),
+    "mul": ("OP_MUL", "OP_SQ", "OP_TWICE"),
+    "div": ("OP_DIV", "OP_INV"),
+    "trig": ("OP_SIN", "OP_COS", "OP_TAN", "OP_ATAN2", "OP_ATAN", "OP_ASIN", "OP_ACOS"),
+    "other": ("OP_SQRT", "OP_EXP", "OP_LOG", "OP_POW", "OP_CONSTPOW", "OP_FABS", "OP_TANH",
+              "OP_FMAX", "OP_FMIN", "OP_IF_ELSE_ZERO", "OP_LT", "OP_LE", "OP_EQ", "OP_NE",
+              "OP_NOT", "OP_AND", "OP_OR", "OP_SIGN", "OP_HYPOT", "OP_FMOD", "OP_FLOOR",
+              "OP_CEIL", "OP_COPYSIGN", "OP_ERF", "OP_SINH", "OP_COSH", "OP_LOG1P", "OP_EXPM1"),
+}
+_OP_OF = {}
+for _cls, _names in _OP_CLASSES.items():
+    for _n in _names:
+        if hasattr(ca, _n):
+            _OP_OF[getattr(ca, _n)] = _cls
+
+
+def op_counts(f: ca.Function) -> dict:
+    """Arithmetic operations of an SX Function, by class, and their total."""
+    counts = {k: 0 for k in _OP_CLASSES}
+    for k in range(f.n_instructions()):
+        cls = _OP_OF.get(f.instruction_id(k))
+        if cls:
+            counts[cls] += 1
+    counts["total"] = sum(counts.values())
+    return counts
+
+
+def tool_versions() -> dict:
+    return {"casadi": ca.__version__, "jinja2": jinja2.__version__, "sympy": sympy.__version__}
+
+
+def generator_hash() -> str:
+    """sha256 over the generator's own sources and templates (sorted, by relative path)."""
+    h = hashlib.sha256()
+    files = sorted(list((ROOT / "derive").glob("*.py")) + list(TEMPLATES.glob("*.jinja")))
+    for p in files:
+        h.update(p.relative_to(ROOT).as_posix().encode())
+        h.update(b"\0")
+        h.update(p.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def environment() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True,
+                              autoescape=False)
+
+
+_DEF = re.compile(r"^(?:static |CASADI_SYMBOL_EXPORT )?[A-Za-z_][\w \*]*?\b\w+\(([^()]*)\)\s*\{\s*$")
+
+
+def silence_unused(code: str) -> str:
+    """Mark every parameter of every function definition as used.
+
+    CasADi's kernels take (arg, res, iw, w, mem) whether or not they need them; under
+    ``-Wall -Wextra -Werror`` an unused parameter is an error.  A ``(void)p;`` per
+    parameter is the standard, behaviour-free way to say so.
+    """
+    out = []
+    for line in code.splitlines():
+        out.append(line)
+        m = _DEF.match(line)
+        if m and m.group(1).strip() not in ("", "void"):
+            names = [re.findall(r"(\w+)\s*$", p.strip())[0] for p in m.group(1).split(",")]
+            out.append("  " + " ".join(f"(void){p};" for p in names))
+    return "\n".join(out) + "\n"
+
+
+def casadi_c(prefix: str, functions: list[ca.Function]) -> str:
+    cg = ca.CodeGenerator(prefix, {"with_header": False, "verbose": False, "mex": False,
+                                   "main": False, "casadi_real": "double", "casadi_int": "long long int"})
+    for f in functions:
+        cg.add(f)
+    return silence_unused(cg.dump())
+
+
+def function_record(spec: FunctionSpec, kernel: str) -> dict:
+    f = spec.function
+    return {
+        "name": f.name(),
+        "quantity": spec.quantity,
+        "doc": spec.doc,
+        "kernel": kernel,
+        "inputs": [{"name": a, "rows": r, "cols": c, "doc": d} for a, r, c, d in spec.inputs],
+        "outputs": [{"name": a, "rows": r, "cols": c, "doc": d} for a, r, c, d in spec.outputs],
+        "ops": op_counts(f),
+        "instructions": f.n_instructions(),
+        "work": {"sz_arg": f.sz_arg(), "sz_res": f.sz_res(), "sz_iw": max(1, f.sz_iw()),
+                 "sz_w": max(1, f.sz_w())},
+        "file": f"{f.name()}.casadi",
+    }
+
+
+def kernel_copy(f: ca.Function, name: str) -> ca.Function:
+    """The same SX graph under another name (the C kernel beside the typed wrapper)."""
+    ins = f.sx_in()
+    return ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out())
+
+
+def write_function(f: ca.Function, path: Path):
+    path.write_text(f.serialize() + "\n")
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def atomic_replace(staging: Path, out_dir: Path, names: list[str]):
+    """Move staging/<name> over out_dir/<name> for each name, after all were rendered."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        dst = out_dir / name
+        old = None
+        if dst.exists():
+            old = out_dir / f".{name}.old"
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(dst, old)
+        os.replace(staging / name, dst)
+        if old is not None:
+            shutil.rmtree(old)
+
+
+def staging_dir(out_dir: Path) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=".staging-", dir=str(out_dir)))

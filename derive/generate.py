@@ -1,0 +1,120 @@
+"""`make generate`: robot files -> generated/<robot>/ (CasADi Functions, manifest, C99).
+
+Usage: ``python -m derive [--out DIR] ROBOT.toml ...``.  Every robot file is validated
+and derived before anything is written; the results are rendered into a staging folder
+and moved into place together.  Errors are one line naming the file and field (exit 2).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from . import emit
+from .functions import model_functions
+from .model import Model, derive_model
+from .robot import DescriptionError, load_robot
+
+
+def _rel(path: Path) -> str:
+    try:
+        return path.resolve().relative_to(emit.ROOT).as_posix()
+    except ValueError:
+        return path.name
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def _params(ps) -> list[dict]:
+    return [{"name": p.name, "formula": str(p.formula), "value": float(p.value),
+             "value_str": f"{p.value:.10g}", "value_c": _fmt(p.value)} for p in ps]
+
+
+def build_context(model: Model, robot_file: Path, gen_hash: str):
+    prefix = model.robot.name
+    specs = model_functions(model)
+    kernels = [emit.kernel_copy(s.function, f"{prefix}_{s.quantity}_kernel") for s in specs]
+    records = [emit.function_record(s, k.name()) for s, k in zip(specs, kernels)]
+    row, tasks = 0, []
+    for t, tm in zip(model.robot.tasks, model.tasks):
+        tasks.append({"name": t.name, "kind": t.kind, "frame_from": t.frame_from,
+                      "frame_to": t.frame_to, "dim": tm.dim, "row": row})
+        row += tm.dim
+    ctx = {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "guard": f"{prefix.upper()}_MODEL_H",
+        "description": model.robot.description,
+        "generator": emit.GENERATOR,
+        "robot_file": _rel(robot_file),
+        "robot_hash": model.robot.source_hash,
+        "generator_hash": gen_hash,
+        "tools": emit.tool_versions(),
+        "n": model.n,
+        "m": model.m,
+        "gravity": list(model.robot.gravity),
+        "tasks": tasks,
+        "theta_d": _params(model.theta_d),
+        "theta_k": _params(model.theta_k),
+        "kin_base": _params(model.kin_base),
+        "theta_k_monomials": model.theta_k_monomials,
+        "equivalent_link": {k: {"formula": str(p.formula), "value": p.value}
+                            for k, p in model.equivalent.items()},
+        "coupling": [{"name": c.name, "pairs": [list(p) for p in c.pairs]} for c in model.coupling],
+        "functions": records,
+    }
+    return ctx, specs, kernels
+
+
+def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
+    dest.mkdir(parents=True)
+    ctx, specs, kernels = build_context(model, robot_file, gen_hash)
+    for spec in specs:
+        emit.write_function(spec.function, dest / f"{spec.function.name()}.casadi")
+    env = emit.environment()
+    prefix = ctx["prefix"]
+    c_ctx = dict(ctx, casadi_code=emit.casadi_c(f"{prefix}_model", kernels))
+    for template, out, title in (("model.h.jinja", f"{prefix}_model.h", "model functions, C99 API"),
+                                 ("model.c.jinja", f"{prefix}_model.c", "model functions, C99")):
+        text = env.get_template(template).render(ctx=dict(c_ctx, file=out, title=title))
+        (dest / out).write_text(text)
+    manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
+    manifest["files"] = sorted(p.name for p in dest.iterdir())
+    (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
+    robots = [load_robot(p) for p in robot_files]  # validate all before any work
+    names = [r.name for r in robots]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise DescriptionError(str(robot_files[names.index(sorted(dup)[0])]), "robot.name",
+                               f"duplicate robot name {sorted(dup)[0]!r}")
+    gen_hash = emit.generator_hash()
+    staging = emit.staging_dir(out_dir)
+    try:
+        for robot, path in zip(robots, robot_files):
+            render_robot(derive_model(robot), Path(path), staging / robot.name, gen_hash)
+        emit.atomic_replace(staging, out_dir, names)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return names
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m derive", description=__doc__.splitlines()[0])
+    ap.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
+    ap.add_argument("--out", type=Path, default=emit.ROOT / "generated", help="output folder")
+    args = ap.parse_args(argv)
+    try:
+        names = generate(args.robots, args.out)
+    except DescriptionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for n in names:
+        print(f"generated {args.out / n}")
+    return 0

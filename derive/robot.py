@@ -1,0 +1,220 @@
+"""Robot description: a planar serial chain of revolute joints with an optional rigid tool.
+
+The description is data (a TOML file, see ``robots/``); this module loads it, validates
+every field before anything is derived (one error naming the file and the field), and
+returns a frozen :class:`Robot`.  Nothing here assumes a particular number of links.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+TASK_KINDS = ("tip_position", "squared_distance")
+
+
+class DescriptionError(ValueError):
+    """A robot or scenario file that cannot be used; the message is one line."""
+
+    def __init__(self, source: str, field_name: str, message: str):
+        self.source = source
+        self.field = field_name
+        super().__init__(f"{source}: {field_name}: {message}")
+
+
+@dataclass(frozen=True)
+class Link:
+    mass: float
+    inertia: float  # about the link's own centre of mass [kg m^2]
+    length: float   # joint i -> joint i+1 [m]
+    com: float      # joint i -> centre of mass, along the link axis [m]
+
+
+@dataclass(frozen=True)
+class Tool:
+    mass: float
+    inertia: float
+    length: float      # tool base (end of the last link) -> tool tip [m]
+    com: float         # tool base -> tool centre of mass, along the tool axis [m]
+    deflection: float  # angle of the tool axis from the last link's axis [rad]
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str
+    kind: str
+    frame_from: str = ""
+    frame_to: str = ""
+
+
+@dataclass(frozen=True)
+class Robot:
+    name: str
+    description: str
+    gravity: tuple[float, float]
+    links: tuple[Link, ...]
+    tool: Tool | None
+    tasks: tuple[Task, ...]
+    source_hash: str = field(default="", compare=False)
+
+    @property
+    def n(self) -> int:
+        return len(self.links)
+
+    def frames(self) -> tuple[str, ...]:
+        """Points along the chain that tasks may refer to (joint1 is the base)."""
+        return tuple(f"joint{i + 1}" for i in range(self.n)) + ("tip",)
+
+
+def _number(src: str, where: str, table: dict, key: str, *, positive: bool, allow_zero=False):
+    path = f"{where}.{key}"
+    if key not in table:
+        raise DescriptionError(src, path, "missing")
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise DescriptionError(src, path, f"must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise DescriptionError(src, path, f"must be finite, got {v!r}")
+    if positive and not (v > 0 or (allow_zero and v == 0)):
+        raise DescriptionError(src, path, f"must be {'>= 0' if allow_zero else '> 0'}, got {v!r}")
+    return v
+
+
+def _table(src: str, where: str, v) -> dict:
+    if not isinstance(v, dict):
+        raise DescriptionError(src, where, f"must be a table, got {type(v).__name__}")
+    return v
+
+
+def _unknown_keys(src: str, where: str, table: dict, allowed: tuple[str, ...]):
+    for k in table:
+        if k not in allowed:
+            raise DescriptionError(src, f"{where}.{k}", f"unknown field (allowed: {', '.join(allowed)})")
+
+
+def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> Robot:
+    """Validate a parsed robot description and build a :class:`Robot`."""
+    _unknown_keys(src, "<top>", data, ("robot", "links", "tool", "tasks"))
+    if "robot" not in data:
+        raise DescriptionError(src, "robot", "missing")
+    head = _table(src, "robot", data["robot"])
+    _unknown_keys(src, "robot", head, ("name", "description", "gravity"))
+    name = head.get("name")
+    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
+        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
+    desc = head.get("description", "")
+    if not isinstance(desc, str):
+        raise DescriptionError(src, "robot.description", "must be a string")
+    grav = head.get("gravity", [0.0, 0.0])
+    if (not isinstance(grav, list) or len(grav) != 2
+            or any(isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g)
+                   for g in grav)):
+        raise DescriptionError(src, "robot.gravity", f"must be two finite numbers [gx, gy], got {grav!r}")
+
+    raw_links = data.get("links")
+    if raw_links is None:
+        raise DescriptionError(src, "links", "missing")
+    if not isinstance(raw_links, list) or not raw_links:
+        raise DescriptionError(src, "links", "must be a non-empty array of tables")
+    links = []
+    for i, lk in enumerate(raw_links):
+        where = f"links[{i}]"
+        lk = _table(src, where, lk)
+        _unknown_keys(src, where, lk, ("mass", "inertia", "length", "com"))
+        link = Link(mass=_number(src, where, lk, "mass", positive=True),
+                    inertia=_number(src, where, lk, "inertia", positive=True),
+                    length=_number(src, where, lk, "length", positive=True),
+                    com=_number(src, where, lk, "com", positive=True))
+        if link.com > link.length:
+            raise DescriptionError(src, f"{where}.com", f"must not exceed the link length {link.length}")
+        links.append(link)
+
+    tool = None
+    if "tool" in data:
+        tt = _table(src, "tool", data["tool"])
+        _unknown_keys(src, "tool", tt, ("mass", "inertia", "length", "com", "deflection",
+                                        "deflection_deg"))
+        if ("deflection" in tt) == ("deflection_deg" in tt):
+            raise DescriptionError(src, "tool.deflection", "give exactly one of deflection (rad) "
+                                   "or deflection_deg")
+        if "deflection" in tt:
+            defl = _number(src, "tool", tt, "deflection", positive=False)
+        else:
+            defl = math.radians(_number(src, "tool", tt, "deflection_deg", positive=False))
+        if abs(defl) >= math.pi:
+            raise DescriptionError(src, "tool.deflection", "must lie in (-180, 180) degrees")
+        tool = Tool(mass=_number(src, "tool", tt, "mass", positive=True),
+                    inertia=_number(src, "tool", tt, "inertia", positive=True),
+                    length=_number(src, "tool", tt, "length", positive=True),
+                    com=_number(src, "tool", tt, "com", positive=True),
+                    deflection=defl)
+        if tool.com > tool.length:
+            raise DescriptionError(src, "tool.com", f"must not exceed the tool length {tool.length}")
+
+    n = len(links)
+    frames = tuple(f"joint{i + 1}" for i in range(n)) + ("tip",)
+    raw_tasks = data.get("tasks")
+    if raw_tasks is None:
+        raise DescriptionError(src, "tasks", "missing")
+    if not isinstance(raw_tasks, list) or not raw_tasks:
+        raise DescriptionError(src, "tasks", "must be a non-empty array of tables")
+    tasks = []
+    for i, tk in enumerate(raw_tasks):
+        where = f"tasks[{i}]"
+        tk = _table(src, where, tk)
+        _unknown_keys(src, where, tk, ("name", "kind", "from", "to"))
+        tname = tk.get("name")
+        if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
+            raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
+        if tname in (t.name for t in tasks):
+            raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
+        kind = tk.get("kind")
+        if kind not in TASK_KINDS:
+            raise DescriptionError(src, f"{where}.kind",
+                                   f"unknown task {kind!r} (known: {', '.join(TASK_KINDS)})")
+        if kind == "squared_distance":
+            a, b = tk.get("from"), tk.get("to")
+            for key, v in (("from", a), ("to", b)):
+                if v not in frames:
+                    raise DescriptionError(src, f"{where}.{key}",
+                                           f"unknown frame {v!r} (known: {', '.join(frames)})")
+            if frames.index(a) >= frames.index(b):
+                raise DescriptionError(src, f"{where}.to", "must lie further along the chain than 'from'")
+            tasks.append(Task(tname, kind, a, b))
+        else:
+            for key in ("from", "to"):
+                if key in tk:
+                    raise DescriptionError(src, f"{where}.{key}", "not used by tip_position")
+            tasks.append(Task(tname, kind))
+    if sum(_task_dim(t) for t in tasks) > n:
+        raise DescriptionError(src, "tasks", f"total task dimension exceeds the {n} joints")
+    return Robot(name=name, description=desc, gravity=(float(grav[0]), float(grav[1])),
+                 links=tuple(links), tool=tool, tasks=tuple(tasks), source_hash=source_hash)
+
+
+def _task_dim(t: Task) -> int:
+    return 2 if t.kind == "tip_position" else 1
+
+
+def task_dim(t: Task) -> int:
+    """Dimension of a task's output."""
+    return _task_dim(t)
+
+
+def load_robot(path: str | Path) -> Robot:
+    """Read and validate a robot TOML file."""
+    path = Path(path)
+    src = str(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DescriptionError(src, "<file>", f"cannot read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise DescriptionError(src, "<toml>", f"not valid TOML ({exc})") from None
+    return robot_from_dict(data, src, hashlib.sha256(raw).hexdigest())

@@ -1,0 +1,86 @@
+"""Loading of a generated robot model: the manifest and the serialized CasADi Functions."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+GENERATED = ROOT / "generated"
+
+
+class ModelNotFound(FileNotFoundError):
+    pass
+
+
+@dataclass
+class GeneratedModel:
+    """One robot's generated model: named parameter vectors and CasADi Functions."""
+
+    name: str
+    folder: Path
+    manifest: dict
+    functions: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.manifest["n"])
+
+    @property
+    def m(self) -> int:
+        return int(self.manifest["m"])
+
+    @property
+    def tasks(self) -> list[dict]:
+        return self.manifest["tasks"]
+
+    def names(self, vector: str) -> list[str]:
+        return [p["name"] for p in self.manifest[vector]]
+
+    def true(self, vector: str) -> np.ndarray:
+        """True values of theta_d, theta_k or kin_base from the description."""
+        return np.array([p["value"] for p in self.manifest[vector]], dtype=float)
+
+    @property
+    def theta_d(self) -> np.ndarray:
+        return self.true("theta_d")
+
+    @property
+    def theta_k(self) -> np.ndarray:
+        return self.true("theta_k")
+
+    @property
+    def theta_kb(self) -> np.ndarray:
+        return self.true("kin_base")
+
+    @property
+    def theta_dk(self) -> np.ndarray:
+        return np.asarray(self.f("theta_dk")(self.theta_d, self.theta_k)).ravel()
+
+    def f(self, quantity: str) -> ca.Function:
+        """The CasADi Function ``<robot>_<quantity>``, loaded on first use."""
+        if quantity not in self.functions:
+            path = self.folder / f"{self.name}_{quantity}.casadi"
+            if not path.exists():
+                raise ModelNotFound(f"{path}: no such generated function (run `make generate`)")
+            self.functions[quantity] = ca.Function.deserialize(path.read_text().strip())
+        return self.functions[quantity]
+
+    def eval(self, quantity: str, *args) -> np.ndarray:
+        """Evaluate a Function numerically; a single output comes back as an ndarray."""
+        out = self.f(quantity)(*[np.asarray(a, dtype=float) for a in args])
+        if isinstance(out, (list, tuple)):
+            return [np.asarray(o) for o in out]
+        arr = np.asarray(out)
+        return arr.ravel() if arr.shape[1:] == (1,) else arr
+
+
+def load_model(name: str, generated: Path | None = None) -> GeneratedModel:
+    folder = Path(generated or GENERATED) / name
+    mf = folder / "manifest.json"
+    if not mf.exists():
+        raise ModelNotFound(f"{mf}: no generated model {name!r} (run `make generate`)")
+    return GeneratedModel(name=name, folder=folder, manifest=json.loads(mf.read_text()))
