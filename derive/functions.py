@@ -74,17 +74,18 @@ class ModelSX:
         self.n = n
 
     def ybar(self, q, qd, G):
-        """Ybar_dr(q, qd, G): column c = sum over its merged pairs of dM_i G Yk e_j."""
+        """Ybar_dr(q, qd, G): column c = dM_i G Yk e_j for any (i, j) merged into entry c.
+
+        The merged pairs have identical columns, and theta_dk,c already sums their
+        products theta_d,i theta_k,j, so the column is one copy."""
         dM = ca.Function("dM", [self.S["q"]], self.dM)(q)
         if not isinstance(dM, (list, tuple)):
             dM = [dM]
         Yk = ca.Function("Yk", [self.S["q"], self.S["qd"]], [self.Yk])(q, qd)
         cols = []
         for entry in self.model.coupling:
-            col = 0
-            for i, j in entry.pairs:
-                col = col + ca.mtimes(dM[i], ca.mtimes(G, Yk[:, j]))
-            cols.append(col)
+            i, j = entry.pairs[0]
+            cols.append(ca.mtimes(dM[i], ca.mtimes(G, Yk[:, j])))
         return ca.densify(ca.horzcat(*cols))
 
     def theta_dk(self, theta_d, theta_k):

@@ -20,7 +20,9 @@ from .robot import Robot
 
 @dataclass(frozen=True)
 class CouplingEntry:
-    """One column of Ybar_dr: the sum of the (i, j) pairs merged into it."""
+    """One column of Ybar_dr and its theta_dk entry: the (i, j) pairs merged into it.
+
+    The pairs share one column; the entry is the sum of their theta_d,i theta_k,j."""
 
     name: str
     pairs: tuple[tuple[int, int], ...]  # (theta_d index, theta_k index), 0-based

@@ -1,0 +1,358 @@
+"""The control laws, written once as CasADi graphs: RAM (paper eqs 33-43, 61-66, 68) and C-H.
+
+Each law is a discrete-time step with period ``h`` (a gain) and zero-order hold:
+
+    (state, inputs, gains) -> (state_next, tau_cmd, diagnostics)
+
+built from the generated model Functions (so it needs no SymPy).  The same graph is
+serialized into ``generated/<robot>/`` for the Python runtime and emitted as C.
+
+Variants (``LawOptions``):
+
+* ``scheme``: ``"ram"`` or ``"ch"`` (the comparison scheme, SPEC's reconstruction).
+* ``law``: ``"paper"`` keeps the paper's continuous-time laws and integrates every
+  internal state by forward Euler at the control rate, exactly as a direct
+  implementation would.  ``"default"`` is the law ramgen ships for 1 kHz (see below).
+* ``resolution``: ``"gaussian"`` (eqs 61-63, dependent case), ``"exact"`` (eq. 21,
+  independent case: mu = 1 and the exact pseudo-inverse), ``"alternative"`` (eq. 68).
+
+Why the default law holds at 1 kHz where the paper's diverges
+--------------------------------------------------------------
+The coupling law (37) is a gradient law with regressor Ybar_dr, whose size grows like
+alpha |M| |qd| / sigma near the algorithmic singularity.  Together with the torque term
+Ybar_dr theta_dk it forms an integral loop on s_q with gain ``Ybar L_dk Ybar^T``; sampled
+at period h with forward Euler this loop is unstable once its natural frequency
+approaches ~1/h.  The default law therefore
+
+1. normalizes the coupling gradient (Ioannou & Sun's normalized adaptive law):
+   ``theta_dk' = L_dk Ybar^T s_q / (1 + nu |Ybar|_F^2) - S theta_dk``; the loop gain is
+   then bounded by ``L_dk / nu`` whatever the regressor does, and for |Ybar|_F^2 << 1/nu
+   the law is the paper's.  ``nu`` is a continuous-time gain, not tied to h, so the law
+   converges as h -> 0 (1 kHz and 10 kHz runs agree);
+2. integrates the linear leakage terms and the first-order filters exactly over one
+   period (``exp(-a h)`` factors), which is stable for every h; the torque filter is
+   exact since the torque is held constant over the period;
+3. propagates the bounded-gain-forgetting gains in information form,
+   ``P+^-1 = exp(-lambda h) P^-1 + h W^T R W`` (via the Woodbury identity, so only a
+   small matrix is inverted): P+ stays symmetric positive definite for every h, and for
+   lambda0 h < 1 the bound |P|_F < k0 is invariant (|P+| <= exp(lambda h) |P| and
+   p exp(lambda0 h (1 - p/k0)) is increasing in p with fixed point k0).
+
+The BGF norm is the Frobenius norm (an upper bound of the spectral norm, smooth in P).
+
+Transition shaping (RAM): at every switch of the law -- the start, and each change of
+the dependence regime (largest lambda_G crossing Delta) -- the command is blended
+``tau_cmd = tau + exp(-(t - t_s)/T) (tau_cmd(t_s^-) - tau(t_s))``; the offset is kept in
+the state and decays by exp(-h/T) per period, so tau_cmd is continuous: at a switch
+tau_cmd equals the previous command.  Before the first step the command is zero.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from .layout import Block, Layout
+from .model import GeneratedModel
+
+SCHEMES = ("ram", "ch")
+LAWS = ("paper", "default")
+RESOLUTIONS = ("gaussian", "exact", "alternative")
+
+
+@dataclass(frozen=True)
+class LawOptions:
+    scheme: str = "ram"
+    law: str = "default"
+    resolution: str = "gaussian"
+
+    @property
+    def tag(self) -> str:
+        if self.scheme == "ch":
+            return "ch"
+        res = "" if self.resolution == "gaussian" else f"_{self.resolution}"
+        return f"ram_{self.law}{res}"
+
+
+def _split_tasks(gm: GeneratedModel):
+    tasks = gm.tasks
+    if len(tasks) not in (1, 2):
+        raise ValueError(f"{gm.name}: the controllers take one or two prioritized tasks, got {len(tasks)}")
+    m1 = tasks[0]["dim"]
+    m2 = gm.m - m1
+    if m2 > 1:
+        raise ValueError(f"{gm.name}: a subtask of dimension {m2} is not supported (1 at most)")
+    return m1, m2
+
+
+def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
+    n, m = gm.n, gm.m
+    m1, m2 = _split_tasks(gm)
+    B = [Block("h", 1, 1, "control period [s]"),
+         Block("alpha", 1, 1, "task error gain alpha [1/s]"),
+         Block("Kp", n, n, "joint sliding gain K_p [N m s/rad]"),
+         Block("Km1", m1, m1, "primary task gain K_m1")]
+    if m2:
+        B.append(Block("Km2", m2, m2, "subtask gain K_m2"))
+    B += [Block("lambda_max", 1, 1, "maximum damping (Gaussian SRI) / gamma_max (C-H DLS)"),
+          Block("eps", 1, 1, "singular region size epsilon")]
+    if opts.scheme == "ch":
+        B += [Block("Gamma_d", len(gm.theta_d), len(gm.theta_d), "constant gain for theta_d (P_d(0))"),
+              Block("Gamma_k", len(gm.theta_k), len(gm.theta_k), "constant gain for theta_k (P_k(0))")]
+        return Layout(f"{gm.name}_{opts.tag}_gains", B)
+    B += [Block("Delta", 1, 1, "dead-zone threshold Delta for mu"),
+          Block("Rd", n, n, "prediction-error weight R_d"),
+          Block("Rk", m, m, "prediction-error weight R_k"),
+          Block("lambda_f", 1, 1, "torque filter bandwidth lambda_f [1/s]"),
+          Block("lambda_fk", m, 1, "task filter bandwidths lambda_fk per task row [1/s]"),
+          Block("L_dk", 1, 1, "coupling adaptation gain L_dk"),
+          Block("S", 1, 1, "coupling leakage (fraktur S) [1/s]"),
+          Block("L_r", 1, 1, "robust bound adaptation gain L_r"),
+          Block("N", 1, 1, "robust bound leakage (fraktur N) [1/s]"),
+          Block("zeta", 1, 1, "tanh smoothing width zeta [rad/s]"),
+          Block("lambda_d", 1, 1, "BGF maximum forgetting rate for P_d [1/s]"),
+          Block("k0_d", 1, 1, "BGF bound on |P_d|_F"),
+          Block("lambda_k", 1, 1, "BGF maximum forgetting rate for P_k [1/s]"),
+          Block("k0_k", 1, 1, "BGF bound on |P_k|_F"),
+          Block("T_shape", 1, 1, "transition shaping time constant T [s]"),
+          Block("nu", 1, 1, "coupling-law normalization nu (default law only)")]
+    return Layout(f"{gm.name}_{opts.tag}_gains", B)
+
+
+def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
+    n, m = gm.n, gm.m
+    pd, pk = len(gm.theta_d), len(gm.theta_k)
+    pdk = len(gm.manifest["coupling"])
+    B = [Block("theta_d", pd, 1, "estimate of theta_d"),
+         Block("theta_k", pk, 1, "estimate of theta_k")]
+    if opts.scheme == "ch":
+        return Layout(f"{gm.name}_{opts.tag}_state", B)
+    B += [Block("theta_dk", pdk, 1, "estimate of the coupling parameters theta_dk"),
+          Block("D", n, 1, "estimated disturbance bounds D_i [N m]"),
+          Block("P_d", pd, pd, "BGF gain for theta_d"),
+          Block("P_k", pk, pk, "BGF gain for theta_k"),
+          Block("y_d", n, 1, "filtered torque y_d"),
+          Block("W1", n, pd, "filter state of Y_a"),
+          Block("W2", n, pd, "filter state of Y_b"),
+          Block("x_f", m, 1, "filter state of the measured tasks"),
+          Block("W_k", m, pk, "filtered kinematic regressor W_k"),
+          Block("tau_prev", n, 1, "previous commanded torque [N m]"),
+          Block("shape", n, 1, "transition-shaping offset [N m]"),
+          Block("regime", 1, 1, "1 while the largest lambda_G exceeds Delta, else 0"),
+          Block("started", 1, 1, "0 before the first step, then 1")]
+    return Layout(f"{gm.name}_{opts.tag}_state", B)
+
+
+def input_layout(gm: GeneratedModel) -> Layout:
+    n, m = gm.n, gm.m
+    return Layout(f"{gm.name}_inputs", [
+        Block("t", 1, 1, "time [s]"),
+        Block("q", n, 1, "joint angles [rad]"),
+        Block("qd", n, 1, "joint velocities [rad/s]"),
+        Block("x", m, 1, "measured tasks (vision)"),
+        Block("xd", m, 1, "desired tasks"),
+        Block("xd_dot", m, 1, "desired task velocities"),
+        Block("xd_ddot", m, 1, "desired task accelerations")])
+
+
+def diag_layout(gm: GeneratedModel) -> Layout:
+    n, m = gm.n, gm.m
+    return Layout(f"{gm.name}_diagnostics", [
+        Block("sigma", 1, 1, "smallest singular value of the inverted projected Jacobian"),
+        Block("damping", 1, 1, "largest damping factor (lambda_G, or gamma for C-H)"),
+        Block("mu", 1, 1, "subtask activation mu"),
+        Block("xtilde", m, 1, "task errors x_d - x"),
+        Block("s_q", n, 1, "joint sliding vector qdr - qd"),
+        Block("tau", n, 1, "unshaped control torque [N m]"),
+        Block("qdr", n, 1, "reference joint velocity")])
+
+
+def _sym_inv(A):
+    """Inverse of a small SX matrix in closed form (1x1, 2x2), else by solve."""
+    r = A.size1()
+    if r == 1:
+        return 1 / A
+    if r == 2:
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
+    return ca.solve(A, ca.SX.eye(r))
+
+
+def _pinv_rows(A):
+    """Right pseudo-inverse A^T (A A^T)^-1 of a full-row-rank matrix."""
+    return ca.mtimes(A.T, _sym_inv(ca.mtimes(A, A.T)))
+
+
+class _Resolution:
+    """Reference joint velocity qdr(q, theta_k, x, xd, xd_dot) and its diagnostics."""
+
+    def __init__(self, gm: GeneratedModel, opts: LawOptions, g: dict):
+        self.gm, self.opts, self.g = gm, opts, g
+        self.m1, self.m2 = _split_tasks(gm)
+
+    def __call__(self, q, theta_k, x, xd, xd_dot):
+        gm, g, m1, m2 = self.gm, self.g, self.m1, self.m2
+        n = gm.n
+        J = gm.f("J")(q, theta_k)
+        xr = xd_dot + g["alpha"] * (xd - x)
+        J1 = J[:m1, :]
+        J1p = _pinv_rows(J1)
+        q1 = ca.mtimes(J1p, xr[:m1])
+        one = ca.SX(1)
+        if not m2:
+            return q1, {"sigma": ca.sqrt(ca.det(ca.mtimes(J1, J1.T))), "damping": ca.SX(0), "mu": one}
+        J2 = J[m1:, :]
+        N1 = ca.SX.eye(n) - ca.mtimes(J1p, J1)
+        if self.opts.resolution == "alternative":
+            A = J2                       # eq. 68: N1 J2^* xdot_2r
+            rhs = xr[m1:]
+        else:
+            A = ca.mtimes(J2, N1)        # eqs 21 / 61: N1 (J2 N1)^* (xdot_2r - J2 J1^+ xdot_1r)
+            rhs = xr[m1:] - ca.mtimes(J2, q1)
+        sigma = ca.sqrt(ca.sumsqr(A))    # m2 = 1: the single singular value
+        if self.opts.scheme == "ch":
+            # classical variable damping (eq. 60) with gamma_max = lambda_max
+            gam2 = ca.if_else(sigma >= g["eps"], 0, (1 - (sigma / g["eps"]) ** 2) * g["lambda_max"] ** 2)
+            damp = ca.sqrt(gam2)
+            Astar = A.T / (sigma ** 2 + gam2)
+            mu = one
+        elif self.opts.resolution == "exact":
+            damp = ca.SX(0)
+            Astar = A.T / sigma ** 2
+            mu = one
+        else:
+            damp = g["lambda_max"] * ca.exp(-(sigma / g["eps"]) ** 2)   # eq. 63
+            Astar = A.T / (sigma ** 2 + damp ** 2)                         # eq. 62
+            mu = ca.if_else(damp <= g["Delta"], 1, ca.exp(-(1 - damp / g["Delta"]) ** 2))  # eq. 66
+        qdr = q1 + ca.mtimes(N1, ca.mtimes(Astar, rhs))
+        return qdr, {"sigma": sigma, "damping": damp, "mu": mu}
+
+
+def _bgf(P, W, R, lam0, k0, h, law):
+    """One period of the bounded-gain-forgetting gain P' = lambda P - P W^T R W P."""
+    nrm = ca.sqrt(ca.sumsqr(P))
+    lam = lam0 * (1 - nrm / k0)
+    if law == "paper":
+        return P + h * (lam * P - ca.mtimes([P, W.T, R, W, P]))
+    c = ca.exp(-lam * h)
+    PW = ca.mtimes(P, W.T)
+    inner = (c / h) * _sym_inv(R) + ca.mtimes(W, PW)
+    Pn = (P - ca.mtimes([PW, _sym_inv(inner), PW.T])) / c
+    return (Pn + Pn.T) / 2
+
+
+def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
+    """The controller step as one SX Function (see the module docstring)."""
+    if opts.scheme not in SCHEMES or opts.law not in LAWS or opts.resolution not in RESOLUTIONS:
+        raise ValueError(f"unknown law variant {opts}")
+    n, m = gm.n, gm.m
+    m1, m2 = _split_tasks(gm)
+    SL, GL, IL, DL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), diag_layout(gm)
+    zs, zg, zi = ca.SX.sym("state", SL.size), ca.SX.sym("gains", GL.size), ca.SX.sym("inputs", IL.size)
+    s, g, u = SL.unpack(zs), GL.unpack(zg), IL.unpack(zi)
+    h, alpha = g["h"], g["alpha"]
+    q, qd, x, xd, xdd, xddd = u["q"], u["qd"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
+    th_d, th_k = s["theta_d"], s["theta_k"]
+    xt = xd - x
+
+    res = _Resolution(gm, opts, g)
+    # qdr as a function of everything it depends on, for its exact derivative
+    sq_, sth_, sx_, sxd_, sxdd_ = (ca.SX.sym(k, v.size1()) for k, v in
+                                   (("q", q), ("th", th_k), ("x", x), ("xd", xd), ("xdd", xdd)))
+    qdr_expr, info_expr = res(sq_, sth_, sx_, sxd_, sxdd_)
+    G_expr = ca.jacobian(qdr_expr, sx_)
+    args = [sq_, sth_, sx_, sxd_, sxdd_]
+    fres = ca.Function("resolution", args + [zg], [qdr_expr, G_expr, info_expr["sigma"], info_expr["damping"],
+                                            info_expr["mu"]])
+    qdr, G, sigma, damp, mu = fres(q, th_k, x, xd, xdd, zg)
+
+    J = gm.f("J")(q, th_k)
+    J1 = J[:m1, :]
+    Yk = gm.f("Yk")(q, qd)
+    Km1 = g["Km1"]
+    s_q = qdr - qd
+    sx = xdd + alpha * xt - ca.mtimes(J, qd)     # eq. 24: xdot_r - J^ qd
+
+    if opts.scheme == "ch":
+        th_k_rate = -2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])
+    else:
+        W1n = ca.if_else(s["started"] > 0, s["W1"], gm.f("Ya")(q, qd))
+        x_fn = ca.if_else(s["started"] > 0, s["x_f"], x)
+        lam_f = g["lambda_f"]
+        Ya, Yb = gm.f("Ya")(q, qd), gm.f("Yb")(q, qd)
+        W_d = lam_f * (Ya - W1n) + s["W2"]
+        e_d = ca.mtimes(W_d, th_d) - s["y_d"]
+        y_k = g["lambda_fk"] * (x - x_fn)
+        e_k = ca.mtimes(s["W_k"], th_k) - y_k
+        track = ca.mtimes([Yk[:m1, :].T, Km1, xt[:m1]])
+        if m2:
+            track = track + mu * ca.mtimes([Yk[m1:, :].T, g["Km2"], xt[m1:]])
+        th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * track - ca.mtimes([s["W_k"].T, g["Rk"], e_k]))
+
+    # exact total derivative of qdr, the xdot-term left out (it goes through G and theta_dk)
+    dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m)]
+    qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_), ca.vertcat(*dirs))
+    fdd = ca.Function("qddr0", args + [zg] + dirs, [qddr0])
+    qddr0 = fdd(q, th_k, x, xd, xdd, zg, qd, th_k_rate, xdd, xddd)
+
+    Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
+    Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
+    if m2:
+        Km_sx = Km_sx + mu * ca.mtimes([J[m1:, :].T, g["Km2"], sx[m1:]])
+
+    if opts.scheme == "ch":
+        # C-H: qddr with the estimated task velocity J^ qd in place of xdot
+        qddr = qddr0 + ca.mtimes(G, ca.mtimes(J, qd))
+        Ydr_ch = gm.f("Ydr")(q, qd, qdr, qddr)
+        tau = ca.mtimes(Ydr_ch, th_d) + Km_sx + ca.mtimes(g["Kp"], s_q)
+        th_d_new = th_d + h * ca.mtimes([g["Gamma_d"], Ydr_ch.T, s_q])
+        th_k_new = th_k + h * th_k_rate
+        state_new = SL.pack_sx({"theta_d": th_d_new, "theta_k": th_k_new})
+        tau_cmd = tau
+    else:
+        Ybar = gm.f("Ybar")(q, qd, G)
+        th_dk, D = s["theta_dk"], s["D"]
+        Lam = D * ca.tanh(s_q / g["zeta"])
+        tau = (ca.mtimes(Ydr, th_d) + ca.mtimes(Ybar, th_dk) + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
+        # transition shaping
+        regime = ca.if_else(damp > g["Delta"], 1, 0) if m2 else ca.SX(0)
+        switch = ca.logic_or(s["started"] < 0.5, ca.fabs(regime - s["regime"]) > 0.5)
+        decay = ca.exp(-h / g["T_shape"])
+        shape = ca.if_else(switch, s["tau_prev"] - tau, s["shape"] * decay)
+        tau_cmd = tau + shape
+
+        th_d_rate = ca.mtimes(s["P_d"], ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
+        grad_dk = g["L_dk"] * ca.mtimes(Ybar.T, s_q)
+        grad_D = g["L_r"] * s_q * ca.tanh(s_q / g["zeta"])
+        lam_fk = g["lambda_fk"]
+        if opts.law == "paper":
+            th_dk_new = th_dk + h * (grad_dk - g["S"] * th_dk)
+            D_new = D + h * (grad_D - g["N"] * D)
+            y_d_new = s["y_d"] + h * lam_f * (tau_cmd - s["y_d"])
+            W1_new = W1n + h * lam_f * (Ya - W1n)
+            W2_new = s["W2"] + h * lam_f * (Yb - s["W2"])
+            x_f_new = x_fn + h * lam_fk * (x - x_fn)
+            W_k_new = s["W_k"] + h * ca.repmat(lam_fk, 1, Yk.size2()) * (Yk - s["W_k"])
+        else:
+            th_dk_new = ca.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * ca.sumsqr(Ybar))
+            D_new = ca.exp(-g["N"] * h) * D + h * grad_D
+            a_f = ca.exp(-lam_f * h)
+            a_k = ca.exp(-lam_fk * h)
+            y_d_new = a_f * s["y_d"] + (1 - a_f) * tau_cmd
+            W1_new = a_f * W1n + (1 - a_f) * Ya
+            W2_new = a_f * s["W2"] + (1 - a_f) * Yb
+            x_f_new = a_k * x_fn + (1 - a_k) * x
+            A_k = ca.repmat(a_k, 1, Yk.size2())
+            W_k_new = A_k * s["W_k"] + (1 - A_k) * Yk
+        P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law)
+        P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law)
+        state_new = SL.pack_sx({
+            "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
+            "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
+            "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1)})
+
+    diag = DL.pack_sx({"sigma": sigma, "damping": damp, "mu": mu, "xtilde": xt, "s_q": s_q,
+                       "tau": tau, "qdr": qdr})
+    return ca.Function(f"{gm.name}_{opts.tag}_step", [zs, zi, zg], [state_new, tau_cmd, diag],
+                       ["state", "inputs", "gains"], ["state_next", "tau", "diag"])

@@ -1,0 +1,296 @@
+"""Scenario files: robot, trajectory, disturbance, gains and initial estimates (TOML).
+
+``load_scenario`` validates the whole file against the generated model before anything
+runs; every problem is one line naming the file and the field (``ScenarioError``).
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from derive.robot import DescriptionError as ScenarioError
+from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
+from .model import GeneratedModel, ModelNotFound, load_model
+
+SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
+
+
+@dataclass
+class Scenario:
+    source: str
+    robot: str
+    duration: float
+    rate: float
+    options: LawOptions
+    q0: np.ndarray
+    qd0: np.ndarray
+    substep: float
+    vision_every: int
+    disturbance: dict
+    trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...])
+    gains: dict                # name -> ndarray, per the gains layout (h excluded)
+    estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
+    tau_max: float
+    model: GeneratedModel = field(repr=False, default=None)
+
+    @property
+    def h(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration * self.rate))
+
+    @property
+    def substeps(self) -> int:
+        return max(1, int(math.ceil(self.h / self.substep - 1e-9)))
+
+    def with_overrides(self, **kw) -> "Scenario":
+        opts = self.options
+        if "scheme" in kw or "law" in kw or "resolution" in kw:
+            opts = LawOptions(kw.pop("scheme", opts.scheme), kw.pop("law", opts.law),
+                              kw.pop("resolution", opts.resolution))
+        for k, v in list(kw.items()):
+            if v is None:
+                kw.pop(k)
+        if "rate" in kw and not (math.isfinite(kw["rate"]) and kw["rate"] > 0):
+            raise ScenarioError(self.source, "--rate", f"must be > 0, got {kw['rate']!r}")
+        if "duration" in kw and not (math.isfinite(kw["duration"]) and kw["duration"] > 0):
+            raise ScenarioError(self.source, "--duration", f"must be > 0, got {kw['duration']!r}")
+        out = replace(self, options=opts, **kw)
+        _check_options(out.source, opts)
+        _check_gain_set(out)
+        return out
+
+    def desired(self, t: np.ndarray):
+        """x_d, xdot_d, xddot_d at times t: arrays (len(t), m)."""
+        t = np.asarray(t, dtype=float)
+        m = len(self.trajectory)
+        xd, xv, xa = (np.zeros((t.size, m)) for _ in range(3))
+        for r, (off, terms) in enumerate(self.trajectory):
+            xd[:, r] = off
+            for a, w, ph in terms:
+                xd[:, r] += a * np.sin(w * t + ph)
+                xv[:, r] += a * w * np.cos(w * t + ph)
+                xa[:, r] -= a * w * w * np.sin(w * t + ph)
+        return xd, xv, xa
+
+
+def _num(src, path, v, *, positive=False, nonneg=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(src, path, f"must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ScenarioError(src, path, f"must be finite, got {v!r}")
+    if positive and not v > 0:
+        raise ScenarioError(src, path, f"must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise ScenarioError(src, path, f"must be >= 0, got {v!r}")
+    return v
+
+
+def _vec(src, path, v, n, *, positive=False, nonneg=False):
+    if not isinstance(v, list):
+        raise ScenarioError(src, path, f"must be a list of {n} numbers, got {v!r}")
+    if len(v) != n:
+        raise ScenarioError(src, path, f"must have {n} entries, got {len(v)}")
+    return np.array([_num(src, f"{path}[{i}]", x, positive=positive, nonneg=nonneg)
+                     for i, x in enumerate(v)])
+
+
+def _get(src, table, where, key, default=...):
+    if key not in table:
+        if default is ...:
+            raise ScenarioError(src, f"{where}.{key}", "missing")
+        return default
+    return table[key]
+
+
+def _table(src, data, key, required=True):
+    if key not in data:
+        if required:
+            raise ScenarioError(src, key, "missing")
+        return {}
+    if not isinstance(data[key], dict):
+        raise ScenarioError(src, key, "must be a table")
+    return data[key]
+
+
+def _matrix(src, path, v, r, c, *, spd):
+    """A gain matrix: scalar s (s I), list of r numbers (diagonal) or r x c nested list."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        s = _num(src, path, v, positive=spd)
+        return s * np.eye(r) if r == c else np.full((r, c), s)
+    if isinstance(v, list) and v and all(not isinstance(x, list) for x in v):
+        d = _vec(src, path, v, r, positive=spd)
+        return np.diag(d) if r == c else d.reshape(r, 1)
+    if isinstance(v, list) and len(v) == r and all(isinstance(x, list) for x in v):
+        A = np.array([_vec(src, f"{path}[{i}]", row, c) for i, row in enumerate(v)])
+        if spd:
+            if not np.allclose(A, A.T, rtol=0, atol=1e-12 * max(1.0, np.abs(A).max())):
+                raise ScenarioError(src, path, "must be symmetric")
+            if np.linalg.eigvalsh(A).min() <= 0:
+                raise ScenarioError(src, path, "must be positive definite")
+        return A
+    raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
+
+
+def _check_options(src, opts: LawOptions):
+    if opts.scheme not in SCHEMES:
+        raise ScenarioError(src, "scenario.scheme", f"unknown scheme {opts.scheme!r} (known: {', '.join(SCHEMES)})")
+    if opts.law not in LAWS:
+        raise ScenarioError(src, "scenario.law", f"unknown law {opts.law!r} (known: {', '.join(LAWS)})")
+    if opts.resolution not in RESOLUTIONS:
+        raise ScenarioError(src, "scenario.resolution",
+                            f"unknown resolution {opts.resolution!r} (known: {', '.join(RESOLUTIONS)})")
+
+
+def _check_gain_set(sc: Scenario):
+    """Every gain the variant needs is present (RAM and C-H need different sets)."""
+    layout = gains_layout(sc.model, sc.options)
+    for b in layout.blocks:
+        if b.name in ("h", "Gamma_d", "Gamma_k"):
+            continue
+        if b.name not in sc.gains:
+            raise ScenarioError(sc.source, f"gains.{b.name}", "missing")
+    if sc.options.scheme == "ram":
+        for key, k0 in (("P_d", "k0_d"), ("P_k", "k0_k")):
+            nrm = np.linalg.norm(sc.estimates[key])
+            if not nrm < float(sc.gains[k0][0, 0]):
+                raise ScenarioError(sc.source, f"gains.{k0}",
+                                    f"must exceed |{key}(0)|_F = {nrm:.4g} (bounded-gain forgetting)")
+        if sc.gains["lambda_d"][0, 0] * sc.h >= 1 or sc.gains["lambda_k"][0, 0] * sc.h >= 1:
+            raise ScenarioError(sc.source, "gains.lambda_d", "lambda * h must be < 1")
+
+
+GAIN_NONNEG = ("nu",)
+
+
+def scenario_from_dict(data: dict, src: str) -> Scenario:
+    head = _table(src, data, "scenario")
+    robot = _get(src, head, "scenario", "robot")
+    if not isinstance(robot, str):
+        raise ScenarioError(src, "scenario.robot", "must be a string")
+    try:
+        gm = load_model(robot)
+    except ModelNotFound:
+        raise ScenarioError(src, "scenario.robot", f"no generated model {robot!r}") from None
+    n, m = gm.n, gm.m
+    duration = _num(src, "scenario.duration", _get(src, head, "scenario", "duration"), positive=True)
+    rate = _num(src, "scenario.rate", _get(src, head, "scenario", "rate"), positive=True)
+    opts = LawOptions(str(_get(src, head, "scenario", "scheme", "ram")),
+                      str(_get(src, head, "scenario", "law", "default")),
+                      str(_get(src, head, "scenario", "resolution", "gaussian")))
+    _check_options(src, opts)
+
+    ini = _table(src, data, "initial")
+    if ("q" in ini) == ("q_deg" in ini):
+        raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
+    q0 = (_vec(src, "initial.q", ini["q"], n) if "q" in ini
+          else np.radians(_vec(src, "initial.q_deg", ini["q_deg"], n)))
+    qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
+
+    plant = _table(src, data, "plant")
+    substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
+    ve = _get(src, plant, "plant", "vision_every", 1)
+    if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
+        raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
+
+    dist = _table(src, data, "disturbance", required=False)
+    disturbance = {
+        "viscous": _vec(src, "disturbance.viscous", dist.get("viscous", [0.0] * n), n, nonneg=True),
+        "coulomb": _vec(src, "disturbance.coulomb", dist.get("coulomb", [0.0] * n), n, nonneg=True),
+        "bias": _vec(src, "disturbance.bias", dist.get("bias", [0.0] * n), n),
+        "amplitude": _vec(src, "disturbance.amplitude", dist.get("amplitude", [0.0] * n), n),
+        "frequency_hz": _num(src, "disturbance.frequency_hz", dist.get("frequency_hz", 0.0), nonneg=True),
+    }
+
+    traj = data.get("trajectory")
+    if not isinstance(traj, list):
+        raise ScenarioError(src, "trajectory", "missing (one [[trajectory]] table per task row)")
+    if len(traj) != m:
+        raise ScenarioError(src, "trajectory", f"must have {m} rows (the tasks of {robot}), got {len(traj)}")
+    trajectory = []
+    for r, row in enumerate(traj):
+        where = f"trajectory[{r}]"
+        if not isinstance(row, dict):
+            raise ScenarioError(src, where, "must be a table")
+        off = _num(src, f"{where}.offset", _get(src, row, where, "offset"))
+        terms = []
+        for k, tm in enumerate(row.get("terms", [])):
+            tw = f"{where}.terms[{k}]"
+            if not isinstance(tm, dict):
+                raise ScenarioError(src, tw, "must be a table")
+            a = _num(src, f"{tw}.amplitude", _get(src, tm, tw, "amplitude"))
+            f = _num(src, f"{tw}.frequency_hz", _get(src, tm, tw, "frequency_hz"), nonneg=True)
+            ph = _num(src, f"{tw}.phase_deg", tm.get("phase_deg", 0.0))
+            terms.append((a, 2 * math.pi * f, math.radians(ph)))
+        trajectory.append((off, terms))
+
+    graw = _table(src, data, "gains")
+    gains = {}
+    known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
+    for key, v in graw.items():
+        if key not in known or key in ("h", "Gamma_d", "Gamma_k"):
+            raise ScenarioError(src, f"gains.{key}", "unknown gain")
+        b = known[key]
+        if b.rows == 1 and b.cols == 1:
+            val = _num(src, f"gains.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
+            gains[key] = np.array([[val]])
+        elif b.cols == 1:
+            if isinstance(v, list):
+                gains[key] = _vec(src, f"gains.{key}", v, b.rows, positive=True).reshape(-1, 1)
+            else:
+                gains[key] = np.full((b.rows, 1), _num(src, f"gains.{key}", v, positive=True))
+        else:
+            gains[key] = _matrix(src, f"gains.{key}", v, b.rows, b.cols, spd=key in SPD_GAINS)
+
+    est = _table(src, data, "estimates")
+    pd, pk = len(gm.theta_d), len(gm.theta_k)
+    if ("theta_d" in est) == ("theta_d_scale" in est):
+        raise ScenarioError(src, "estimates.theta_d", "give exactly one of theta_d or theta_d_scale")
+    theta_d0 = (_vec(src, "estimates.theta_d", est["theta_d"], pd) if "theta_d" in est
+                else _num(src, "estimates.theta_d_scale", est["theta_d_scale"], positive=True) * gm.theta_d)
+    theta_k0 = _vec(src, "estimates.theta_k", _get(src, est, "estimates", "theta_k"), pk)
+    tdk = est.get("theta_dk", "product")
+    if tdk == "product":
+        theta_dk0 = np.asarray(gm.f("theta_dk")(theta_d0, theta_k0)).ravel()
+    else:
+        theta_dk0 = _vec(src, "estimates.theta_dk", tdk, len(gm.manifest["coupling"]))
+    estimates = {
+        "theta_d": theta_d0, "theta_k": theta_k0, "theta_dk": theta_dk0,
+        "D": _vec(src, "estimates.D", est.get("D", [0.0] * n), n, nonneg=True),
+        "P_d": _matrix(src, "estimates.P_d", _get(src, est, "estimates", "P_d"), pd, pd, spd=True),
+        "P_k": _matrix(src, "estimates.P_k", _get(src, est, "estimates", "P_k"), pk, pk, spd=True),
+    }
+    lim = _table(src, data, "limits", required=False)
+    tau_max = _num(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
+    for key in data:
+        if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
+                       "estimates", "limits"):
+            raise ScenarioError(src, key, "unknown section")
+    sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
+                  substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
+                  gains=gains, estimates=estimates, tau_max=tau_max, model=gm)
+    _check_gain_set(sc)
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    src = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(src, "<file>", f"cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(src, "<file>", "not UTF-8 text") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(src, "<toml>", f"not valid TOML ({exc})") from None
+    return scenario_from_dict(data, src)

@@ -1,0 +1,179 @@
+"""Closed-loop simulation: controller step (ZOH, period h) + RK4 plant + vision sampling.
+
+The controller, the plant step and the vision model are composed into one CasADi
+Function per control period; ``mapaccum`` runs it over chunks of periods, so Python
+is called once per chunk, not per period or sub-step.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
+from .model import GeneratedModel
+from .plant import build_plant_step, plant_layout, plant_params
+from .scenario import Scenario
+
+CHUNK = 250
+
+
+@dataclass
+class Result:
+    scenario: Scenario
+    t: np.ndarray            # (K,) time at the start of each period
+    q: np.ndarray            # (K, n)
+    qd: np.ndarray
+    x: np.ndarray            # (K, m) true task values
+    xd: np.ndarray           # (K, m) desired
+    tau: np.ndarray          # (K, n) commanded torque
+    diag: dict               # name -> (K, ...) controller diagnostics
+    state: dict              # name -> (K, ...) controller state at the start of each period
+    diverged: bool = False
+    diverged_at: float | None = None
+    divergence_reason: str = ""
+    wall_time: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+
+def controller_function(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
+    """The serialized step of generated/<robot>/ when present, else built now (same code)."""
+    path = gm.folder / f"{gm.name}_{opts.tag}_step.casadi"
+    if path.exists():
+        return ca.Function.deserialize(path.read_text().strip())
+    return build_step(gm, opts)
+
+
+def initial_state(sc: Scenario) -> np.ndarray:
+    gm, opts = sc.model, sc.options
+    SL = state_layout(gm, opts)
+    e = sc.estimates
+    vals = {"theta_d": e["theta_d"], "theta_k": e["theta_k"]}
+    if opts.scheme == "ram":
+        n, m = gm.n, gm.m
+        pd, pk = len(gm.theta_d), len(gm.theta_k)
+        vals.update(theta_dk=e["theta_dk"], D=e["D"], P_d=e["P_d"], P_k=e["P_k"],
+                    y_d=np.zeros(n), W1=np.zeros((n, pd)), W2=np.zeros((n, pd)), x_f=np.zeros(m),
+                    W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), regime=0.0,
+                    started=0.0)
+    return SL.pack(vals)
+
+
+def gains_vector(sc: Scenario) -> np.ndarray:
+    GL = gains_layout(sc.model, sc.options)
+    vals = dict(sc.gains)
+    vals["h"] = sc.h
+    if sc.options.scheme == "ch":
+        vals["Gamma_d"] = sc.estimates["P_d"]
+        vals["Gamma_k"] = sc.estimates["P_k"]
+    return GL.pack({b.name: vals[b.name] for b in GL.blocks})
+
+
+def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Function | None = None):
+    """One period: (z = [q, qd, state, x_held], w = [t, xd, xd', xd'', vision?], gains, plant)."""
+    n, m = gm.n, gm.m
+    SL, GL, IL, PL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), plant_layout(gm)
+    ctrl = ctrl or controller_function(gm, opts)
+    plant = build_plant_step(gm, substeps)
+    nz = 2 * n + SL.size + m
+    z, w = ca.MX.sym("z", nz), ca.MX.sym("w", 1 + 3 * m + 1)
+    zg, zp = ca.MX.sym("gains", GL.size), ca.MX.sym("plant", PL.size)
+    q, qd, st, xh = z[:n], z[n:2 * n], z[2 * n:2 * n + SL.size], z[2 * n + SL.size:]
+    t, xd, xv, xa, vis = w[0], w[1:1 + m], w[1 + m:1 + 2 * m], w[1 + 2 * m:1 + 3 * m], w[1 + 3 * m]
+    P = PL.unpack(zp)
+    x_true = gm.f("x")(q, P["theta_kb"])
+    x_meas = ca.if_else(vis > 0.5, x_true, xh)
+    inputs = ca.vertcat(t, q, qd, x_meas, xd, xv, xa)
+    st_next, tau, diag = ctrl(st, inputs, zg)
+    q_next, qd_next = plant(q, qd, tau, t, zp)
+    z_next = ca.vertcat(q_next, qd_next, st_next, x_meas)
+    out = ca.vertcat(tau, diag, x_true)
+    return ca.Function("loop", [z, w, zg, zp], [z_next, out]), nz
+
+
+class Progress:
+    """A one-line progress bar on stderr, shown only for runs longer than a second."""
+
+    def __init__(self, total: float, label: str, enabled: bool = True):
+        self.total, self.label, self.enabled = total, label, enabled and sys.stderr.isatty() or enabled == "force"
+        self.t0 = time.perf_counter()
+        self.shown = False
+
+    def update(self, done: float):
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        if el < 1.0 and not self.shown:
+            return
+        self.shown = True
+        frac = min(1.0, done / self.total)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  {el:5.1f} s")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None = None) -> Result:
+    gm, opts = sc.model, sc.options
+    n, m = gm.n, gm.m
+    K = sc.steps
+    wall0 = time.perf_counter()
+    loop, nz = closed_loop(gm, opts, sc.substeps, ctrl)
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    g = gains_vector(sc)
+    pp = plant_params(gm, sc.disturbance, sc.h)
+    t = np.arange(K) * sc.h
+    xd, xv, xa = sc.desired(t)
+    vis = (np.arange(K) % sc.vision_every == 0).astype(float)
+    W = np.vstack([t, xd.T, xv.T, xa.T, vis])
+    z0 = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
+    Z = np.full((K, nz), np.nan)
+    Y = np.full((K, n + DL.size + m), np.nan)
+    maps = {}
+    z = z0
+    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz", progress)
+    diverged, when, reason = False, None, ""
+    k = 0
+    while k < K:
+        c = min(CHUNK, K - k)
+        if c not in maps:
+            maps[c] = loop.mapaccum(f"loop{c}", c)
+        zs, ys = maps[c](z, W[:, k:k + c], g, pp)
+        zs, ys = np.asarray(zs), np.asarray(ys)
+        Z[k] = z
+        Z[k + 1:k + c] = zs[:, :-1].T
+        Y[k:k + c] = ys.T
+        z = zs[:, -1]
+        tau_c = ys[:n]
+        bad = ~np.isfinite(ys).all(axis=0) | (np.abs(tau_c) > sc.tau_max).any(axis=0) | \
+            ~np.isfinite(zs).all(axis=0)
+        if bad.any():
+            j = int(np.argmax(bad))
+            diverged, when = True, float(t[k + j])
+            reason = ("non-finite value" if not (np.isfinite(ys[:, j]).all() and np.isfinite(zs[:, j]).all())
+                      else f"|tau| > {sc.tau_max:g} N m")
+            Z[k + j + 1:] = np.nan
+            Y[k + j + 1:] = np.nan
+            break
+        k += c
+        bar.update(k)
+    bar.close()
+    q, qd = Z[:, :n], Z[:, n:2 * n]
+    st = Z[:, 2 * n:2 * n + SL.size]
+    tau = Y[:, :n]
+    dg = Y[:, n:n + DL.size]
+    x_true = Y[:, n + DL.size:]
+    diag = {b.name: dg[:, DL.slice(b.name)] for b in DL.blocks}
+    state = {b.name: st[:, SL.slice(b.name)] for b in SL.blocks}
+    return Result(scenario=sc, t=t, q=q, qd=qd, x=x_true, xd=xd, tau=tau, diag=diag, state=state,
+                  diverged=diverged, diverged_at=when, divergence_reason=reason,
+                  wall_time=time.perf_counter() - wall0,
+                  meta={"substeps": sc.substeps, "scheme": opts.scheme, "law": opts.law,
+                        "resolution": opts.resolution, "rate": sc.rate})

@@ -1,0 +1,35 @@
+"""Shared fixtures: the generated models of the three example robots."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from derive.robot import load_robot
+from ramgen.model import load_model
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = {"paper_arm": ROOT / "robots/paper_arm.toml",
+          "planar2": ROOT / "robots/planar2.toml",
+          "planar4": ROOT / "robots/planar4.toml"}
+
+
+@pytest.fixture(params=sorted(ROBOTS), scope="session")
+def robot_name(request):
+    return request.param
+
+
+@pytest.fixture(scope="session")
+def gmodel(robot_name):
+    """The generated model (manifest + CasADi Functions) of each example robot."""
+    return load_model(robot_name)
+
+
+@pytest.fixture(scope="session")
+def robot(robot_name):
+    """The parsed robot description of each example robot."""
+    return load_robot(ROBOTS[robot_name])
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261212)
