@@ -27,3 +27,10 @@ test-slow: venv
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+.PHONY: simulate compare
+simulate: venv
+	$(VENV)/bin/ramgen simulate --scheme ram --scenario scenarios/paper.toml --out results
+
+compare: venv
+	$(VENV)/bin/ramgen compare --scenario scenarios/paper.toml --out results/compare

@@ -58,9 +58,11 @@ def tool_versions() -> dict:
 
 
 def generator_hash() -> str:
-    """sha256 over the generator's own sources and templates (sorted, by relative path)."""
+    """sha256 over the generator's sources (derive/, the control laws it serializes from
+    ramgen/) and the templates, sorted by relative path."""
     h = hashlib.sha256()
-    files = sorted(list((ROOT / "derive").glob("*.py")) + list(TEMPLATES.glob("*.jinja")))
+    files = sorted(list((ROOT / "derive").glob("*.py")) + list(TEMPLATES.glob("*.jinja"))
+                   + [ROOT / "ramgen" / f for f in ("laws.py", "layout.py", "model.py")])
     for p in files:
         h.update(p.relative_to(ROOT).as_posix().encode())
         h.update(b"\0")
@@ -69,11 +71,18 @@ def generator_hash() -> str:
     return h.hexdigest()
 
 
+def c_comment(text) -> str:
+    """Text that is safe inside a C block comment (no comment terminator, one line)."""
+    return " ".join(str(text).split()).replace("*/", "* /").replace("/*", "/ *")
+
+
 def environment() -> jinja2.Environment:
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
-                              undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True,
-                              autoescape=False)
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                             undefined=jinja2.StrictUndefined, trim_blocks=True,
+                             lstrip_blocks=True, keep_trailing_newline=True,
+                             autoescape=False)
+    env.filters["c_comment"] = c_comment
+    return env
 
 
 _DEF = re.compile(r"^(?:static |CASADI_SYMBOL_EXPORT )?[A-Za-z_][\w \*]*?\b\w+\(([^()]*)\)\s*\{\s*$")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import sys
 from pathlib import Path
@@ -16,6 +17,9 @@ from . import emit
 from .functions import model_functions
 from .model import Model, derive_model
 from .robot import DescriptionError, load_robot
+from ramgen.laws import (LawOptions, build_step, diag_layout, gains_layout, input_layout,
+                         state_layout)
+from ramgen.model import GeneratedModel
 
 
 def _rel(path: Path) -> str:
@@ -27,6 +31,15 @@ def _rel(path: Path) -> str:
 
 def _fmt(v: float) -> str:
     return repr(float(v))
+
+
+def _check_finite(model: Model, robot_file: Path):
+    """Derived parameters must be finite numbers (huge inputs can overflow)."""
+    for vec in (model.theta_d, model.theta_k, model.kin_base):
+        for p in vec:
+            if not math.isfinite(p.value):
+                raise DescriptionError(str(robot_file), p.name, f"derived value is not finite ({p.value!r}); "
+                                       "check the magnitudes in the robot file")
 
 
 def _params(ps) -> list[dict]:
@@ -83,8 +96,34 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
         text = env.get_template(template).render(ctx=dict(c_ctx, file=out, title=title))
         (dest / out).write_text(text)
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
-    manifest["files"] = sorted(p.name for p in dest.iterdir())
+    manifest["controllers"] = controllers(GeneratedModel(prefix, dest, manifest), dest)
+    manifest["files"] = sorted(p.name for p in dest.iterdir()) + ["manifest.json"]
     (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def variants(gm: GeneratedModel) -> list[LawOptions]:
+    """The controller variants serialized for a robot (others are built on demand)."""
+    out = [LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper", "gaussian")]
+    if len(gm.tasks) == 2:
+        out += [LawOptions("ram", "default", "exact"), LawOptions("ram", "default", "alternative")]
+    out.append(LawOptions("ch", "paper", "gaussian"))
+    return out
+
+
+def controllers(gm: GeneratedModel, dest: Path) -> dict:
+    """Serialize the controller steps (ramgen/laws.py) built from the model just written."""
+    out = {}
+    for opts in variants(gm):
+        f = build_step(gm, opts)
+        emit.write_function(f, dest / f"{f.name()}.casadi")
+        out[opts.tag] = {
+            "function": f.name(), "file": f"{f.name()}.casadi", "scheme": opts.scheme,
+            "law": opts.law, "resolution": opts.resolution, "ops": emit.op_counts(f),
+            "instructions": f.n_instructions(),
+            "state": state_layout(gm, opts).describe(), "gains": gains_layout(gm, opts).describe(),
+            "inputs": input_layout(gm).describe(), "diagnostics": diag_layout(gm).describe(),
+        }
+    return out
 
 
 def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
@@ -94,14 +133,24 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
     if dup:
         raise DescriptionError(str(robot_files[names.index(sorted(dup)[0])]), "robot.name",
                                f"duplicate robot name {sorted(dup)[0]!r}")
+    models = []
+    for robot, path in zip(robots, robot_files):
+        model = derive_model(robot)
+        _check_finite(model, Path(path))
+        models.append(model)
     gen_hash = emit.generator_hash()
+    created = not Path(out_dir).exists()
     staging = emit.staging_dir(out_dir)
     try:
-        for robot, path in zip(robots, robot_files):
-            render_robot(derive_model(robot), Path(path), staging / robot.name, gen_hash)
+        for model, path in zip(models, robot_files):
+            render_robot(model, Path(path), staging / model.robot.name, gen_hash)
         emit.atomic_replace(staging, out_dir, names)
-    finally:
+    except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
+        if created and Path(out_dir).exists() and not any(Path(out_dir).iterdir()):
+            Path(out_dir).rmdir()
+        raise
+    shutil.rmtree(staging, ignore_errors=True)
     return names
 
 

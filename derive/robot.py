@@ -107,8 +107,8 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
         raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
     desc = head.get("description", "")
-    if not isinstance(desc, str):
-        raise DescriptionError(src, "robot.description", "must be a string")
+    if not isinstance(desc, str) or not desc.isprintable():
+        raise DescriptionError(src, "robot.description", "must be a one-line string")
     grav = head.get("gravity", [0.0, 0.0])
     if (not isinstance(grav, list) or len(grav) != 2
             or any(isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g)
@@ -128,7 +128,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
         link = Link(mass=_number(src, where, lk, "mass", positive=True),
                     inertia=_number(src, where, lk, "inertia", positive=True),
                     length=_number(src, where, lk, "length", positive=True),
-                    com=_number(src, where, lk, "com", positive=True))
+                    com=_number(src, where, lk, "com", positive=True, allow_zero=True))
         if link.com > link.length:
             raise DescriptionError(src, f"{where}.com", f"must not exceed the link length {link.length}")
         links.append(link)
@@ -150,7 +150,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
         tool = Tool(mass=_number(src, "tool", tt, "mass", positive=True),
                     inertia=_number(src, "tool", tt, "inertia", positive=True),
                     length=_number(src, "tool", tt, "length", positive=True),
-                    com=_number(src, "tool", tt, "com", positive=True),
+                    com=_number(src, "tool", tt, "com", positive=True, allow_zero=True),
                     deflection=defl)
         if tool.com > tool.length:
             raise DescriptionError(src, "tool.com", f"must not exceed the tool length {tool.length}")
@@ -184,6 +184,9 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
                                            f"unknown frame {v!r} (known: {', '.join(frames)})")
             if frames.index(a) >= frames.index(b):
                 raise DescriptionError(src, f"{where}.to", "must lie further along the chain than 'from'")
+            if frames.index(b) - frames.index(a) < 2:
+                raise DescriptionError(src, f"{where}.to", f"{a} -> {b} spans one rigid body: the "
+                                       "distance is constant, not a task")
             tasks.append(Task(tname, kind, a, b))
         else:
             for key in ("from", "to"):
