@@ -81,6 +81,7 @@ def coupling(robot: str = ROBOT):
     return tuple(out)
 
 
+@lru_cache(maxsize=None)
 def _coupling_index(robot: str = ROBOT):
     cp = coupling(robot)
     return (np.array([p[0][0] for p in cp]), np.array([p[0][1] for p in cp]))
@@ -92,7 +93,12 @@ def dM(q) -> np.ndarray:
     c2 = math.cos(q[1])
     c23 = math.cos(q[1] + q[2] + DELTA_3E)
     c3 = math.cos(q[2] + DELTA_3E)
-    return np.stack([_P1, _P2, _P3, c2 * _P46, c23 * _P5, c2 * _P46, c3 * _P7])
+    out = np.empty((P_D, 3, 3))
+    out[0], out[1], out[2] = _P1, _P2, _P3
+    out[3] = out[5] = c2 * _P46
+    out[4] = c23 * _P5
+    out[6] = c3 * _P7
+    return out
 
 
 def dM_dq(q) -> np.ndarray:
@@ -101,49 +107,48 @@ def dM_dq(q) -> np.ndarray:
     s2 = math.sin(q[1])
     s23 = math.sin(q[1] + q[2] + DELTA_3E)
     s3 = math.sin(q[2] + DELTA_3E)
-    D[3, :, :, 1] = -s2 * _P46
-    D[5, :, :, 1] = -s2 * _P46
-    D[4, :, :, 1] = -s23 * _P5
-    D[4, :, :, 2] = -s23 * _P5
+    D[3, :, :, 1] = D[5, :, :, 1] = -s2 * _P46
+    D[4, :, :, 1] = D[4, :, :, 2] = -s23 * _P5
     D[6, :, :, 2] = -s3 * _P7
     return D
+
+
+def _dyn_terms(q, qd):
+    """(dM_i, C_i, Mdot_i) per parameter slice, each (7, 3, 3); C_i in Christoffel form,
+
+    (C_i)_kj = 1/2 sum_l (d(M_i)_kj/dq_l + d(M_i)_kl/dq_j - d(M_i)_lj/dq_k) qd_l.
+    """
+    D = dM_dq(q)
+    Mdot = D @ qd                                      # [i, k, j] = sum_l D[i,k,j,l] qd_l
+    t2 = np.einsum("iklj,l->ikj", D, qd)
+    t3 = np.einsum("iljk,l->ikj", D, qd)
+    return dM(q), 0.5 * (Mdot + t2 - t3), Mdot
 
 
 def M(q, theta_d) -> np.ndarray:
     return np.tensordot(theta_d, dM(q), axes=1)
 
 
-def _christoffel_slices(q, qd) -> np.ndarray:
-    """C_i(q, qd) (Christoffel form) per parameter slice, shape (7, 3, 3).
-
-    (C_i)_kj = 1/2 sum_l (dM_kj/dq_l + dM_kl/dq_j - dM_lj/dq_k) qd_l.
-    """
-    D = dM_dq(q)
-    t1 = np.einsum("ikjl,l->ikj", D, qd)
-    t2 = np.einsum("iklj,l->ikj", D, qd)
-    t3 = np.einsum("iljk,l->ikj", D, qd)
-    return 0.5 * (t1 + t2 - t3)
-
-
 def C(q, qd, theta_d) -> np.ndarray:
-    return np.tensordot(theta_d, _christoffel_slices(q, qd), axes=1)
+    return np.tensordot(theta_d, _dyn_terms(q, qd)[1], axes=1)
 
 
-def Ya(q, qd) -> np.ndarray:
+def Ya(q, qd, terms=None) -> np.ndarray:
     """Ya theta_d = M qd, shape (3, 7)."""
-    return (dM(q) @ qd).T
+    dMq = dM(q) if terms is None else terms[0]
+    return (dMq @ qd).T
 
 
-def Yb(q, qd) -> np.ndarray:
+def Yb(q, qd, terms=None) -> np.ndarray:
     """Yb theta_d = -Mdot qd + C qd + g (g = 0), shape (3, 7)."""
-    Mdot = np.einsum("iabk,k->iab", dM_dq(q), qd)
-    Cs = _christoffel_slices(q, qd)
+    _, Cs, Mdot = _dyn_terms(q, qd) if terms is None else terms
     return ((Cs - Mdot) @ qd).T
 
 
-def Ydr(q, qd, qdr, qddr) -> np.ndarray:
+def Ydr(q, qd, qdr, qddr, terms=None) -> np.ndarray:
     """Ydr theta_d = M qddr + C(q, qd) qdr + g, shape (3, 7)."""
-    return (dM(q) @ qddr + _christoffel_slices(q, qd) @ qdr).T
+    dMq, Cs, _ = _dyn_terms(q, qd) if terms is None else terms
+    return (dMq @ qddr + Cs @ qdr).T
 
 
 # --- kinematics --------------------------------------------------------------------------
@@ -203,11 +208,11 @@ def Yk(q, qd) -> np.ndarray:
     return Y
 
 
-def Ybar(q, qd, G, robot: str = ROBOT) -> np.ndarray:
+def Ybar(q, qd, G, robot: str = ROBOT, dMq=None, Ykq=None) -> np.ndarray:
     """Coupling regressor (3, p_dk): column (i, j) = dM_i G Yk e_j, one copy per merged entry."""
     ii, jj = _coupling_index(robot)
-    GY = G @ Yk(q, qd)                    # (3, 6)
-    return np.einsum("cab,bc->ac", dM(q)[ii], GY[:, jj])
+    GY = G @ (Yk(q, qd) if Ykq is None else Ykq)     # (3, 6)
+    return np.einsum("cab,bc->ac", (dM(q) if dMq is None else dMq)[ii], GY[:, jj])
 
 
 def theta_dk(theta_d, theta_k, robot: str = ROBOT) -> np.ndarray:
@@ -226,7 +231,6 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     ``theta_k_rate`` may be a callable mu -> rate (the RAM rate depends on mu)."""
     alpha, lam_max, eps = g["alpha"], g["lambda_max"], g["eps"]
     Jq = J(q, theta_k)
-    # total derivative of J along (qd, theta_k_rate); J is linear in theta_k
     xr = xd_dot + alpha * (xd - x)
     J1, J2 = Jq[:M1], Jq[M1:]
     B = J1 @ J1.T
@@ -262,6 +266,8 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     qdr = H @ xr
     G = -alpha * H
 
+    # analytic derivative along (qd, theta_k_rate): Jdot (J is linear in theta_k), then the
+    # derivatives of (J1 J1^T)^-1, J1p, N1, A, sigma, the damping and A* by the product rule
     rate = theta_k_rate(mu) if callable(theta_k_rate) else theta_k_rate
     Jd = J_dot_q(q, qd, theta_k) + J(q, rate)
     J1d, J2d = Jd[:M1], Jd[M1:]
@@ -308,31 +314,38 @@ def layouts(variant, robot: str = ROBOT):
     return state_layout(gm, o), input_layout(gm), gains_layout(gm, o), diag_layout(gm)
 
 
+@lru_cache(maxsize=None)
+def _blocks(variant, robot: str = ROBOT):
+    """Per layout: ((name, start, stop, rows, cols), ...), for fast (un)packing."""
+    return tuple(tuple((b.name, L.offsets[b.name], L.offsets[b.name] + b.size, b.rows, b.cols)
+                       for b in L.blocks) for L in layouts(variant, robot))
 
-def _unpack(L, v):
+
+def _unpack(blocks, v):
     out = {}
-    for b in L.blocks:
-        o = L.offsets[b.name]
-        seg = v[o:o + b.size]
-        if b.size == 1:
-            out[b.name] = float(seg[0])
-        elif b.cols > 1:
-            out[b.name] = seg.reshape((b.rows, b.cols), order="F")
+    for name, a, b, r, c in blocks:
+        if b - a == 1:
+            out[name] = float(v[a])
+        elif c > 1:
+            out[name] = v[a:b].reshape((r, c), order="F")
         else:
-            out[b.name] = seg
+            out[name] = v[a:b]
     return out
 
 
-def _pack(L, vals):
-    return np.concatenate([np.reshape(np.asarray(vals[b.name], dtype=float), -1, order="F")
-                           for b in L.blocks])
+def _pack(blocks, vals):
+    out = np.empty(blocks[-1][2])
+    for name, a, b, r, c in blocks:
+        val = vals[name]
+        out[a:b] = val.ravel(order="F") if isinstance(val, np.ndarray) else val
+    return out
 
 
 def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     """One controller period: (state_next, tau_cmd, diag), the same flat vectors as
     ``ramgen.laws.build_step(gm, LawOptions(*variant))``."""
     opts = _opts(variant)
-    SL, IL, GL, DL = layouts(opts)
+    SL, IL, GL, DL = _blocks(opts)
     s = _unpack(SL, np.asarray(state, dtype=float))
     u = _unpack(IL, np.asarray(inputs, dtype=float))
     g = _unpack(GL, np.asarray(gains, dtype=float))
@@ -341,14 +354,16 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     th_d, th_k = s["theta_d"], s["theta_k"]
     xt = xd - x
     Yk_ = Yk(q, qd)
-    Km1, Km2 = np.atleast_2d(g["Km1"]), np.atleast_2d(g["Km2"])
+    terms = _dyn_terms(q, qd)
+    Km1 = np.atleast_2d(g["Km1"])
+    Km2 = np.atleast_2d(g["Km2"]) if "Km2" in g else None
     Yk1, Yk2 = Yk_[:M1], Yk_[M1:]
 
     if opts.scheme == "ch":
         rate = -2 * alpha * (np.atleast_2d(g["Gamma_k"]) @ (Yk1.T @ (Km1 @ xt[:M1])))
     else:
         started = s["started"] > 0
-        Ya_, Yb_ = Ya(q, qd), Yb(q, qd)
+        Ya_, Yb_ = Ya(q, qd, terms), Yb(q, qd, terms)
         W1n = s["W1"] if started else Ya_
         x_fn = s["x_f"] if started else x
         lam_f = g["lambda_f"]
@@ -368,19 +383,21 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     th_k_rate = r["theta_k_rate"]
     s_q = qdr - qd
     sx = xdd + alpha * xt - Jq @ qd
-    Km_sx = Jq[:M1].T @ (Km1 @ sx[:M1]) + mu * (Jq[M1:].T @ (Km2 @ sx[M1:]))
+    Km_sx = Jq[:M1].T @ (Km1 @ sx[:M1])
+    if Km2 is not None:  # RAM only; C-H uses the primary task's term alone
+        Km_sx = Km_sx + mu * (Jq[M1:].T @ (Km2 @ sx[M1:]))
     Kp = g["Kp"]
 
     if opts.scheme == "ch":
         qddr = qddr0 + G @ (Jq @ qd)
-        Ydr_ch = Ydr(q, qd, qdr, qddr)
+        Ydr_ch = Ydr(q, qd, qdr, qddr, terms)
         tau = Ydr_ch @ th_d + Km_sx + Kp @ s_q
         state_new = _pack(SL, {"theta_d": th_d + h * (np.atleast_2d(g["Gamma_d"]) @ (Ydr_ch.T @ s_q)),
                                "theta_k": th_k + h * th_k_rate})
         tau_cmd = tau
     else:
-        Ydr_ = Ydr(q, qd, qdr, qddr0)
-        Yb_dk = Ybar(q, qd, G)
+        Ydr_ = Ydr(q, qd, qdr, qddr0, terms)
+        Yb_dk = Ybar(q, qd, G, dMq=terms[0], Ykq=Yk_)
         th_dk, D = s["theta_dk"], s["D"]
         th_ = np.tanh(s_q / g["zeta"])
         Lam = D * th_

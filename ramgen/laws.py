@@ -66,6 +66,13 @@ class LawOptions:
     law: str = "default"
     resolution: str = "gaussian"
 
+    def __post_init__(self):
+        # C-H has one discretization (forward Euler of its gradient laws) and its own
+        # DLS resolution: law and resolution do not apply to it.
+        if self.scheme == "ch":
+            object.__setattr__(self, "law", "paper")
+            object.__setattr__(self, "resolution", "gaussian")
+
     @property
     def tag(self) -> str:
         if self.scheme == "ch":
@@ -92,7 +99,7 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
          Block("alpha", 1, 1, "task error gain alpha [1/s]"),
          Block("Kp", n, n, "joint sliding gain K_p [N m s/rad]"),
          Block("Km1", m1, m1, "primary task gain K_m1")]
-    if m2:
+    if m2 and opts.scheme == "ram":
         B.append(Block("Km2", m2, m2, "subtask gain K_m2"))
     B += [Block("lambda_max", 1, 1, "maximum damping (Gaussian SRI) / gamma_max (C-H DLS)"),
           Block("eps", 1, 1, "singular region size epsilon")]
@@ -297,7 +304,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
 
     Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
     Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
-    if m2:
+    if m2 and opts.scheme == "ram":  # C-H: the primary task's term only
         Km_sx = Km_sx + mu * ca.mtimes([J[m1:, :].T, g["Km2"], sx[m1:]])
 
     if opts.scheme == "ch":
