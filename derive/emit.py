@@ -62,7 +62,7 @@ def generator_hash() -> str:
     ramgen/) and the templates, sorted by relative path."""
     h = hashlib.sha256()
     files = sorted(list((ROOT / "derive").glob("*.py")) + list(TEMPLATES.glob("*.jinja"))
-                   + [ROOT / "ramgen" / f for f in ("laws.py", "layout.py", "model.py")])
+                   + [ROOT / "ramgen" / f for f in ("laws.py", "layout.py", "model.py", "plant.py")])
     for p in files:
         h.update(p.relative_to(ROOT).as_posix().encode())
         h.update(b"\0")
@@ -124,10 +124,14 @@ def function_record(spec: FunctionSpec, kernel: str) -> dict:
         "outputs": [{"name": a, "rows": r, "cols": c, "doc": d} for a, r, c, d in spec.outputs],
         "ops": op_counts(f),
         "instructions": f.n_instructions(),
-        "work": {"sz_arg": f.sz_arg(), "sz_res": f.sz_res(), "sz_iw": max(1, f.sz_iw()),
-                 "sz_w": max(1, f.sz_w())},
+        "work": function_record_work(f),
         "file": f"{f.name()}.casadi",
     }
+
+
+def function_record_work(f: ca.Function) -> dict:
+    """Work-array sizes of a kernel (at least 1, so no zero-length arrays in C)."""
+    return {"sz_arg": f.sz_arg(), "sz_res": f.sz_res(), "sz_iw": max(1, f.sz_iw()), "sz_w": max(1, f.sz_w())}
 
 
 def kernel_copy(f: ca.Function, name: str) -> ca.Function:

@@ -20,6 +20,7 @@ from .robot import DescriptionError, load_robot
 from ramgen.laws import (LawOptions, build_step, diag_layout, gains_layout, input_layout,
                          state_layout)
 from ramgen.model import GeneratedModel
+from ramgen.plant import build_plant_substep, plant_layout
 
 
 def _rel(path: Path) -> str:
@@ -96,9 +97,97 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
         text = env.get_template(template).render(ctx=dict(c_ctx, file=out, title=title))
         (dest / out).write_text(text)
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
-    manifest["controllers"] = controllers(GeneratedModel(prefix, dest, manifest), dest)
+    gm = GeneratedModel(prefix, dest, manifest)
+    manifest["controllers"] = controllers(gm, dest)
+    manifest["plant"] = plant(gm, dest)
+    manifest["c_controllers"] = render_c_runtime(gm, dest, ctx, env)
     manifest["files"] = sorted(p.name for p in dest.iterdir()) + ["manifest.json"]
     (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+C_VARIANTS = (LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper", "gaussian"),
+              LawOptions("ch", "paper", "gaussian"))
+
+
+def plant(gm: GeneratedModel, dest: Path) -> dict:
+    f = build_plant_substep(gm)
+    emit.write_function(f, dest / f"{f.name()}.casadi")
+    return {"function": f.name(), "file": f"{f.name()}.casadi", "ops": emit.op_counts(f),
+            "params": plant_layout(gm).describe()}
+
+
+def _c_names(prefix: str, tag: str) -> str:
+    """C name of a controller variant: <robot>_ram (default law), <robot>_ch."""
+    return f"{prefix}_{'ram' if tag == 'ram_default' else tag}"
+
+
+def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env) -> dict:
+    """Embeddable C: one controller API per C variant, the plant step, the sim drivers."""
+    prefix = gm.name
+    common = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "generator_hash", "tools")}
+    IL, PL = input_layout(gm), plant_layout(gm)
+    out, sim_variants = {}, []
+    for opts in C_VARIANTS:
+        if opts.tag not in gm.manifest["controllers"]:
+            continue
+        p = _c_names(prefix, opts.tag)
+        f = build_step(gm, opts)
+        kernel = emit.kernel_copy(f, f"{p}_step_kernel")
+        SL, GL, DL = state_layout(gm, opts), gains_layout(gm, opts), diag_layout(gm)
+        if opts.scheme == "ram":
+            init_args = [{"name": "theta_d0", "field": "theta_d", "size": len(gm.theta_d), "required": True},
+                         {"name": "theta_k0", "field": "theta_k", "size": len(gm.theta_k), "required": True},
+                         {"name": "theta_dk0", "field": "theta_dk", "size": len(gm.manifest["coupling"]),
+                          "required": False},
+                         {"name": "D0", "field": "D", "size": gm.n, "required": True},
+                         {"name": "P_d0", "field": "P_d", "size": len(gm.theta_d) ** 2, "required": True},
+                         {"name": "P_k0", "field": "P_k", "size": len(gm.theta_k) ** 2, "required": True}]
+            if opts.law == "default":
+                title = "RAM controller (default law, Gaussian singularity-robust resolution)"
+                summary = ("Robust adaptive multi-priority control, eqs 33-43 and 61-66, with ramgen's "
+                           "1 kHz discretization (normalized coupling law, exact filters, information-form "
+                           "bounded-gain forgetting) and transition shaping.")
+            else:
+                title = "RAM controller (the paper's laws, forward Euler; needs ~10 kHz)"
+                summary = ("Robust adaptive multi-priority control, eqs 33-43 and 61-66, every internal "
+                           "state integrated by forward Euler at the control rate, as published.")
+        else:
+            init_args = [{"name": "theta_d0", "field": "theta_d", "size": len(gm.theta_d), "required": True},
+                         {"name": "theta_k0", "field": "theta_k", "size": len(gm.theta_k), "required": True}]
+            title = "C-H comparison controller"
+            summary = ("Cheah's adaptive Jacobian control with priority resolution by variable-damping "
+                       "DLS (eq. 60) and constant-gain gradient laws, forward Euler.")
+        work = emit.function_record_work(kernel)
+        ctx = dict(common, p=p, P=p.upper(), guard=f"{p.upper()}_H", robot=prefix, scheme=opts.scheme,
+                   title=title, summary=summary, n=gm.n, m=gm.m,
+                   state=SL.describe(), gains=GL.describe(), inputs=IL.describe(), diag=DL.describe(),
+                   state_size=SL.size, gains_size=GL.size, inputs_size=IL.size, diag_size=DL.size,
+                   h_offset=GL.offsets["h"], init_args=init_args, n_theta_dk=len(gm.manifest["coupling"]),
+                   kernel=kernel.name(), work=work,
+                   stack_bytes=8 * (work["sz_w"] + 2 * SL.size + GL.size + IL.size + gm.n + DL.size),
+                   casadi_code=emit.casadi_c(f"{p}_gen", [kernel]))
+        for template, fname in (("controller.h.jinja", f"{p}.h"), ("controller.c.jinja", f"{p}.c")):
+            text = env.get_template(template).render(ctx=dict(ctx, file=fname, title=title))
+            (dest / fname).write_text(text)
+        out[opts.tag] = {"c_name": p, "header": f"{p}.h", "source": f"{p}.c"}
+        sim_variants.append({"p": p, "P": p.upper(), "state_size": SL.size, "diag_size": DL.size,
+                             "nz": 2 * gm.n + SL.size + gm.m, "ny": gm.n + DL.size + gm.m})
+    sub = build_plant_substep(gm)
+    kernel = emit.kernel_copy(sub, f"{prefix}_plant_substep_kernel")
+    pctx = dict(common, p=f"{prefix}_plant", P=f"{prefix}_PLANT".upper(), guard=f"{prefix.upper()}_PLANT_H",
+                robot=prefix, n=gm.n, params=PL.describe(), params_size=PL.size, h_offset=PL.offsets["h"],
+                kernel=kernel.name(), work=emit.function_record_work(kernel),
+                casadi_code=emit.casadi_c(f"{prefix}_plant_gen", [kernel]))
+    for template, fname in (("plant.h.jinja", f"{prefix}_plant.h"), ("plant.c.jinja", f"{prefix}_plant.c")):
+        (dest / fname).write_text(env.get_template(template).render(ctx=dict(pctx, file=fname,
+                                                                             title="simulated plant")))
+    sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
+                theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
+                nz_doc="2 N + state size + M")
+    for template, fname in (("sim.h.jinja", f"{prefix}_sim.h"), ("sim.c.jinja", f"{prefix}_sim.c")):
+        (dest / fname).write_text(env.get_template(template).render(ctx=dict(sctx, file=fname,
+                                                                             title="closed-loop simulation drivers")))
+    return out
 
 
 def variants(gm: GeneratedModel) -> list[LawOptions]:

@@ -74,5 +74,5 @@ class Layout:
         return ca.vertcat(*[ca.reshape(values[b.name], b.size, 1) for b in self.blocks])
 
     def describe(self) -> list[dict]:
-        return [{"name": b.name, "rows": b.rows, "cols": b.cols, "offset": self.offsets[b.name],
+        return [{"name": b.name, "rows": b.rows, "cols": b.cols, "size": b.size, "offset": self.offsets[b.name],
                  "doc": b.doc} for b in self.blocks]

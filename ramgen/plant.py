@@ -40,26 +40,48 @@ def disturbance_torque(p: dict, qd, t):
     return -(p["viscous"] * qd + p["coulomb"] * ca.sign(qd)) + p["bias"] + p["amplitude"] * ca.sin(p["omega"] * t)
 
 
-def build_plant_step(gm: GeneratedModel, substeps: int) -> ca.Function:
+def build_plant_substep(gm: GeneratedModel) -> ca.Function:
+    """One classical RK4 step of length dt from time t, torque held constant."""
     n = gm.n
     L = plant_layout(gm)
-    q, qd, tau, t0 = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n), ca.SX.sym("t")
+    q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
+    t, dt = ca.SX.sym("t"), ca.SX.sym("dt")
     zp = ca.SX.sym("plant", L.size)
     p = L.unpack(zp)
     fd = gm.f("fd")
-    dt = p["h"] / substeps
 
     def rhs(qq, vv, tt):
         return vv, fd(qq, vv, tau + disturbance_torque(p, vv, tt), p["theta_d"])
 
+    k1q, k1v = rhs(q, qd, t)
+    k2q, k2v = rhs(q + dt / 2 * k1q, qd + dt / 2 * k1v, t + dt / 2)
+    k3q, k3v = rhs(q + dt / 2 * k2q, qd + dt / 2 * k2v, t + dt / 2)
+    k4q, k4v = rhs(q + dt * k3q, qd + dt * k3v, t + dt)
+    q_next = q + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
+    qd_next = qd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return ca.Function(f"{gm.name}_plant_substep", [q, qd, tau, t, dt, zp], [q_next, qd_next],
+                       ["q", "qd", "tau", "t", "dt", "plant"], ["q_next", "qd_next"])
+
+
+def plant_substep_function(gm: GeneratedModel) -> ca.Function:
+    """The serialized substep of generated/<robot>/ when present, else built now."""
+    path = gm.folder / f"{gm.name}_plant_substep.casadi"
+    if path.exists():
+        return ca.Function.deserialize(path.read_text().strip())
+    return build_plant_substep(gm)
+
+
+def build_plant_step(gm: GeneratedModel, substeps: int) -> ca.Function:
+    """A control period: ``substeps`` calls of the RK4 substep, dt = h / substeps,
+    t_k = t + k dt -- the same arithmetic as the generated C ``<robot>_plant_step``."""
+    n = gm.n
+    L = plant_layout(gm)
+    sub = plant_substep_function(gm)
+    q, qd, tau, t0 = ca.MX.sym("q", n), ca.MX.sym("qd", n), ca.MX.sym("tau", n), ca.MX.sym("t")
+    zp = ca.MX.sym("plant", L.size)
+    dt = zp[L.offsets["h"]] / substeps
     qk, vk = q, qd
     for k in range(substeps):
-        t = t0 + k * dt
-        k1q, k1v = rhs(qk, vk, t)
-        k2q, k2v = rhs(qk + dt / 2 * k1q, vk + dt / 2 * k1v, t + dt / 2)
-        k3q, k3v = rhs(qk + dt / 2 * k2q, vk + dt / 2 * k2v, t + dt / 2)
-        k4q, k4v = rhs(qk + dt * k3q, vk + dt * k3v, t + dt)
-        qk = qk + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
-        vk = vk + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        qk, vk = sub(qk, vk, tau, t0 + k * dt, dt, zp)
     return ca.Function(f"{gm.name}_plant_step", [q, qd, tau, t0, zp], [qk, vk],
                        ["q", "qd", "tau", "t", "plant"], ["q_next", "qd_next"])

@@ -126,11 +126,10 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     K = sc.steps
     wall0 = time.perf_counter()
     loop, nz = closed_loop(gm, opts, sc.substeps, ctrl)
-    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    DL = diag_layout(gm)
     g = gains_vector(sc)
     pp = plant_params(gm, sc.disturbance, sc.h)
-    t = np.arange(K) * sc.h
-    xd, xv, xa = sc.desired(t)
+    t, xd, xv, xa = drive_inputs(sc)
     vis = (np.arange(K) % sc.vision_every == 0).astype(float)
     W = np.vstack([t, xd.T, xv.T, xa.T, vis])
     z0 = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
@@ -165,6 +164,22 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
         k += c
         bar.update(k)
     bar.close()
+    return assemble(sc, Z, Y, diverged, when, reason, time.perf_counter() - wall0)
+
+
+def drive_inputs(sc: Scenario):
+    """Per-period inputs of the closed loop: times and the desired trajectory."""
+    t = np.arange(sc.steps) * sc.h
+    xd, xv, xa = sc.desired(t)
+    return t, xd, xv, xa
+
+
+def assemble(sc: Scenario, Z, Y, diverged, when, reason, wall) -> Result:
+    """A Result from the per-period rows Z = [q, qd, state, x_held] and Y = [tau, diag, x]."""
+    gm, opts = sc.model, sc.options
+    n = gm.n
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    t, xd, _, _ = drive_inputs(sc)
     q, qd = Z[:, :n], Z[:, n:2 * n]
     st = Z[:, 2 * n:2 * n + SL.size]
     tau = Y[:, :n]
@@ -173,7 +188,6 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     diag = {b.name: dg[:, DL.slice(b.name)] for b in DL.blocks}
     state = {b.name: st[:, SL.slice(b.name)] for b in SL.blocks}
     return Result(scenario=sc, t=t, q=q, qd=qd, x=x_true, xd=xd, tau=tau, diag=diag, state=state,
-                  diverged=diverged, diverged_at=when, divergence_reason=reason,
-                  wall_time=time.perf_counter() - wall0,
+                  diverged=diverged, diverged_at=when, divergence_reason=reason, wall_time=wall,
                   meta={"substeps": sc.substeps, "scheme": opts.scheme, "law": opts.law,
                         "resolution": opts.resolution, "rate": sc.rate})

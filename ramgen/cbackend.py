@@ -1,0 +1,118 @@
+"""The C backend: the generated C sources compiled once, loaded with ctypes.
+
+The shared library is cached under ``$RAMGEN_CACHE`` (default ``~/.cache/ramgen``),
+keyed by the sha256 of the sources and the compiler command, so a changed source or
+flag builds a new library and an unchanged one is reused.  The whole closed loop runs
+in C (``<robot>_<variant>_simulate``): no Python call per period or sub-step.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from derive.robot import DescriptionError
+from .laws import diag_layout, state_layout
+from .model import GeneratedModel
+from .plant import plant_params
+from .scenario import Scenario
+from .simulate import assemble, drive_inputs, gains_vector, initial_state
+
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
+_LIBS: dict = {}
+
+
+class CBackendError(RuntimeError):
+    pass
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("RAMGEN_CACHE", Path.home() / ".cache" / "ramgen"))
+
+
+def sources(gm: GeneratedModel) -> list[Path]:
+    names = [f"{gm.name}_model.c", f"{gm.name}_plant.c", f"{gm.name}_sim.c"]
+    names += [v["source"] for v in gm.manifest.get("c_controllers", {}).values()]
+    return [gm.folder / nm for nm in sorted(names)]
+
+
+def library(gm: GeneratedModel, cc: str | None = None) -> ctypes.CDLL:
+    """Compile (once per source hash) and load the robot's C library."""
+    cc = cc or os.environ.get("CC", "gcc")
+    srcs = sources(gm)
+    missing = [s for s in srcs if not s.exists()]
+    if missing:
+        raise CBackendError(f"{missing[0]}: generated C source missing (run `make generate`)")
+    h = hashlib.sha256()
+    for part in (cc, *CFLAGS):
+        h.update(part.encode() + b"\0")
+    for s in srcs:
+        h.update(s.name.encode() + b"\0" + s.read_bytes() + b"\0")
+    key = h.hexdigest()[:24]
+    if key in _LIBS:
+        return _LIBS[key]
+    out = cache_dir() / key / f"lib{gm.name}.so"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if shutil.which(cc) is None:
+            raise CBackendError(f"C compiler {cc!r} not found (set CC)")
+        with tempfile.TemporaryDirectory(dir=out.parent) as td:
+            tmp = Path(td) / out.name
+            cmd = [cc, *CFLAGS, "-I", str(gm.folder), "-o", str(tmp), *map(str, srcs), "-lm"]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode != 0:
+                raise CBackendError(f"compiling the generated C failed: {p.stderr.strip().splitlines()[:1]}")
+            os.replace(tmp, out)
+    lib = ctypes.CDLL(str(out))
+    _LIBS[key] = lib
+    return lib
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def simulate_c(sc: Scenario, progress=False):
+    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result."""
+    gm, opts = sc.model, sc.options
+    cvars = gm.manifest.get("c_controllers", {})
+    if opts.tag not in cvars:
+        raise DescriptionError(sc.source, "--backend",
+                               f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
+    lib = library(gm)
+    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate")
+    fn.restype = ctypes.c_long
+    n, m = gm.n, gm.m
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    K = sc.steps
+    nz, ny = 2 * n + SL.size + m, n + DL.size + m
+    t, xd, xv, xa = drive_inputs(sc)
+    W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
+    Z = np.full((K, nz), np.nan)
+    Y = np.full((K, ny), np.nan)
+    st0 = np.ascontiguousarray(initial_state(sc))
+    g = np.ascontiguousarray(gains_vector(sc))
+    pp = np.ascontiguousarray(plant_params(gm, sc.disturbance, sc.h))
+    q0, qd0 = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
+    reason = ctypes.c_int(0)
+    wall0 = time.perf_counter()
+    done = fn(ctypes.c_long(K), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
+              ctypes.c_double(sc.tau_max), _ptr(st0), _ptr(g), _ptr(pp), _ptr(q0), _ptr(qd0), _ptr(W),
+              _ptr(Z), _ptr(Y), ctypes.byref(reason))
+    wall = time.perf_counter() - wall0
+    diverged = reason.value != 0
+    when = float(t[done - 1]) if diverged else None
+    why = {0: "", 1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}[reason.value]
+    if diverged:
+        Z[done:] = np.nan
+        Y[done:] = np.nan
+    r = assemble(sc, Z, Y, diverged, when, why, wall)
+    r.meta["backend"] = "c"
+    return r
