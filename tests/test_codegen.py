@@ -267,8 +267,10 @@ DATE_LIKE = re.compile(
     r"\b(19|20)\d\d[-/.](0?[1-9]|1[0-2])[-/.]\d\d?\b"        # 2026-12-12, 2026/1/2
     r"|\b\d\d?[-/.](0?[1-9]|1[0-2])[-/.](19|20)\d\d\b"       # 12.12.2026
     r"|\b\d\d?:\d\d(:\d\d)?\b"                               # 09:42, 09:42:17
-    r"|\b(Mon|Tue|Wed|Thu|Fri|Sat|Sun)[a-z]*,? "
-    r"|\b(Jan|Feb|Mar|Apr|May|Jun|Jul|Aug|Sep|Oct|Nov|Dec)[a-z]*\.? \d"
+    r"|\b(Monday|Tuesday|Wednesday|Thursday|Friday|Saturday|Sunday"
+    r"|Mon|Tue|Wed|Thu|Fri|Sat|Sun)\b,? \d"                     # Fri, 12
+    r"|\b(January|February|March|April|June|July|August|September|October|November|December"
+    r"|Jan|Feb|Mar|Apr|May|Jun|Jul|Aug|Sep|Oct|Nov|Dec)\b\.? \d"  # Dec 12
     r"|\btimestamp\b|\bgenerated (on|at)\b", re.I)
 
 
@@ -309,7 +311,8 @@ def test_no_timestamp(robot_name, name):
 def test_date_pattern_sanity():
     for s in ("2026-12-12", "12.12.2026", "09:42:17", "Dec 12 2026", "Fri, 12", "timestamp"):
         assert DATE_LIKE.search(s), s
-    for s in ("0.4132050808", "1996", "sha256 69ba382ede41fcb1", "a ? b : c", "x[3 x 21]"):
+    for s in ("0.4132050808", "1996", "sha256 69ba382ede41fcb1", "a ? b : c", "x[3 x 21]",
+              "viscous friction [N m s/rad]", "marked 2 times", "decay 3"):
         assert not DATE_LIKE.search(s), s
 
 
