@@ -34,3 +34,7 @@ simulate: venv
 
 compare: venv
 	$(VENV)/bin/ramgen compare --scenario scenarios/paper.toml --out results/compare
+
+.PHONY: bench
+bench: venv
+	$(PY) benchmarks/bench.py
