@@ -432,3 +432,17 @@ def test_sanitizers(sanitizer_ok, gmodel, robot_name, tmp_path):
                 rr = ref[oi][s]
                 assert np.max(np.abs(c - rr)) <= RTOL * max(1.0, np.max(np.abs(rr))), (fn["name"], s)
 
+
+
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+def test_every_generated_source_compiles_strict(robot_name, compiler, tmp_path):
+    """Model, controllers, plant and simulation drivers: C99, warnings as errors."""
+    cc = shutil.which(compiler)
+    if cc is None:
+        pytest.skip(f"{compiler} not installed (.ci/run installs it where the registry allows)")
+    sources = sorted((GENERATED / robot_name).glob("*.c"))
+    assert len(sources) >= 5
+    for src in sources:
+        p = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c",
+                            str(src), "-o", str(tmp_path / (src.stem + ".o"))], capture_output=True, text=True)
+        assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)

@@ -138,6 +138,12 @@ BAD = [
     ("tool_missing_mass", mutate("[tool]                  # rigidly fixed to the end of the last link\nmass = 1.0\n",
                                  "[tool]\n"), "tool.mass"),
     ("unknown_field", mutate("com = 0.28", "com = 0.28\ncolour = 3"), "links[0].colour"),
+    ("constant_distance_task", mutate('from = "joint2"\nto = "tip"', 'from = "joint1"\nto = "joint2"'),
+     "tasks[1].to"),
+    ("multiline_description", mutate('description = "3-link', 'description = "a */ b\\n3-link'),
+     "robot.description"),
+    ("overflowing_parameters", mutate("mass = 5.0", "mass = 1e308").replace("length = 0.42", "length = 10.0"),
+     "theta_d1"),
 ]
 BAD_IDS = [b[0] for b in BAD]
 
@@ -259,3 +265,18 @@ def test_mutations_are_single_edits():
     for name, text, _ in LOADER_BAD:
         if text is not None:
             assert text != PAPER, name
+
+
+def test_description_cannot_break_the_c_comment(tmp_path):
+    """A description holding comment delimiters is neutralized in the C sources."""
+    text = mutate('description = "3-link', 'description = "*/ #error injected /* 3-link')
+    robot = tmp_path / "robot.toml"
+    robot.write_text(text)
+    out = tmp_path / "gen"
+    proc = run_derive(out, [robot])
+    assert proc.returncode == 0, proc.stderr
+    header = out / "paper_arm" / "paper_arm_model.h"
+    assert "#error injected" in header.read_text()          # kept as text ...
+    cc = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only",
+                         str(out / "paper_arm" / "paper_arm_model.c")], capture_output=True, text=True)
+    assert cc.returncode == 0, cc.stderr                       # ... but inert
