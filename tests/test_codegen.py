@@ -440,9 +440,15 @@ def test_every_generated_source_compiles_strict(robot_name, compiler, tmp_path):
     cc = shutil.which(compiler)
     if cc is None:
         pytest.skip(f"{compiler} not installed (.ci/run installs it where the registry allows)")
+    from concurrent.futures import ThreadPoolExecutor
     sources = sorted((GENERATED / robot_name).glob("*.c"))
     assert len(sources) >= 5
-    for src in sources:
-        p = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c",
-                            str(src), "-o", str(tmp_path / (src.stem + ".o"))], capture_output=True, text=True)
-        assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)
+
+    def build(src):
+        return src, subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c",
+                                    str(src), "-o", str(tmp_path / (src.stem + ".o"))],
+                                   capture_output=True, text=True)
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        for src, p in pool.map(build, sources):
+            assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)
