@@ -218,7 +218,8 @@ def test_unreadable_robot_file(tmp_path, out_copy):
 
 # --------------------------------------------------------------------------- loader, directly
 
-LOADER_BAD = BAD + [
+# the overflow is found once the parameters are derived, not by the loader
+LOADER_BAD = [b for b in BAD if b[0] != "overflowing_parameters"] + [
     ("com_beyond_length", mutate("com = 0.28", "com = 0.5"), "links[0].com"),
     ("tool_com_beyond_length", mutate("com = 0.1 ", "com = 0.3 "), "tool.com"),
     ("tool_both_deflections", mutate("deflection_deg = 30.0", "deflection_deg = 30.0\ndeflection = 0.5"),
