@@ -36,5 +36,9 @@ compare: venv
 	$(VENV)/bin/ramgen compare --scenario scenarios/paper.toml --out results/compare
 
 .PHONY: bench
-bench: venv
+$(VENV)/.bench: $(VENV)/.installed
+	$(PY) -m pip install -q -e '.[test,bench]'
+	touch $@
+
+bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py

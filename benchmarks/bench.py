@@ -1,0 +1,557 @@
+"""ramgen benchmarks (`make bench`): one plain-text table, sections 1-3 and the targets.
+
+1. Controller step (paper_arm, RAM default law, Gaussian resolution, paper-scenario gains)
+   at a mid-run state: the state and inputs of period t = 2 s of a simulate() run.
+     - C timed inside C (benchmarks/step_bench.c, gcc -O2 -std=c99 against the generated
+       paper_arm_ram.c + paper_arm_model.c): paper_arm_ram_step_flat in batches of calls,
+       clock_gettime(CLOCK_MONOTONIC) around each batch.  Baseline: every call starts from
+       the mid-run state (restored by a memcpy of the 211 doubles before every call, inside
+       the timed region; the memcpy alone is timed too).  Second row: a replay of the 1000
+       recorded periods from t = 2 s, the state evolving in place (restored per batch,
+       untimed), so the controller retraces the recorded run.  (Letting the state evolve
+       on *fixed* inputs is not used: it runs away, |tau| ~ 2e3 N m after 1000 calls.)
+     - the same C function called from Python through ctypes (ramgen.cbackend.library),
+       pointers prepared once, on the same replay;
+     - the CasADi Function (ramgen.simulate.controller_function) called with numpy arrays
+       (outputs left as casadi.DM), always on the mid-run state (it is pure);
+     - the plain NumPy step of benchmarks/numpy_step.py, always on the mid-run state.
+2. Model functions at the true parameters, q, qd from the mid-run state, qdd from the run:
+   generated C (ctypes, preallocated numpy outputs) against Pinocchio's Python bindings
+   (one Python call per evaluation on both sides), then C against C++ in one compiled loop
+   (benchmarks/model_bench.cpp) where the wheel's headers, Eigen and g++ allow.
+3. The 10 s paper scenario at 1 kHz and 10 kHz: ramgen.simulate.simulate (CasADi) against
+   ramgen.cbackend.simulate_c, Result.wall_time and time.perf_counter around the call.
+
+Every time is the median over batches (or runs); the kinds of measurement of one section
+are interleaved round by round in a rotating order, so a slow spell of the (shared) machine
+hits them all alike.  Build products go to a temporary folder.  Progress goes to stderr;
+stdout is the table only.  `--quick` runs a short smoke version (fewer repetitions).
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+for p in (str(ROOT), str(HERE)):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+import casadi  # noqa: E402
+
+from derive.robot import load_robot  # noqa: E402
+from ramgen.cbackend import library, simulate_c  # noqa: E402
+from ramgen.laws import LawOptions, input_layout, state_layout  # noqa: E402
+from ramgen.scenario import load_scenario  # noqa: E402
+from ramgen.simulate import controller_function, gains_vector, simulate  # noqa: E402
+
+import numpy_step  # noqa: E402
+
+ROBOT = "paper_arm"
+SCENARIO = ROOT / "scenarios" / "paper.toml"
+VARIANT = ("ram", "default", "gaussian")
+T_MID = 2.0                           # s: the mid-run state of section 1
+REPLAY = 1000                         # recorded periods from T_MID on (the "replay" rows)
+TARGET_STEP_US = 2.0                  # C step median, timed in C
+TARGET_SPEEDUP = 100.0                # NumPy step / C step
+TARGET_SIM_1K_MS = 100.0              # C backend, 10 s at 1 kHz
+
+CC = os.environ.get("CC", "gcc")
+CXX = os.environ.get("CXX", "g++")
+CFLAGS = ["-O2", "-std=c99"]
+CXXFLAGS = ["-O2", "-DNDEBUG", "-std=c++17"]
+# the pinocchio::pinocchio_default target's INTERFACE_COMPILE_DEFINITIONS (lib/cmake/pinocchio)
+PIN_DEFINES = ["-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
+               "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
+               "-DBOOST_FUSION_INVOKE_MAX_ARITY=12"]
+
+
+def log(msg: str) -> None:
+    sys.stderr.write(f"[bench {time.strftime('%H:%M:%S')}] {msg}\n")
+    sys.stderr.flush()
+
+
+# ----------------------------------------------------------------------------- the table
+
+class Table:
+    def __init__(self):
+        self.lines: list = []          # ("title", text) | ("row", ...) | ("note", text)
+        self.targets: list = []
+
+    def title(self, text):
+        self.lines.append(("title", text))
+
+    def note(self, text):
+        self.lines.append(("note", text))
+
+    def row(self, what, samples, base=None, vs="", n=""):
+        """samples: per-call seconds (one per batch or run); base: the baseline's median."""
+        s = np.asarray(samples, dtype=float)
+        med = float(np.median(s))
+        q1, q3 = (float(v) for v in np.percentile(s, [25, 75]))
+        ratio = med / base if base else 1.0
+        self.lines.append(("row", what, med, q1, q3, ratio, vs, n))
+        return med
+
+    def target(self, what, value_text, target_text, ok):
+        self.targets.append((what, value_text, target_text, "PASS" if ok else "FAIL"))
+
+    def render(self, header) -> str:
+        rows = [ln for ln in self.lines if ln[0] == "row"]
+        w_what = max([len(r[1]) for r in rows] + [40])
+        w_vs = max([len(r[6]) for r in rows] + [8])
+        head = f"  {'what':<{w_what}}  {'median':>10}  {'IQR (q1 .. q3)':>21}  {'ratio':>9}  {'vs':<{w_vs}}  n"
+        width = max(len(head), 100)
+        out = ["=" * width, *header, "=" * width]
+        for ln in self.lines:
+            if ln[0] == "title":
+                out += ["", ln[1], head, "  " + "-" * (width - 2)]
+            elif ln[0] == "note":
+                out.append(f"  # {ln[1]}")
+            else:
+                _, what, med, q1, q3, ratio, vs, n = ln
+                iqr = f"{fmt_t(q1)} .. {fmt_t(q3)}"
+                out.append(f"  {what:<{w_what}}  {fmt_t(med):>10}  {iqr:>21}  {fmt_ratio(ratio):>9}  "
+                           f"{vs:<{w_vs}}  {n}")
+        out += ["", "targets", "  " + "-" * (width - 2)]
+        wt = max([len(t[0]) for t in self.targets] + [10])
+        wv = max([len(t[1]) for t in self.targets] + [10])
+        wg = max([len(t[2]) for t in self.targets] + [10])
+        for what, val, tgt, res in self.targets:
+            out.append(f"  {what:<{wt}}  {val:>{wv}}  target {tgt:<{wg}}  {res}")
+        out.append("=" * width)
+        return "\n".join(out)
+
+
+def fmt_t(s: float) -> str:
+    if not np.isfinite(s):
+        return "n/a"
+    for unit, f in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
+        if s >= f:
+            return f"{s / f:.3g} {unit}" if s / f < 100 else f"{s / f:.0f} {unit}"
+    return f"{s / 1e-9:.3g} ns" if s / 1e-9 < 100 else f"{s / 1e-9:.0f} ns"
+
+
+def fmt_ratio(r: float) -> str:
+    return f"{r:.2f}x" if r < 10 else f"{r:.3g}x" if r < 1000 else f"{r:.0f}x"
+
+
+def timed_batch(fn, calls: int) -> float:
+    """Seconds per call of `calls` back-to-back calls of fn (garbage collector off)."""
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        t1 = time.perf_counter()
+    finally:
+        if gc_was:
+            gc.enable()
+    return (t1 - t0) / calls
+
+
+def run_cmd(cmd, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, **kw)
+
+
+def tool_version(cmd) -> str:
+    try:
+        return run_cmd([cmd, "--version"]).stdout.splitlines()[0].strip()
+    except (OSError, IndexError):
+        return f"{cmd}: not found"
+
+
+# ----------------------------------------------------------------------------- set-up
+
+def mid_run(sc):
+    """The recorded run from t = T_MID on: dict with the state at T_MID (st0), the inputs of
+    REPLAY periods (inp, rows), their torques (tau), the gains, and q, qd, qdd at T_MID."""
+    gm = sc.model
+    k = int(round(T_MID * sc.rate))
+    r = simulate(sc.with_overrides(duration=(k + REPLAY + 1) * sc.h), progress=False)
+    if r.diverged:
+        raise RuntimeError(f"the set-up run diverged at t = {r.diverged_at}")
+    SL, IL = state_layout(gm, sc.options), input_layout(gm)
+    ks = np.arange(k, k + REPLAY)
+    xd, xv, xa = sc.desired(r.t[ks])
+    inp = np.array([IL.pack({"t": r.t[j], "q": r.q[j], "qd": r.qd[j], "x": r.x[j], "xd": xd[i],
+                             "xd_dot": xv[i], "xd_ddot": xa[i]}) for i, j in enumerate(ks)])
+    return dict(st0=np.ascontiguousarray(np.concatenate([r.state[b.name][k] for b in SL.blocks])),
+                inp=np.ascontiguousarray(inp), tau=r.tau[ks].copy(), g=np.ascontiguousarray(gains_vector(sc)),
+                q=r.q[k].copy(), qd=r.qd[k].copy(), qdd=(r.qd[k + 1] - r.qd[k]) / sc.h)
+
+
+def _vp(a: np.ndarray) -> int:
+    assert a.flags.c_contiguous and a.dtype == np.float64
+    return a.ctypes.data
+
+
+# ----------------------------------------------------------------------------- section 1
+
+def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict):
+    gen = gm.folder
+    st0, g, inp_all, P = rec["st0"], rec["g"], rec["inp"], len(rec["inp"])
+    inp = np.ascontiguousarray(inp_all[0])
+    tab.title(f"1. controller step: {ROBOT} RAM {'/'.join(VARIANT[1:])}, paper-scenario gains, "
+              f"state and inputs of t = {T_MID:g} s of a simulate() run")
+    exe = tmp / "step_bench"
+    cmd = [CC, *CFLAGS, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
+           gen / f"{ROBOT}_model.c", "-lm"]
+    p = run_cmd(cmd)
+    if p.returncode != 0:
+        raise RuntimeError("compiling step_bench.c failed:\n" + p.stderr)
+    data = tmp / "step_data.bin"
+    np.concatenate([st0, g, inp_all.ravel()]).astype("<f8").tofile(data)
+
+    # ctypes: the state evolves in place over the recorded periods (restored per batch, untimed)
+    lib = library(gm)
+    fn = lib[f"{ROBOT}_ram_step_flat"]
+    fn.argtypes = [ctypes.c_void_p] * 5
+    fn.restype = ctypes.c_int
+    work = st0.copy()
+    tau_c, diag_c = np.zeros(3), np.zeros(15)
+    pw, pg, pt, pdg = _vp(work), _vp(g), _vp(tau_c), _vp(diag_c)
+    p_inp = [_vp(row) for row in inp_all]           # rows of a C-contiguous array
+
+    def replay_ctypes() -> float:
+        np.copyto(work, st0)
+        gc.disable()
+        t0 = time.perf_counter()
+        for pu in p_inp:
+            fn(pw, pu, pg, pt, pdg)
+        t1 = time.perf_counter()
+        gc.enable()
+        return (t1 - t0) / P
+
+    # CasADi and NumPy (pure functions: always the mid-run state)
+    F = controller_function(gm, LawOptions(*VARIANT))
+    call_cas = (lambda: F(st0, inp, g))
+    call_np = (lambda: numpy_step.step(st0, inp, g, VARIANT))
+
+    # agreement at the mid-run state and at the end of a replay
+    np.copyto(work, st0)
+    bad = int(fn(pw, _vp(inp), pg, pt, pdg) != 0)
+    tau_ct = tau_c.copy()
+    tau_cas = np.asarray(F(st0, inp, g)[1]).ravel()
+    tau_np = np.asarray(numpy_step.step(st0, inp, g, VARIANT)[1]).ravel()
+    np.copyto(work, st0)
+    for pu in p_inp:
+        bad += int(fn(pw, pu, pg, pt, pdg) != 0)
+    tau_ct_last = tau_c.copy()
+
+    R = reps["step_rounds"]
+    kinds = ["c", "ctypes", "casadi", "numpy"]
+    S = {k: [] for k in ("c_restore", "c_replay", "c_memcpy", *kinds[1:])}
+    c_status, c_tau = [], {}
+    for r in range(R):
+        for i in range(len(kinds)):
+            k = kinds[(i + r) % len(kinds)]
+            if k == "c":
+                p = run_cmd([exe, data, P, reps["c_batches"], reps["c_calls"]])
+                if p.returncode != 0:
+                    raise RuntimeError(f"step_bench failed: {p.stderr}")
+                for ln in p.stdout.splitlines():
+                    w = ln.split()
+                    if w[0] in ("restore", "replay", "memcpy"):
+                        S["c_" + w[0]].append(float(w[1]) * 1e-9)
+                    elif w[0].startswith("tau_"):
+                        c_tau[w[0]] = np.array([float(v) for v in w[1:]])
+                    elif w[0] == "status":
+                        c_status.append(int(w[1]))
+            elif k == "ctypes":
+                S[k] += [replay_ctypes() for _ in range(reps["ctypes_batches"])]
+            elif k == "casadi":
+                S[k] += [timed_batch(call_cas, reps["casadi_calls"]) for _ in range(reps["casadi_batches"])]
+            else:
+                S[k] += [timed_batch(call_np, reps["numpy_calls"]) for _ in range(reps["numpy_batches"])]
+        log(f"section 1: round {r + 1}/{R}")
+    c_memcpy = S["c_memcpy"]
+
+    base = np.median(S["c_restore"])
+    nb, nc = len(S["c_restore"]), reps["c_calls"]
+    tab.row("C timed in C: mid-run state, restored before every call", S["c_restore"], base, "C-in-C",
+            f"{nb} batches x {nc} = {nb * nc:,} calls (memcpy incl.)")
+    tab.row("  (that restore, a 1.7 kB memcpy, alone)", c_memcpy, base, "C-in-C", f"{len(c_memcpy)} x {nc}")
+    nr = len(S["c_replay"])
+    tab.row(f"C timed in C: replay of {P} recorded periods, state evolving", S["c_replay"], base, "C-in-C",
+            f"{nr} batches x {P} = {nr * P:,} calls")
+    tab.row("C via ctypes from Python: the same replay", S["ctypes"], base, "C-in-C",
+            f"{len(S['ctypes'])} x {P} (cbackend lib, -O2 -fPIC)")
+    tab.row("CasADi Function from Python (numpy in, DM out)", S["casadi"], base, "C-in-C",
+            f"{len(S['casadi'])} x {reps['casadi_calls']}")
+    tab.row("NumPy step (benchmarks/numpy_step.py)", S["numpy"], base, "C-in-C",
+            f"{len(S['numpy'])} x {reps['numpy_calls']}")
+    ref, last = tau_cas, rec["tau"][-1]
+    tab.note(f"tau at t = {T_MID:g} s: [{', '.join(f'{v:.6g}' for v in ref)}] N m; max |diff| to CasADi: "
+             f"C-in-C {np.max(np.abs(c_tau['tau_first'] - ref)):.1e}, ctypes {np.max(np.abs(tau_ct - ref)):.1e}, "
+             f"NumPy {np.max(np.abs(tau_np - ref)):.1e}")
+    tab.note(f"replay t = {T_MID:g} .. {T_MID + (P - 1) * float(g[0]):g} s: last tau vs the recorded run: "
+             f"C-in-C {np.max(np.abs(c_tau['tau_last'] - last)):.1e}, ctypes {np.max(np.abs(tau_ct_last - last)):.1e} "
+             f"N m; non-OK status: {sum(c_status)} in C, {bad} via ctypes")
+    results["step_c"] = base
+    results["step_numpy"] = float(np.median(S["numpy"]))
+
+
+# ----------------------------------------------------------------------------- section 2
+
+def find_eigen(prefix: Path):
+    cands = [os.environ.get("EIGEN3_INCLUDE_DIR", ""), prefix / "include" / "eigen3",
+             "/usr/include/eigen3", "/usr/local/include/eigen3"]
+    for c in cands:
+        if c and (Path(c) / "Eigen" / "Core").exists():
+            return Path(c)
+    return None
+
+
+def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
+    tab.title(f"2. model functions, {ROBOT} at the true parameters (q, qd, qdd of t = {T_MID:g} s of the run); "
+              "ratio = time / the Pinocchio row of the pair")
+    try:
+        import pinocchio as pin
+        import pin_arm
+    except ImportError as e:
+        tab.note(f"SKIPPED: Pinocchio's Python bindings cannot be imported ({e}); `pip install pin==4.1.0`")
+        return
+    robot = load_robot(ROOT / "robots" / f"{ROBOT}.toml")
+    model = pin_arm.build_pinocchio_model(robot)
+    data = model.createData()
+    th = np.ascontiguousarray(gm.theta_d)
+    q, qd, qdd = (np.ascontiguousarray(v, dtype=float) for v in (q, qd, qdd))
+    zero = np.zeros(model.nv)
+    n, pd = gm.n, len(th)
+
+    lib = library(gm)
+    fM, fN, fY = lib[f"{ROBOT}_M"], lib[f"{ROBOT}_nle"], lib[f"{ROBOT}_Ydr"]
+    for f, k in ((fM, 3), (fN, 4), (fY, 5)):
+        f.argtypes = [ctypes.c_void_p] * k
+        f.restype = ctypes.c_int
+    M, nle, Ydr = np.zeros(n * n), np.zeros(n), np.zeros(n * pd)
+    pq, pqd, pqdd, pth = _vp(q), _vp(qd), _vp(qdd), _vp(th)
+    pM, pN, pY = _vp(M), _vp(nle), _vp(Ydr)
+
+    calls = {
+        "gen_M": lambda: fM(pq, pth, pM),
+        "pin_crba": lambda: pin.crba(model, data, q),
+        "gen_nle": lambda: fN(pq, pqd, pth, pN),
+        "pin_rnea": lambda: pin.rnea(model, data, q, qd, zero),
+        "gen_Ydr": lambda: fY(pq, pqd, pqd, pqdd, pY),
+        "pin_regressor": lambda: pin.computeJointTorqueRegressor(model, data, q, qd, qdd),
+    }
+    # agreement
+    for f in calls.values():
+        f()
+    Mp = pin.crba(model, data, q).copy()
+    Mp = np.triu(Mp) + np.triu(Mp, 1).T
+    pi = pin_arm.dynamic_parameters(model)
+    tau_pin = pin.computeJointTorqueRegressor(model, data, q, qd, qdd).copy() @ pi
+    err_py = (np.max(np.abs(M.reshape(n, n, order="F") - Mp)),
+              np.max(np.abs(nle - pin.rnea(model, data, q, qd, zero))),
+              np.max(np.abs(Ydr.reshape(n, pd, order="F") @ th - tau_pin)))
+
+    S = {k: [] for k in calls}
+    keys = list(calls)
+    R = reps["model_rounds"]
+    for r in range(R):
+        for i in range(len(keys)):
+            k = keys[(i + r) % len(keys)]
+            S[k] += [timed_batch(calls[k], reps["model_calls"]) for _ in range(reps["model_batches"])]
+    log("section 2: Python-level calls done")
+
+    nrow = f"{R * reps['model_batches']} x {reps['model_calls']}"
+    tab.note("2a. one Python call per evaluation (generated C: ctypes, pointers prepared once, "
+             "preallocated numpy outputs)")
+    pairs = (("gen_M", "pin_crba", "generated C  M(q)            (ctypes)", "pin.crba (upper triangle)",
+              "pin.crba"),
+             ("gen_nle", "pin_rnea", "generated C  nle = C(q,qd) qd (ctypes)", "pin.rnea(q, qd, 0)",
+              "pin.rnea"),
+             ("gen_Ydr", "pin_regressor", "generated C  Y_dr 3x7 (qdr=qd, qddr=qdd)",
+              "pin.computeJointTorqueRegressor 3x30", "pin.regressor"))
+    for g_, p_, gname, pname, vs in pairs:
+        base = np.median(S[p_])
+        tab.row(gname, S[g_], base, vs, nrow)
+        tab.row(pname, S[p_], base, vs, nrow)
+    tab.note(f"max |generated - Pinocchio|: M {err_py[0]:.1e}, nle {err_py[1]:.1e}, "
+             f"Y_dr theta_d vs Y_pin pi {err_py[2]:.1e}")
+
+    # C against C++ in one compiled loop
+    tab.note("2b. C and C++ in one compiled loop (model_bench.cpp): generated C vs Pinocchio C++")
+    # the wheel's install prefix (.../site-packages/cmeel.prefix): the first folder above the
+    # Python package that holds include/pinocchio
+    prefix = next((d for d in Path(pin.__file__).resolve().parents if (d / "include" / "pinocchio").is_dir()),
+                  Path(pin.__file__).resolve().parent)
+    why = None
+    eigen = find_eigen(prefix)
+    libpin = prefix / "lib" / "libpinocchio_default.so"
+    if shutil.which(CXX) is None:
+        why = f"no C++ compiler {CXX!r} (set CXX)"
+    elif not (prefix / "include" / "pinocchio" / "algorithm" / "crba.hpp").exists() or not libpin.exists():
+        why = f"no Pinocchio headers or libpinocchio_default.so under {prefix}"
+    elif eigen is None:
+        why = ("the pin wheel ships no Eigen headers (no cmeel.prefix/include/eigen3; none in "
+               "/usr/include/eigen3 or $EIGEN3_INCLUDE_DIR): `pip install cmeel-eigen==3.4.1` "
+               "or `apt-get install libeigen3-dev` enables it")
+    if why is None:
+        log(f"section 2: compiling model_bench.cpp against {prefix} (Eigen: {eigen}) ...")
+        t0 = time.perf_counter()
+        obj = tmp / "model.o"
+        p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{ROBOT}_model.c"])
+        if p.returncode == 0:
+            exe = tmp / "model_bench"
+            p = run_cmd([CXX, *CXXFLAGS, *PIN_DEFINES, "-I", prefix / "include", "-I", eigen, "-I", gm.folder,
+                         "-o", exe, HERE / "model_bench.cpp", obj, f"-L{prefix / 'lib'}",
+                         f"-Wl,-rpath,{prefix / 'lib'}", "-lpinocchio_default", "-lm"])
+        if p.returncode != 0:
+            err = [ln for ln in p.stderr.splitlines() if "error" in ln][:1] or p.stderr.splitlines()[-1:]
+            why = f"building model_bench.cpp failed: {err[0][:160] if err else '?'}"
+        else:
+            log(f"section 2: built in {time.perf_counter() - t0:.1f} s; running")
+    if why is not None:
+        tab.note(f"SKIPPED: {why}")
+        return
+    dfile = tmp / "model_data.txt"
+    dfile.write_text(pin_arm.model_text(model) + "\n" + " ".join(repr(float(v)) for v in (*q, *qd, *qdd))
+                     + f"\n{pd} " + " ".join(repr(float(v)) for v in th) + "\n")
+    p = run_cmd([exe, dfile, reps["cpp_rounds"], reps["cpp_calls"]])
+    if p.returncode != 0:
+        tab.note(f"SKIPPED: model_bench failed: {p.stderr.strip()[:160]}")
+        return
+    T = {k: [] for k in keys}
+    errs = {}
+    for ln in p.stdout.splitlines():
+        w = ln.split()
+        if w[0] in T:
+            T[w[0]].append(float(w[1]) * 1e-9)
+        elif w[0].startswith("err_"):
+            errs[w[0][4:]] = float(w[1])
+    nrow = f"{reps['cpp_rounds']} x {reps['cpp_calls']}"
+    pairs = (("gen_M", "pin_crba", f"generated C  {ROBOT}_M", "pinocchio::crba (wheel's .so)", "crba (C++)"),
+             ("gen_nle", "pin_rnea", f"generated C  {ROBOT}_nle", "pinocchio::rnea(q, qd, 0)", "rnea (C++)"),
+             ("gen_Ydr", "pin_regressor", f"generated C  {ROBOT}_Ydr",
+              "pinocchio::computeJointTorqueRegressor", "regressor (C++)"))
+    for g_, p_, gname, pname, vs in pairs:
+        base = np.median(T[p_])
+        tab.row(gname, T[g_], base, vs, nrow)
+        tab.row(pname, T[p_], base, vs, nrow)
+    tab.note(f"max |generated - Pinocchio| in C++: M {errs.get('M', np.nan):.1e}, nle {errs.get('nle', np.nan):.1e}, "
+             f"Y_dr theta_d vs Y_pin pi {errs.get('Y', np.nan):.1e}; C {' '.join(CFLAGS)}, C++ "
+             f"{' '.join(CXXFLAGS)} (Pinocchio's algorithms run the wheel's precompiled code); Eigen {eigen}")
+
+
+# ----------------------------------------------------------------------------- section 3
+
+def section_sim(tab: Table, sc, reps: dict, results: dict):
+    tab.title(f"3. closed loop: the paper scenario, {sc.duration:g} s, in-process time per run "
+              "(ratio = time / the C backend at the same rate, same clock)")
+    rates = (1000.0, 10000.0)
+    scs = {r: sc.with_overrides(rate=r) for r in rates}
+    # warm-up: the C library (compiled once per source hash) and CasADi's first call
+    for r in rates:
+        simulate_c(scs[r])
+    simulate(sc.with_overrides(duration=0.5), progress=False)
+    runs = [(b, r) for r in rates for b in ("c", "casadi")]
+    W = {k: [] for k in runs}
+    P = {k: [] for k in runs}
+    div = []
+    R = reps["sim_rounds"]
+    for i in range(R):
+        for j in range(len(runs)):
+            b, r = runs[(i + j) % len(runs)]
+            fn = simulate_c if b == "c" else (lambda s: simulate(s, progress=False))
+            gc.collect()
+            t0 = time.perf_counter()
+            res = fn(scs[r])
+            t1 = time.perf_counter()
+            W[(b, r)].append(res.wall_time)
+            P[(b, r)].append(t1 - t0)
+            if res.diverged:
+                div.append(f"{b} {r:g} Hz at t = {res.diverged_at}")
+        log(f"section 3: round {i + 1}/{R}")
+    for r in rates:
+        lbl = f"{r / 1000:g} kHz"
+        for clock, D in (("perf_counter", P), ("Result.wall_time", W)):
+            base = np.median(D[("c", r)])
+            steps = scs[r].steps
+            tab.row(f"C backend  (simulate_c)  {lbl}, {clock}", D[("c", r)], base, f"C {lbl}",
+                    f"{R} runs, {steps} periods, {scs[r].substeps} RK4 substeps each")
+            tab.row(f"CasADi     (simulate)    {lbl}, {clock}", D[("casadi", r)], base, f"C {lbl}", f"{R} runs")
+    for r in rates:
+        tab.note(f"{r / 1000:g} kHz real-time factor (perf_counter): C {sc.duration / np.median(P[('c', r)]):.0f}x, "
+                 f"CasADi {sc.duration / np.median(P[('casadi', r)]):.1f}x")
+    tab.note("diverged: " + ("; ".join(div) if div else "none") + ".  Result.wall_time: CasADi's includes building "
+             "the closed-loop graph and its mapaccum; simulate_c's is the C loop alone (perf_counter adds the "
+             "set-up and assembling the Result)")
+    results["sim_c_1k_perf"] = float(np.median(P[("c", 1000.0)]))
+    results["sim_c_1k_wall"] = float(np.median(W[("c", 1000.0)]))
+
+
+# ----------------------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a short smoke run (fewer repetitions)")
+    args = ap.parse_args(argv)
+    reps = dict(step_rounds=11, c_batches=20, c_calls=1000, ctypes_batches=8,
+                casadi_batches=10, casadi_calls=200, numpy_batches=8, numpy_calls=30,
+                model_rounds=9, model_batches=4, model_calls=2000, cpp_rounds=60, cpp_calls=20000,
+                sim_rounds=5)
+    if args.quick:
+        reps.update(step_rounds=2, c_batches=5, ctypes_batches=3, casadi_batches=3, numpy_batches=2,
+                    model_rounds=2, model_batches=2, cpp_rounds=6, cpp_calls=5000, sim_rounds=1)
+    t_start = time.perf_counter()
+    load0 = os.getloadavg()
+    sc = load_scenario(SCENARIO)
+    gm = sc.model
+    log("set-up: simulate() to the mid-run state, C library")
+    rec = mid_run(sc)
+    library(gm)
+    tab = Table()
+    results: dict = {}
+    with tempfile.TemporaryDirectory(prefix="ramgen-bench-") as td:
+        tmp = Path(td)
+        section_step(tab, tmp, gm, rec, reps, results)
+        section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
+        section_sim(tab, sc, reps, results)
+
+    c_us = results["step_c"] * 1e6
+    speed = results["step_numpy"] / results["step_c"]
+    tab.target("C step median, timed in C", f"{c_us:.3f} us", f"<= {TARGET_STEP_US:g} us", c_us <= TARGET_STEP_US)
+    tab.target("NumPy step / C step (timed in C)", f"{speed:.0f}x", f">= {TARGET_SPEEDUP:g}x", speed >= TARGET_SPEEDUP)
+    perf_ms, wall_ms = results["sim_c_1k_perf"] * 1e3, results["sim_c_1k_wall"] * 1e3
+    tab.target("C backend, 10 s at 1 kHz (perf_counter; wall_time)",
+               f"{perf_ms:.1f} ms ({wall_ms:.1f} ms)", f"<= {TARGET_SIM_1K_MS:g} ms (perf_counter)",
+               perf_ms <= TARGET_SIM_1K_MS)
+    cpu = "?"
+    try:
+        cpu = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        import pinocchio as pin
+        pin_version = pin.__version__
+    except ImportError:
+        pin_version = "not installed"
+    header = [f"ramgen benchmarks{' (--quick)' if args.quick else ''}: {ROBOT}, {SCENARIO.relative_to(ROOT)}; "
+              f"medians, interleaved rounds",
+              f"machine: {cpu}, {os.cpu_count()} CPUs, load avg {load0[0]:.2f} at start; {platform.platform()}",
+              f"python {platform.python_version()}, numpy {np.__version__}, casadi {casadi.__version__}, "
+              f"pinocchio {pin_version}; {tool_version(CC)}; C flags {' '.join(CFLAGS)}"]
+    tab.note(f"bench.py total {time.perf_counter() - t_start:.0f} s, load avg at end {os.getloadavg()[0]:.2f}")
+    print(tab.render(header))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

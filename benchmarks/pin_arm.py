@@ -1,0 +1,58 @@
+"""The planar arm of a robot description as a Pinocchio model (for benchmarks/bench.py).
+
+The same construction as tests/test_pinocchio.py (copied, so that the benchmarks do not
+import the test suite): n revolute joints about z, the links as rigid bodies, the tool as a
+separate rigid body appended to the last joint.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+# Pinocchio wants a positive-definite 3-D rotational inertia; the in-plane motion about z
+# never excites Ixx and Iyy, so any small positive value does (as in the tests).
+OUT_OF_PLANE_INERTIA = 1e-6
+
+
+def _translation(x: float, y: float = 0.0) -> pin.SE3:
+    return pin.SE3(np.eye(3), np.array([x, y, 0.0]))
+
+
+def _planar_inertia(mass: float, com_xy, izz: float) -> pin.Inertia:
+    rot = np.diag([OUT_OF_PLANE_INERTIA, OUT_OF_PLANE_INERTIA, izz])
+    return pin.Inertia(mass, np.array([com_xy[0], com_xy[1], 0.0]), rot)
+
+
+def build_pinocchio_model(robot) -> pin.Model:
+    model = pin.Model()
+    parent, placement = 0, pin.SE3.Identity()
+    for i, link in enumerate(robot.links):
+        jid = model.addJoint(parent, pin.JointModelRZ(), placement, f"joint{i + 1}")
+        model.appendBodyToJoint(jid, _planar_inertia(link.mass, (link.com, 0.0), link.inertia),
+                                pin.SE3.Identity())
+        parent, placement = jid, _translation(link.length)
+    if robot.tool is not None:
+        t = robot.tool
+        ln = robot.links[-1].length
+        tool_com = _translation(ln + t.com * math.cos(t.deflection), t.com * math.sin(t.deflection))
+        model.appendBodyToJoint(parent, _planar_inertia(t.mass, (0.0, 0.0), t.inertia), tool_com)
+    model.gravity.linear = np.array([robot.gravity[0], robot.gravity[1], 0.0])
+    return model
+
+
+def dynamic_parameters(model: pin.Model) -> np.ndarray:
+    """Pinocchio's 10 inertial parameters per joint (all bodies merged), stacked."""
+    return np.concatenate([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
+
+
+def model_text(model: pin.Model) -> str:
+    """The model as the text benchmarks/model_bench.cpp reads (joints, merged inertias, gravity)."""
+    out = [str(model.njoints - 1)]
+    for j in range(1, model.njoints):
+        pl, Y = model.jointPlacements[j], model.inertias[j]
+        vals = [model.parents[j], *pl.rotation.ravel(), *pl.translation, Y.mass, *Y.lever, *Y.inertia.ravel()]
+        out.append(" ".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in vals))
+    out.append(" ".join(repr(float(v)) for v in model.gravity.linear))
+    return "\n".join(out)

@@ -1,0 +1,110 @@
+/*
+ * step_bench.c: the generated RAM controller step timed inside C.
+ *
+ * Built by benchmarks/bench.py (gcc -O2 -std=c99, against the generated
+ * <robot>_ram.c and <robot>_model.c, in a temporary folder) and run as
+ *
+ *     step_bench DATA PERIODS BATCHES CALLS
+ *
+ * DATA: raw little-endian doubles, as bench.py writes them: the state (STATE_SIZE) at the
+ * start of the first period, the gains (GAINS_SIZE), then the inputs (INPUTS_SIZE) of
+ * PERIODS consecutive periods recorded from a closed-loop run.  Each of the BATCHES rounds
+ * times one batch of each of three kinds, in an order rotated from round to round (so that
+ * a slow spell of the machine hits all three alike):
+ *   restore  every call starts from the recorded state on the inputs of the first period:
+ *            the state is restored (memcpy of STATE_SIZE doubles) before every call,
+ *            inside the timed region; CALLS calls;
+ *   replay   the state is restored before the batch (untimed), then evolves in place over
+ *            the PERIODS recorded periods, one call each (the controller retraces the
+ *            recorded run); PERIODS calls;
+ *   memcpy   the restore of "restore" alone (its cost); CALLS copies.
+ * Prints "<kind> <ns per call>" per batch, then "tau_first t0 t1 t2" (first period from the
+ * recorded state), "tau_last t0 t1 t2" (last period at the end of a replay) and
+ * "status <number of calls that did not return OK>".
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "paper_arm_ram.h"
+
+#define NS PAPER_ARM_RAM_STATE_SIZE
+#define NI PAPER_ARM_RAM_INPUTS_SIZE
+#define NG PAPER_ARM_RAM_GAINS_SIZE
+#define ND PAPER_ARM_RAM_DIAG_SIZE
+
+static double now_ns(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return 1e9 * (double)ts.tv_sec + (double)ts.tv_nsec;
+}
+
+static const char *KINDS[3] = {"restore", "replay", "memcpy"};
+
+int main(int argc, char **argv) {
+  double s0[NS], g[NG], s[NS], tau[3], diag[ND], tau_first[3], tau_last[3];
+  double *in;
+  volatile double sink = 0.0;
+  long periods, batches, calls, b, k, bad = 0;
+  int i;
+  FILE *f;
+  if (argc != 5) {
+    fprintf(stderr, "usage: %s DATA PERIODS BATCHES CALLS\n", argv[0]);
+    return 2;
+  }
+  periods = atol(argv[2]);
+  batches = atol(argv[3]);
+  calls = atol(argv[4]);
+  if (periods < 1 || batches < 1 || calls < 1) return 2;
+  in = malloc(sizeof(double) * NI * (size_t)periods);
+  f = fopen(argv[1], "rb");
+  if (!in || !f || fread(s0, sizeof(double), NS, f) != NS || fread(g, sizeof(double), NG, f) != NG ||
+      fread(in, sizeof(double), NI * (size_t)periods, f) != NI * (size_t)periods) {
+    fprintf(stderr, "%s: cannot read %ld doubles\n", argv[1], NS + NG + NI * periods);
+    return 2;
+  }
+  fclose(f);
+
+  /* warm-up (about 20 ms): caches, branch predictors, the CPU's clock */
+  for (k = 0; k < 20000; ++k) {
+    memcpy(s, s0, sizeof s);
+    paper_arm_ram_step_flat(s, in, g, tau, diag);
+  }
+
+  for (b = 0; b < batches; ++b) {
+    for (i = 0; i < 3; ++i) {
+      const int kind = (int)((i + b) % 3);
+      double t0, t1, n = (double)calls;
+      memcpy(s, s0, sizeof s);
+      t0 = now_ns();
+      if (kind == 0) {
+        for (k = 0; k < calls; ++k) {
+          memcpy(s, s0, sizeof s);
+          bad += paper_arm_ram_step_flat(s, in, g, tau, diag) != PAPER_ARM_RAM_OK;
+        }
+      } else if (kind == 1) {
+        for (k = 0; k < periods; ++k) bad += paper_arm_ram_step_flat(s, in + NI * k, g, tau, diag) != PAPER_ARM_RAM_OK;
+        n = (double)periods;
+      } else {
+        for (k = 0; k < calls; ++k) {
+          memcpy(s, s0, sizeof s);
+          sink += s[k % NS];
+        }
+      }
+      t1 = now_ns();
+      sink += tau[0];
+      printf("%s %.3f\n", KINDS[kind], (t1 - t0) / n);
+    }
+  }
+  memcpy(s, s0, sizeof s);
+  paper_arm_ram_step_flat(s, in, g, tau_first, diag);
+  for (k = 1; k < periods; ++k) paper_arm_ram_step_flat(s, in + NI * k, g, tau, diag);
+  memcpy(tau_last, periods > 1 ? tau : tau_first, sizeof tau_last);
+  printf("tau_first %.17g %.17g %.17g\n", tau_first[0], tau_first[1], tau_first[2]);
+  printf("tau_last %.17g %.17g %.17g\n", tau_last[0], tau_last[1], tau_last[2]);
+  printf("status %ld\n", bad);
+  free(in);
+  return sink == 12345.678 ? 1 : 0; /* use sink */
+}
