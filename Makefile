@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ROBOTS := robots/paper_arm.toml robots/planar2.toml robots/planar4.toml
 
-.PHONY: all venv generate test test-slow clean
+.PHONY: all venv generate test clean
 
 all: test
 
@@ -20,10 +20,7 @@ generate: venv
 	PYTHONHASHSEED=0 $(PY) -m derive $(ROBOTS)
 
 test: venv
-	$(PY) -m pytest -q -m "not slow"
-
-test-slow: venv
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -92,3 +92,13 @@ def test_bad_arguments_one_line_exit_2(tmp_path, args, field):
 def test_missing_scenario_file(tmp_path):
     p = ramgen("simulate", "--scenario", tmp_path / "none.toml", "--out", tmp_path / "o")
     assert p.returncode == 2 and "none.toml" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_runtime_never_imports_sympy():
+    code = ("import sys, ramgen.cli, ramgen.simulate, ramgen.cbackend, ramgen.plots\n"
+            "from ramgen.scenario import load_scenario\n"
+            "load_scenario('scenarios/paper.toml')\n"
+            "print('sympy' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "False"
