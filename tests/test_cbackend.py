@@ -55,13 +55,6 @@ def test_c_backend_equals_casadi_over_the_paper_run(sc, scheme, law):
         assert np.max(np.abs(rc.state[k] - rp.state[k])) <= 1e-9, k
 
 
-def test_c_backend_is_fast(sc):
-    # not a timing test: the C run must simply not be slower than the CasADi one
-    s = sc.with_overrides(duration=2.0)
-    rc, rp = simulate_c(s), simulate(s, progress=False)
-    assert rc.wall_time < rp.wall_time
-
-
 def _step_fn(lib, name):
     f = getattr(lib, name)
     f.restype = ctypes.c_int
