@@ -8,7 +8,6 @@ input leaves ``generated/`` untouched.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import re
 import shutil

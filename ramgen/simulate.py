@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
+from .laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
 from .model import GeneratedModel
 from .plant import build_plant_step, plant_layout, plant_params
 from .scenario import Scenario
@@ -75,7 +75,7 @@ def gains_vector(sc: Scenario) -> np.ndarray:
 def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Function | None = None):
     """One period: (z = [q, qd, state, x_held], w = [t, xd, xd', xd'', vision?], gains, plant)."""
     n, m = gm.n, gm.m
-    SL, GL, IL, PL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), plant_layout(gm)
+    SL, GL, PL = state_layout(gm, opts), gains_layout(gm, opts), plant_layout(gm)
     ctrl = ctrl or controller_function(gm, opts)
     plant = build_plant_step(gm, substeps)
     nz = 2 * n + SL.size + m

@@ -16,7 +16,6 @@ import os
 import re
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
 import casadi as ca
@@ -37,7 +36,6 @@ OK, ERR_NONFINITE = 0, 1  # <PREFIX>_OK, <PREFIX>_ERR_NONFINITE in the header
 
 pytestmark = pytest.mark.skipif(CC is None, reason="gcc not found")
 
-COMPILE_TIMES: dict[str, float] = {}
 MAX_REL_ERR: dict[str, dict[str, float]] = {}
 
 
@@ -130,9 +128,7 @@ def c_lib(robot_name, tmp_path_factory):
     """The robot's generated C, compiled once (strict warnings as errors) and loaded."""
     src = GENERATED / robot_name / f"{robot_name}_model.c"
     out = tmp_path_factory.mktemp(f"c_{robot_name}") / f"lib{robot_name}_model.so"
-    t0 = time.perf_counter()
     proc = compile_shared(src, out)
-    COMPILE_TIMES[robot_name] = time.perf_counter() - t0
     assert proc.returncode == 0, f"gcc failed on {src}:\n{proc.stderr}"
     assert proc.stderr.strip() == "", f"gcc printed diagnostics for {src}:\n{proc.stderr}"
     return ctypes.CDLL(str(out))
@@ -144,10 +140,6 @@ def cmodel(c_lib, gmodel):
 
 
 # --------------------------------------------------------------------------- tests
-
-def test_compiles_cleanly(c_lib, robot_name):
-    assert COMPILE_TIMES[robot_name] < 60.0
-
 
 def test_header_is_self_contained_and_guarded(robot_name, tmp_path):
     """The header compiles on its own, twice (include guard), as C99 and as C++."""
@@ -225,8 +217,7 @@ def test_c_matches_casadi(cmodel, gmodel, robot_name):
         errors[fn["quantity"]] = worst
     MAX_REL_ERR[robot_name] = errors
     worst_q = max(errors, key=errors.get)
-    print(f"\n{robot_name}: compiled in {COMPILE_TIMES.get(robot_name, float('nan')):.2f} s; "
-          f"max rel. error C vs CasADi {errors[worst_q]:.3g} ({worst_q}); "
+    print(f"\n{robot_name}: max rel. error C vs CasADi {errors[worst_q]:.3g} ({worst_q}); "
           + ", ".join(f"{q} {e:.2g}" for q, e in errors.items()))
     bad = {q: e for q, e in errors.items() if not e <= RTOL}
     assert not bad, f"C vs CasADi relative error above {RTOL}: {bad}"

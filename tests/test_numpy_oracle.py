@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -160,20 +159,3 @@ def test_closed_loop_replay(gm, scenario):
     print(f"\nclosed loop: max |tau err| {err_tau:.2e} N m, max rel state err {err_state:.2e}")
     assert err_tau <= 1e-9
     assert err_state <= 1e-9
-
-
-def test_timing_smoke(gm, scenario):
-    """Median time of one NumPy step over 1000 calls at a mid-run state (printed, not asserted)."""
-    sc = scenario.with_overrides(duration=0.05)
-    r = simulate(sc, progress=False)
-    SL, k = state_layout(gm, sc.options), 40
-    st, gv = np.concatenate([r.state[b.name][k] for b in SL.blocks]), gains_vector(sc)
-    xd, xv, xa = sc.desired(r.t[k:k + 1])
-    inp = input_layout(gm).pack({"t": r.t[k], "q": r.q[k], "qd": r.qd[k], "x": r.x[k], "xd": xd[0],
-                                 "xd_dot": xv[0], "xd_ddot": xa[0]})
-    ts = []
-    for _ in range(1000):
-        t0 = time.perf_counter()
-        ns.step(st, inp, gv, sc.options)
-        ts.append(time.perf_counter() - t0)
-    print(f"\nnumpy step ({sc.options.tag}): median {1e6 * np.median(ts):.0f} us per call (1000 calls)")
