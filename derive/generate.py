@@ -17,8 +17,8 @@ from . import emit
 from .functions import model_functions
 from .model import Model, derive_model
 from .robot import DescriptionError, load_robot
-from ramgen.laws import (LawOptions, build_step, diag_layout, gains_layout, input_layout,
-                         state_layout)
+from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
+                         input_layout, state_layout)
 from ramgen.model import GeneratedModel
 from ramgen.plant import build_plant_substep, plant_layout
 
@@ -98,7 +98,10 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
         (dest / out).write_text(text)
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
     gm = GeneratedModel(prefix, dest, manifest)
-    manifest["controllers"] = controllers(gm, dest)
+    unsupported = controller_support(gm)
+    if unsupported:  # the model is still useful; the controllers need 1 or 2 tasks, subtask <= 1 row
+        manifest["controllers_unsupported"] = unsupported
+    manifest["controllers"] = {} if unsupported else controllers(gm, dest)
     manifest["plant"] = plant(gm, dest)
     manifest["c_controllers"] = render_c_runtime(gm, dest, ctx, env)
     manifest["files"] = sorted(p.name for p in dest.iterdir()) + ["manifest.json"]
@@ -181,6 +184,8 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env) -> dict:
     for template, fname in (("plant.h.jinja", f"{prefix}_plant.h"), ("plant.c.jinja", f"{prefix}_plant.c")):
         (dest / fname).write_text(env.get_template(template).render(ctx=dict(pctx, file=fname,
                                                                              title="simulated plant")))
+    if not sim_variants:
+        return out
     sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
                 theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
                 nz_doc="2 N + state size + M")

@@ -81,6 +81,15 @@ class LawOptions:
         return f"ram_{self.law}{res}"
 
 
+def controller_support(gm: GeneratedModel) -> str | None:
+    """Why the controllers cannot be built for this robot's tasks, or None when they can."""
+    try:
+        _split_tasks(gm)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def _split_tasks(gm: GeneratedModel):
     tasks = gm.tasks
     if len(tasks) not in (1, 2):

@@ -179,6 +179,9 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
         gm = load_model(robot)
     except ModelNotFound:
         raise ScenarioError(src, "scenario.robot", f"no generated model {robot!r}") from None
+    if gm.manifest.get("controllers_unsupported"):
+        raise ScenarioError(src, "scenario.robot", f"no controller for {robot!r}: "
+                            f"{gm.manifest['controllers_unsupported']}")
     n, m = gm.n, gm.m
     duration = _num(src, "scenario.duration", _get(src, head, "scenario", "duration"), positive=True)
     rate = _num(src, "scenario.rate", _get(src, head, "scenario", "rate"), positive=True)

@@ -281,3 +281,30 @@ def test_description_cannot_break_the_c_comment(tmp_path):
     cc = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only",
                          str(out / "paper_arm" / "paper_arm_model.c")], capture_output=True, text=True)
     assert cc.returncode == 0, cc.stderr                       # ... but inert
+
+
+def test_unsupported_task_structure_keeps_the_model(tmp_path, monkeypatch):
+    """A 2-row subtask: the model is generated, the controllers are not, and a scenario for
+    that robot fails in one line naming the field."""
+    import tomllib
+
+    import ramgen.scenario as scen
+    from ramgen.model import load_model
+    head, _, _ = PAPER.partition("[[tasks]]")
+    text = head.replace('name = "paper_arm"', 'name = "rev_arm"') + (
+        '[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint2"\nto = "tip"\n\n'
+        '[[tasks]]\nname = "x1"\nkind = "tip_position"\n')
+    robot = tmp_path / "rev_arm.toml"
+    robot.write_text(text)
+    out = tmp_path / "gen"
+    proc = run_derive(out, [robot])
+    assert proc.returncode == 0, proc.stderr
+    gm = load_model("rev_arm", out)
+    assert "subtask of dimension 2" in gm.manifest["controllers_unsupported"]
+    assert gm.manifest["controllers"] == {} and (out / "rev_arm" / "rev_arm_model.c").exists()
+    monkeypatch.setattr(scen, "load_model", lambda name: load_model(name, out))
+    data = tomllib.loads((ROOT / "scenarios/paper.toml").read_text())
+    data["scenario"]["robot"] = "rev_arm"
+    with pytest.raises(scen.ScenarioError) as exc:
+        scen.scenario_from_dict(data, "s.toml")
+    assert exc.value.field == "scenario.robot" and "\n" not in str(exc.value)
