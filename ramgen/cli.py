@@ -7,10 +7,12 @@ a temporary folder and moved into ``--out`` at the end).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -75,7 +77,7 @@ def save_result(r, folder: Path, prefix: str = ""):
                    + [f"xd{i + 1}" for i in range(m)] + [f"tau{i + 1}" for i in range(n)]
                    + ["sigma", "damping", "mu"])
         for k in range(len(r.t)):
-            w.writerow([f"{r.t[k]:.6g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
+            w.writerow([f"{r.t[k]:.10g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]
                        + [f"{r.diag[c][k, 0]:.9g}" for c in ("sigma", "damping", "mu")])
     metrics = compute_metrics(r)
@@ -83,10 +85,39 @@ def save_result(r, folder: Path, prefix: str = ""):
     return metrics
 
 
-def _publish(tmp: Path, out: Path):
-    out.mkdir(parents=True, exist_ok=True)
-    for p in sorted(tmp.iterdir()):
-        os.replace(p, out / p.name)
+def check_out(out: Path) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"ramgen: --out: {out} exists and is not a folder")
+    return out
+
+
+@contextlib.contextmanager
+def staged_output(out: Path):
+    """A temporary folder beside ``out`` (same filesystem), published into ``out`` only
+    when the block succeeds: a new ``out`` appears whole (one rename); into an existing
+    one the files are moved one by one."""
+    out = check_out(out)
+    parent = out.resolve().parent
+    made = []
+    for d in reversed([parent, *parent.parents]):
+        if not d.exists():
+            d.mkdir()
+            made.append(d)
+    tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
+    try:
+        yield tmp
+        if not out.exists():
+            os.replace(tmp, out)
+        else:
+            for p in sorted(tmp.iterdir()):
+                os.replace(p, out / p.name)
+    except BaseException:
+        if made:  # the folders this run created hold nothing else
+            shutil.rmtree(made[0], ignore_errors=True)
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _run(sc, args, scheme=None):
@@ -107,13 +138,12 @@ def cmd_simulate(args) -> int:
     from .metrics import table
     from .plots import all_figures
     from .scenario import load_scenario
+    check_out(args.out)
     sc = load_scenario(args.scenario)
     r = _run(sc, args, args.scheme)
-    with tempfile.TemporaryDirectory(prefix=".ramgen-") as td:
-        tmp = Path(td)
+    with staged_output(args.out) as tmp:
         metrics = save_result(r, tmp)
         all_figures([r], tmp)
-        _publish(tmp, args.out)
     print(table([metrics]))
     if r.diverged:
         print(f"diverged at t = {r.diverged_at:.4f} s ({r.divergence_reason})")
@@ -125,15 +155,14 @@ def cmd_compare(args) -> int:
     from .metrics import table
     from .plots import all_figures
     from .scenario import load_scenario
+    check_out(args.out)
     sc = load_scenario(args.scenario)
     runs = [_run(sc, args, "ram"), _run(sc, args, "ch")]
-    with tempfile.TemporaryDirectory(prefix=".ramgen-") as td:
-        tmp = Path(td)
+    with staged_output(args.out) as tmp:
         metrics = [save_result(r, tmp, prefix=f"{r.scenario.options.scheme}_") for r in runs]
         all_figures(runs, tmp)
         text = table(metrics)
         (tmp / "metrics_table.txt").write_text(text + "\n")
-        _publish(tmp, args.out)
     print(text)
     print(f"wrote {args.out}/")
     return 0
@@ -141,6 +170,8 @@ def cmd_compare(args) -> int:
 
 def main(argv=None) -> int:
     from derive.robot import DescriptionError
+
+    from .cbackend import CBackendError
     ap = _parser()
     try:
         args = ap.parse_args(argv)
@@ -156,6 +187,12 @@ def main(argv=None) -> int:
     except (UsageError, DescriptionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except CBackendError as exc:
+        print(f"error: --backend c: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -6,6 +6,7 @@ runs; every problem is one line naming the file and the field (``ScenarioError``
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -52,8 +53,8 @@ class Scenario:
     def with_overrides(self, **kw) -> "Scenario":
         opts = self.options
         if "scheme" in kw or "law" in kw or "resolution" in kw:
-            opts = LawOptions(kw.pop("scheme", opts.scheme), kw.pop("law", opts.law),
-                              kw.pop("resolution", opts.resolution))
+            opts = _options(self.source, kw.pop("scheme", opts.scheme), kw.pop("law", opts.law),
+                            kw.pop("resolution", opts.resolution))
         for k, v in list(kw.items()):
             if v is None:
                 kw.pop(k)
@@ -62,7 +63,8 @@ class Scenario:
         if "duration" in kw and not (math.isfinite(kw["duration"]) and kw["duration"] > 0):
             raise ScenarioError(self.source, "--duration", f"must be > 0, got {kw['duration']!r}")
         out = replace(self, options=opts, **kw)
-        _check_options(out.source, opts)
+        if out.steps < 1:
+            raise ScenarioError(self.source, "--duration", f"shorter than one control period (1/{out.rate:g} s)")
         _check_gain_set(out)
         return out
 
@@ -110,6 +112,13 @@ def _get(src, table, where, key, default=...):
     return table[key]
 
 
+def _keys(src, where, table, allowed):
+    """Misspelt fields are errors, not silently ignored."""
+    for k in table:
+        if k not in allowed:
+            raise ScenarioError(src, f"{where}.{k}", f"unknown field (allowed: {', '.join(allowed)})")
+
+
 def _table(src, data, key, required=True):
     if key not in data:
         if required:
@@ -139,14 +148,16 @@ def _matrix(src, path, v, r, c, *, spd):
     raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
 
 
-def _check_options(src, opts: LawOptions):
-    if opts.scheme not in SCHEMES:
-        raise ScenarioError(src, "scenario.scheme", f"unknown scheme {opts.scheme!r} (known: {', '.join(SCHEMES)})")
-    if opts.law not in LAWS:
-        raise ScenarioError(src, "scenario.law", f"unknown law {opts.law!r} (known: {', '.join(LAWS)})")
-    if opts.resolution not in RESOLUTIONS:
+def _options(src, scheme: str, law: str, resolution: str) -> LawOptions:
+    """Validated law options (checked before LawOptions normalizes C-H's law)."""
+    if scheme not in SCHEMES:
+        raise ScenarioError(src, "scenario.scheme", f"unknown scheme {scheme!r} (known: {', '.join(SCHEMES)})")
+    if law not in LAWS:
+        raise ScenarioError(src, "scenario.law", f"unknown law {law!r} (known: {', '.join(LAWS)})")
+    if resolution not in RESOLUTIONS:
         raise ScenarioError(src, "scenario.resolution",
-                            f"unknown resolution {opts.resolution!r} (known: {', '.join(RESOLUTIONS)})")
+                            f"unknown resolution {resolution!r} (known: {', '.join(RESOLUTIONS)})")
+    return LawOptions(scheme, law, resolution)
 
 
 def _check_gain_set(sc: Scenario):
@@ -172,9 +183,10 @@ GAIN_NONNEG = ("nu",)
 
 def scenario_from_dict(data: dict, src: str) -> Scenario:
     head = _table(src, data, "scenario")
+    _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
     robot = _get(src, head, "scenario", "robot")
-    if not isinstance(robot, str):
-        raise ScenarioError(src, "scenario.robot", "must be a string")
+    if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
+        raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
     try:
         gm = load_model(robot)
     except ModelNotFound:
@@ -185,12 +197,14 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     n, m = gm.n, gm.m
     duration = _num(src, "scenario.duration", _get(src, head, "scenario", "duration"), positive=True)
     rate = _num(src, "scenario.rate", _get(src, head, "scenario", "rate"), positive=True)
-    opts = LawOptions(str(_get(src, head, "scenario", "scheme", "ram")),
-                      str(_get(src, head, "scenario", "law", "default")),
-                      str(_get(src, head, "scenario", "resolution", "gaussian")))
-    _check_options(src, opts)
+    opts = _options(src, str(_get(src, head, "scenario", "scheme", "ram")),
+                    str(_get(src, head, "scenario", "law", "default")),
+                    str(_get(src, head, "scenario", "resolution", "gaussian")))
+    if int(round(duration * rate)) < 1:
+        raise ScenarioError(src, "scenario.duration", f"shorter than one control period (1/{rate:g} s)")
 
     ini = _table(src, data, "initial")
+    _keys(src, "initial", ini, ("q", "q_deg", "qd"))
     if ("q" in ini) == ("q_deg" in ini):
         raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
     q0 = (_vec(src, "initial.q", ini["q"], n) if "q" in ini
@@ -198,12 +212,14 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
 
     plant = _table(src, data, "plant")
+    _keys(src, "plant", plant, ("substep", "vision_every"))
     substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
     ve = _get(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
 
     dist = _table(src, data, "disturbance", required=False)
+    _keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
     disturbance = {
         "viscous": _vec(src, "disturbance.viscous", dist.get("viscous", [0.0] * n), n, nonneg=True),
         "coulomb": _vec(src, "disturbance.coulomb", dist.get("coulomb", [0.0] * n), n, nonneg=True),
@@ -222,12 +238,18 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
         where = f"trajectory[{r}]"
         if not isinstance(row, dict):
             raise ScenarioError(src, where, "must be a table")
+        _keys(src, where, row, ("offset", "terms"))
         off = _num(src, f"{where}.offset", _get(src, row, where, "offset"))
         terms = []
-        for k, tm in enumerate(row.get("terms", [])):
+        raw_terms = row.get("terms", [])
+        if not isinstance(raw_terms, list):
+            raise ScenarioError(src, f"{where}.terms", "must be a list of tables "
+                                "[{ amplitude = ..., frequency_hz = ..., phase_deg = ... }]")
+        for k, tm in enumerate(raw_terms):
             tw = f"{where}.terms[{k}]"
             if not isinstance(tm, dict):
                 raise ScenarioError(src, tw, "must be a table")
+            _keys(src, tw, tm, ("amplitude", "frequency_hz", "phase_deg"))
             a = _num(src, f"{tw}.amplitude", _get(src, tm, tw, "amplitude"))
             f = _num(src, f"{tw}.frequency_hz", _get(src, tm, tw, "frequency_hz"), nonneg=True)
             ph = _num(src, f"{tw}.phase_deg", tm.get("phase_deg", 0.0))
@@ -253,6 +275,7 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
             gains[key] = _matrix(src, f"gains.{key}", v, b.rows, b.cols, spd=key in SPD_GAINS)
 
     est = _table(src, data, "estimates")
+    _keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))
     pd, pk = len(gm.theta_d), len(gm.theta_k)
     if ("theta_d" in est) == ("theta_d_scale" in est):
         raise ScenarioError(src, "estimates.theta_d", "give exactly one of theta_d or theta_d_scale")
@@ -271,6 +294,7 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
         "P_k": _matrix(src, "estimates.P_k", _get(src, est, "estimates", "P_k"), pk, pk, spd=True),
     }
     lim = _table(src, data, "limits", required=False)
+    _keys(src, "limits", lim, ("tau_max",))
     tau_max = _num(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
     for key in data:
         if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",

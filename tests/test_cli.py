@@ -56,6 +56,13 @@ BAD = [
     ("bad initial q", ("q_deg = [60.0, -90.0, -30.0]", "q_deg = [60.0, -90.0]"), "initial.q_deg"),
     ("k0 too small", ("k0_d = 20.0", "k0_d = 2.0"), "gains.k0_d"),
     ("malformed toml", ("[gains]", "[gains"), "<toml>"),
+    ("misspelt field", ("viscous = [0.75", "viscus = [0.75"), "disturbance.viscus"),
+    ("misspelt plant field", ("vision_every = 1 ", "vision_evry = 1 "), "plant.vision_evry"),
+    ("terms not a list", ("terms = [{ amplitude = 0.3, frequency_hz = 0.1, phase_deg = 90.0 }]", "terms = 5"),
+     "trajectory[0].terms"),
+    ("robot as a path", ('robot = "paper_arm" ', 'robot = "../generated/paper_arm" '), "scenario.robot"),
+    ("shorter than a period", ("duration = 10.0", "duration = 0.0004"), "scenario.duration"),
+    ("unknown law", ('law = "default"', 'law = "bogus"'), "scenario.law"),
 ]
 
 
@@ -87,6 +94,30 @@ def test_bad_arguments_one_line_exit_2(tmp_path, args, field):
     assert len(lines) == 1 and field in lines[0], p.stderr
     assert "Traceback" not in p.stderr
     assert not out.exists()
+
+
+def test_out_is_a_file(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    p = ramgen("simulate", "--duration", "0.01", "--out", f)
+    assert p.returncode == 2 and "--out" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert f.read_text() == "x"
+
+
+def test_out_on_another_filesystem(tmp_path):
+    """The staging folder sits beside --out, so publishing never crosses filesystems."""
+    shm = Path("/dev/shm")
+    if not shm.is_dir():
+        pytest.skip("no /dev/shm here")
+    out = shm / f"ramgen-test-{tmp_path.name}"
+    try:
+        p = ramgen("simulate", "--duration", "0.05", "--out", out, "--no-progress")
+        assert p.returncode == 0, p.stderr
+        assert (out / "metrics.json").exists()
+        assert not [q for q in shm.iterdir() if q.name.startswith(".ramgen-")]
+    finally:
+        import shutil
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def test_missing_scenario_file(tmp_path):
