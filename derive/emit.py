@@ -133,6 +133,12 @@ def function_record_work(f: ca.Function) -> dict:
     return {"sz_arg": f.sz_arg(), "sz_res": f.sz_res(), "sz_iw": max(1, f.sz_iw()), "sz_w": max(1, f.sz_w())}
 
 
+def kernel_scalars(code: str) -> int:
+    """Number of scalar locals CasADi declares in a generated kernel (casadi_real a0, ...)."""
+    return sum(len(re.findall(r"\ba\d+\b", line)) for line in code.splitlines()
+               if line.strip().startswith("casadi_real a"))
+
+
 def kernel_copy(f: ca.Function, name: str) -> ca.Function:
     """The same SX graph under another name (the C kernel beside the typed wrapper)."""
     ins = f.sx_in()

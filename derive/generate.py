@@ -161,14 +161,20 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env) -> dict:
             summary = ("Cheah's adaptive Jacobian control with priority resolution by variable-damping "
                        "DLS (eq. 60) and constant-gain gradient laws, forward Euler.")
         work = emit.function_record_work(kernel)
+        code = emit.casadi_c(f"{p}_gen", [kernel])
+        positive = [b.name for b in GL.blocks if b.size == 1 and b.name != "nu"]
+        rates = [("lambda_d", "h"), ("lambda_k", "h")] if opts.scheme == "ram" else []
         ctx = dict(common, p=p, P=p.upper(), guard=f"{p.upper()}_H", robot=prefix, scheme=opts.scheme,
                    title=title, summary=summary, n=gm.n, m=gm.m,
                    state=SL.describe(), gains=GL.describe(), inputs=IL.describe(), diag=DL.describe(),
                    state_size=SL.size, gains_size=GL.size, inputs_size=IL.size, diag_size=DL.size,
                    h_offset=GL.offsets["h"], init_args=init_args, n_theta_dk=len(gm.manifest["coupling"]),
                    kernel=kernel.name(), work=work,
-                   stack_bytes=8 * (work["sz_w"] + 2 * SL.size + GL.size + IL.size + gm.n + DL.size),
-                   casadi_code=emit.casadi_c(f"{p}_gen", [kernel]))
+                   positive_offsets=[GL.offsets[k] for k in positive],
+                   rate_products=[(GL.offsets[a], GL.offsets[b]) for a, b in rates],
+                   stack_bytes=8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size + GL.size
+                                    + IL.size + gm.n + DL.size),
+                   casadi_code=code)
         for template, fname in (("controller.h.jinja", f"{p}.h"), ("controller.c.jinja", f"{p}.c")):
             text = env.get_template(template).render(ctx=dict(ctx, file=fname, title=title))
             (dest / fname).write_text(text)

@@ -107,6 +107,8 @@ def simulate_c(sc: Scenario, progress=False):
               ctypes.c_double(sc.tau_max), _ptr(st0), _ptr(g), _ptr(pp), _ptr(q0), _ptr(qd0), _ptr(W),
               _ptr(Z), _ptr(Y), ctypes.byref(reason))
     wall = time.perf_counter() - wall0
+    if done < 0:
+        raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")
     diverged = reason.value != 0
     when = float(t[done - 1]) if diverged else None
     why = {0: "", 1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}[reason.value]

@@ -174,7 +174,8 @@ def input_layout(gm: GeneratedModel) -> Layout:
 def diag_layout(gm: GeneratedModel) -> Layout:
     n, m = gm.n, gm.m
     return Layout(f"{gm.name}_diagnostics", [
-        Block("sigma", 1, 1, "smallest singular value of the inverted projected Jacobian"),
+        Block("sigma", 1, 1, "smallest singular value of the matrix the priority resolution inverts "
+              "(J2 N1; J2 for eq. 68; J1 with a single task)"),
         Block("damping", 1, 1, "largest damping factor (lambda_G, or gamma for C-H)"),
         Block("mu", 1, 1, "subtask activation mu"),
         Block("xtilde", m, 1, "task errors x_d - x"),
@@ -192,6 +193,17 @@ def _sym_inv(A):
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
     return ca.solve(A, ca.SX.eye(r))
+
+
+def _smallest_singular_value(A):
+    """Smallest singular value of a 1- or 2-row matrix, in closed form (a diagnostic)."""
+    if A.size1() == 1:
+        return ca.sqrt(ca.sumsqr(A))
+    S = ca.mtimes(A, A.T)
+    half_tr = (S[0, 0] + S[1, 1]) / 2
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    lam_min = half_tr - ca.sqrt(ca.fmax(half_tr ** 2 - det, 0))
+    return ca.sqrt(ca.fmax(lam_min, 0))
 
 
 def _pinv_rows(A):
@@ -216,7 +228,7 @@ class _Resolution:
         q1 = ca.mtimes(J1p, xr[:m1])
         one = ca.SX(1)
         if not m2:
-            return q1, {"sigma": ca.sqrt(ca.det(ca.mtimes(J1, J1.T))), "damping": ca.SX(0), "mu": one}
+            return q1, {"sigma": _smallest_singular_value(J1), "damping": ca.SX(0), "mu": one}
         J2 = J[m1:, :]
         N1 = ca.SX.eye(n) - ca.mtimes(J1p, J1)
         if self.opts.resolution == "alternative":

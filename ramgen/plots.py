@@ -21,9 +21,16 @@ def _label(r: Result) -> str:
     return f"{LABEL[o.scheme]}{extra}, {r.scenario.rate:g} Hz"
 
 
-def _shade(ax, window):
+def _sigma_name(r: Result) -> str:
+    """What sigma is the singular value of, for this run."""
+    if len(r.scenario.model.tasks) == 1:
+        return "Ĵ1"
+    return "Ĵ2" if r.scenario.options.resolution == "alternative" else "Ĵ2N̂1"
+
+
+def _shade(ax, window, name="Ĵ2N̂1"):
     if window is not None:
-        ax.axvspan(window[0], window[1], color="0.85", zorder=0, label="σ(Ĵ2N̂1) < ε")
+        ax.axvspan(window[0], window[1], color="0.85", zorder=0, label=f"σ({name}) < ε")
 
 
 def _window(runs):
@@ -41,7 +48,7 @@ def fig5(runs: list[Result], path: Path):
     rows = min(3, gm.m)
     for i in range(rows):
         ax = axs.flat[i]
-        _shade(ax, win)
+        _shade(ax, win, _sigma_name(runs[0]))
         for r in runs:
             ax.plot(r.t, r.xd[:, i] - r.x[:, i], label=_label(r), **STYLE[r.scenario.options.scheme])
         ax.set_title(titles[i])
@@ -70,7 +77,7 @@ def fig6(runs: list[Result], path: Path):
     win = _window(runs)
     fig, axs = plt.subplots(len(runs), 1, figsize=(11, 3.6 * len(runs)), squeeze=False)
     for k, (ax, r) in enumerate(zip(axs[:, 0], runs)):
-        _shade(ax, win)
+        _shade(ax, win, _sigma_name(r))
         for j in range(r.tau.shape[1]):
             ax.plot(r.t, r.tau[:, j], lw=1.0, label=f"τ{j + 1}")
         ax.set_title(f"({'abcdefgh'[k]}) commanded joint torques, {_label(r)}")
@@ -90,8 +97,8 @@ def fig7(r: Result, path: Path):
     win = _window([r])
     fig, axs = plt.subplots(2, 2, figsize=(12, 8))
     ax = axs[0, 0]
-    _shade(ax, win)
-    ax.plot(r.t, r.diag["sigma"][:, 0], label="σ of Ĵ2N̂1")
+    _shade(ax, win, _sigma_name(r))
+    ax.plot(r.t, r.diag["sigma"][:, 0], label=f"σ of {_sigma_name(r)}")
     ax.plot(r.t, r.diag["damping"][:, 0], label="damping λ_G")
     ax.axhline(float(r.scenario.gains["eps"][0, 0]), color="k", lw=0.8, ls=":", label="ε")
     ax.set_ylabel("σ, λ_G")

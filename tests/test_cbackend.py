@@ -165,9 +165,15 @@ def test_bad_arguments(gm, lib, sc, rng):
     st, u = initial_state(sc), _random_inputs(gm, rng, 1)
     tau, dg = np.zeros(3), np.zeros(DL.size)
     assert step(None, ptr(u), ptr(g), ptr(tau), ptr(dg)) == 4
+    for name, value in (("h", 0.0), ("zeta", 0.0), ("eps", -1.0), ("T_shape", 0.0), ("lambda_d", 2000.0)):
+        g0 = g.copy()
+        g0[GL.offsets[name]] = value      # lambda_d h = 2 >= 1 breaks the BGF bound
+        s0 = st.copy()
+        assert step(ptr(s0), ptr(u), ptr(g0), ptr(tau), ptr(dg)) == 4, name
+        assert np.array_equal(s0, st)
     g0 = g.copy()
-    g0[GL.offsets["h"]] = 0.0
-    assert step(ptr(st), ptr(u), ptr(g0), ptr(tau), ptr(dg)) == 4
+    g0[GL.offsets["nu"]] = 0.0            # nu = 0 is allowed (the unnormalized coupling law)
+    assert step(ptr(st.copy()), ptr(u), ptr(g0), ptr(tau), ptr(dg)) == 0
     plant = _step_fn(lib, "paper_arm_plant_step_flat")
     pp = plant_params(gm, sc.disturbance, sc.h)
     q, qd = np.zeros(3), np.zeros(3)
