@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-ROBOTS := robots/paper_arm.toml robots/planar2.toml robots/planar4.toml
+ROBOTS := $(sort $(wildcard robots/*.toml))
 
 .PHONY: all venv generate test clean
 

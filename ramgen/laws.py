@@ -24,11 +24,14 @@ Ybar_dr theta_dk it forms an integral loop on s_q with gain ``Ybar L_dk Ybar^T``
 at period h with forward Euler this loop is unstable once its natural frequency
 approaches ~1/h.  The default law therefore
 
-1. normalizes the coupling gradient (Ioannou & Sun's normalized adaptive law):
+1. normalizes the coupling gradient, in the manner of normalized adaptive laws:
    ``theta_dk' = L_dk Ybar^T s_q / (1 + nu |Ybar|_F^2) - S theta_dk``; the loop gain is
    then bounded by ``L_dk / nu`` whatever the regressor does, and for |Ybar|_F^2 << 1/nu
    the law is the paper's.  ``nu`` is a continuous-time gain, not tied to h, so the law
-   converges as h -> 0 (1 kHz and 10 kHz runs agree);
+   converges as h -> 0 (1 kHz and 10 kHz runs agree).  This is an engineering choice
+   outside the paper's proof: it leaves the cross term s_q^T Ybar theta_dk~ of eq. 47
+   partly uncancelled.  On the paper's run it is active much of the time (median factor
+   1/(1 + nu |Ybar|^2) = 0.17 inside the singular window, 0.92 outside);
 2. integrates the linear leakage terms and the first-order filters exactly over one
    period (``exp(-a h)`` factors), which is stable for every h; the torque filter is
    exact since the torque is held constant over the period;

@@ -5,7 +5,7 @@ import numpy as np
 
 from .simulate import Result
 
-WINDOWS = ((0.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
+WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
 
 
 def intervals(t: np.ndarray, flag: np.ndarray, h: float) -> list[list[float]]:
@@ -49,6 +49,16 @@ def task_error_stats(r: Result, t0: float, t1: float) -> dict:
     return _stats((r.xd - r.x)[mk])
 
 
+def identifiable_sums(gm) -> list[tuple[int, ...]]:
+    """Groups of theta_d indices merged in the coupling structure (same j, several i)."""
+    groups = []
+    for entry in gm.manifest["coupling"]:
+        ids = tuple(sorted({i for i, _ in entry["pairs"]}))
+        if len(ids) > 1 and ids not in groups:
+            groups.append(ids)
+    return groups
+
+
 def compute_metrics(r: Result) -> dict:
     sc, gm = r.scenario, r.scenario.model
     eps = float(sc.gains["eps"][0, 0])
@@ -73,10 +83,12 @@ def compute_metrics(r: Result) -> dict:
         "theta_d": {"names": names_d, "final": th_d[last].tolist(), "true": gm.theta_d.tolist()},
         "theta_k": {"names": gm.names("theta_k"), "final": th_k[last].tolist(), "true": gm.theta_k.tolist()},
     }
-    if gm.name == "paper_arm":
-        i4, i6 = names_d.index("theta_d4"), names_d.index("theta_d6")
-        est["theta_d4+theta_d6"] = {"final": float(th_d[last, i4] + th_d[last, i6]),
-                                    "true": float(gm.theta_d[i4] + gm.theta_d[i6])}
+    # theta_d entries that share their dM slice only ever act as their sum (e.g. theta_d4 +
+    # theta_d6 of the paper's arm): read them off the merged coupling columns
+    for group in identifiable_sums(gm):
+        key = "+".join(names_d[i] for i in group)
+        est[key] = {"final": float(sum(th_d[last, i] for i in group)),
+                    "true": float(sum(gm.theta_d[i] for i in group))}
     if "D" in r.state:
         est["D"] = {"final": r.state["D"][last].tolist()}
     out = {
@@ -104,7 +116,7 @@ def table(metrics: list[dict]) -> str:
     heads = [f"{m['scheme']}/{m['law']} {m['rate_hz']:g} Hz" for m in metrics]
     rows.append(("", heads))
     names = metrics[0]["task_rows"]
-    for w in ("[0,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
+    for w in ("[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
         for i, nm in enumerate(names):
             vals = []
             for m in metrics:

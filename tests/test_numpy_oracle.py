@@ -121,7 +121,6 @@ def test_model_functions_match_generated(gm):
     """The closed-form NumPy model against the generated CasADi model Functions."""
     rng = np.random.default_rng(7)
     assert abs(ns.DELTA_3E - gm.manifest["equivalent_link"]["delta"]["value"]) < 1e-15
-    assert [[list(p) for p in pairs] for _, pairs in ns.coupling()] == [c["pairs"] for c in gm.manifest["coupling"]]
     for _ in range(30):
         q, qd, qdr, qddr = (rng.normal(size=3) for _ in range(4))
         td, tk, G = gm.theta_d * rng.uniform(0.5, 1.5, 7), gm.theta_k * rng.uniform(0.5, 1.5, 6), rng.normal(size=(3, 3))

@@ -190,7 +190,7 @@ def test_lyapunov_bound_independent_case():
 
 def test_metrics_report():
     m = compute_metrics(run("ram", "default", 1000.0))
-    assert set(m["task_errors"]) == {"[0,10]", "[1,4.5]", "[4.5,6]", "[6,10]"}
+    assert set(m["task_errors"]) == {"[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"}
     assert m["diverged"] is False
     assert len(m["max_abs_tau"]) == 3 and len(m["sum_abs_dtau"]) == 3
     est = m["estimates"]["theta_d4+theta_d6"]
