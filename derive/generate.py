@@ -259,6 +259,9 @@ def main(argv=None) -> int:
     ap.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
     ap.add_argument("--out", type=Path, default=emit.ROOT / "generated", help="output folder")
     args = ap.parse_args(argv)
+    if args.out.exists() and not args.out.is_dir():
+        print(f"error: --out: {args.out} exists and is not a folder", file=sys.stderr)
+        return 2
     try:
         names = generate(args.robots, args.out)
     except DescriptionError as exc:

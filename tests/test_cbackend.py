@@ -222,6 +222,9 @@ int main(void) {
     for (i = 0; i < 3; ++i) { in.q[i] = u(-3.2, 3.2); in.qd[i] = u(-3, 3); }
     if (k % 7 == 0) { in.q[2] = 0.0; in.q[1] = 1e-9 * u(-1, 1); }  /* near-singular states */
     if (k % 11 == 0) { in.q[1] = 0.0; }
+    if (k % 13 == 0) {  /* inside the algorithmic singularity of the paper's run */
+      for (i = 0; i < 3; ++i) { in.q[i] = QSING[(k / 13) % NSING][i] + u(-1e-3, 1e-3); in.qd[i] *= 0.1; }
+    }
     paper_arm_x(in.q, paper_arm_theta_kb_true, in.x);
     for (i = 0; i < 3; ++i) { in.xd[i] = in.x[i] + u(-0.05, 0.05); in.xd_dot[i] = u(-1, 1); in.xd_ddot[i] = u(-3, 3); }
     if (k % 97 == 0) in.qd[1] = NAN;
@@ -246,8 +249,15 @@ def test_sanitizers_on_random_steps(tmp_path, sc):
     if subprocess.run([gcc, "-fsanitize=address,undefined", str(probe), "-o", str(tmp_path / "probe")],
                       capture_output=True).returncode != 0:
         pytest.skip("gcc cannot link -fsanitize=address,undefined here")
+    # configurations where sigma of J2 N1 is smallest along the paper's run (t in the window)
+    r = simulate(sc.with_overrides(duration=6.0), progress=False)
+    ks = np.argsort(r.diag["sigma"][:, 0])[:8]
+    qs = ",\n".join("{" + ", ".join(repr(float(v)) for v in r.q[k]) + "}" for k in ks)
+    assert r.diag["sigma"][ks, 0].max() < 0.01
     src = DRIVER.replace("int main(void) {", "static const double GAINS_VALUES[] = {"
-                         + ", ".join(repr(float(v)) for v in g) + "};\nint main(void) {")
+                         + ", ".join(repr(float(v)) for v in g) + "};\n"
+                         + f"#define NSING {len(ks)}\nstatic const double QSING[NSING][3] = {{{qs}}};\n"
+                         + "int main(void) {")
     (tmp_path / "drv.c").write_text(src)
     exe = tmp_path / "drv"
     cmd = [gcc, "-std=c99", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
