@@ -118,7 +118,8 @@ def test_shaped_torque_is_continuous():
     assert np.all(jump <= bound + 1e-12)
     assert np.all(jump <= 0.2 * np.abs(tau0) + np.abs(tau1 - tau0))
     # and nowhere along the run does the command jump by more than 5 N m in one period
-    # (measured max ~1.6 N m at 1 kHz; the unshaped first step would be |tau(0)|).
+    # (measured max 2.5 N m, at t = 0.076 s in the start-up transient; the unshaped first
+    # step would be |tau(0)| = (5.6, 11.1, 7.0) N m, the shaped one is (0.61, 1.07, 0.61)).
     steps = np.abs(np.diff(r.tau, axis=0)).max()
     assert steps < 5.0, steps
 
