@@ -92,18 +92,17 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     env = emit.environment()
     prefix = ctx["prefix"]
     c_ctx = dict(ctx, casadi_code=emit.casadi_c(f"{prefix}_model", kernels))
-    for template, out, title in (("model.h.jinja", f"{prefix}_model.h", "model functions, C99 API"),
-                                 ("model.c.jinja", f"{prefix}_model.c", "model functions, C99")):
-        text = env.get_template(template).render(ctx=dict(c_ctx, file=out, title=title))
-        (dest / out).write_text(text)
+    render(env, dest, c_ctx, [("model.h.jinja", f"{prefix}_model.h", "model functions, C99 API"),
+                              ("model.c.jinja", f"{prefix}_model.c", "model functions, C99")])
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
     gm = GeneratedModel(prefix, dest, manifest)
     unsupported = controller_support(gm)
     if unsupported:  # the model is still useful; the controllers need 1 or 2 tasks, subtask <= 1 row
         manifest["controllers_unsupported"] = unsupported
-    manifest["controllers"] = {} if unsupported else controllers(gm, dest)
-    manifest["plant"] = plant(gm, dest)
-    manifest["c_controllers"] = render_c_runtime(gm, dest, ctx, env)
+    manifest["controllers"], steps = ({}, {}) if unsupported else controllers(gm, dest)
+    substep = build_plant_substep(gm)
+    manifest["plant"] = plant(substep, gm, dest)
+    manifest["c_controllers"] = render_c_runtime(gm, dest, ctx, env, steps, substep)
     manifest["files"] = sorted(p.name for p in dest.iterdir()) + ["manifest.json"]
     (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
@@ -112,8 +111,14 @@ C_VARIANTS = (LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper
               LawOptions("ch", "paper", "gaussian"))
 
 
-def plant(gm: GeneratedModel, dest: Path) -> dict:
-    f = build_plant_substep(gm)
+def render(env, dest: Path, ctx: dict, artifacts):
+    """Render each (template, output file, title) with the context: the one place that
+    turns templates into files."""
+    for template, fname, title in artifacts:
+        (dest / fname).write_text(env.get_template(template).render(ctx=dict(ctx, file=fname, title=title)))
+
+
+def plant(f, gm: GeneratedModel, dest: Path) -> dict:
     emit.write_function(f, dest / f"{f.name()}.casadi")
     return {"function": f.name(), "file": f"{f.name()}.casadi", "ops": emit.op_counts(f),
             "params": plant_layout(gm).describe()}
@@ -124,18 +129,17 @@ def _c_names(prefix: str, tag: str) -> str:
     return f"{prefix}_{'ram' if tag == 'ram_default' else tag}"
 
 
-def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env) -> dict:
+def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dict, sub) -> dict:
     """Embeddable C: one controller API per C variant, the plant step, the sim drivers."""
     prefix = gm.name
     common = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "generator_hash", "tools")}
     IL, PL = input_layout(gm), plant_layout(gm)
     out, sim_variants = {}, []
     for opts in C_VARIANTS:
-        if opts.tag not in gm.manifest["controllers"]:
+        if opts.tag not in steps:
             continue
         p = _c_names(prefix, opts.tag)
-        f = build_step(gm, opts)
-        kernel = emit.kernel_copy(f, f"{p}_step_kernel")
+        kernel = emit.kernel_copy(steps[opts.tag], f"{p}_step_kernel")
         SL, GL, DL = state_layout(gm, opts), gains_layout(gm, opts), diag_layout(gm)
         if opts.scheme == "ram":
             init_args = [{"name": "theta_d0", "field": "theta_d", "size": len(gm.theta_d), "required": True},
@@ -175,29 +179,24 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env) -> dict:
                    stack_bytes=8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size + GL.size
                                     + IL.size + gm.n + DL.size),
                    casadi_code=code)
-        for template, fname in (("controller.h.jinja", f"{p}.h"), ("controller.c.jinja", f"{p}.c")):
-            text = env.get_template(template).render(ctx=dict(ctx, file=fname, title=title))
-            (dest / fname).write_text(text)
+        render(env, dest, ctx, [("controller.h.jinja", f"{p}.h", title), ("controller.c.jinja", f"{p}.c", title)])
         out[opts.tag] = {"c_name": p, "header": f"{p}.h", "source": f"{p}.c"}
         sim_variants.append({"p": p, "P": p.upper(), "state_size": SL.size, "diag_size": DL.size,
                              "nz": 2 * gm.n + SL.size + gm.m, "ny": gm.n + DL.size + gm.m})
-    sub = build_plant_substep(gm)
     kernel = emit.kernel_copy(sub, f"{prefix}_plant_substep_kernel")
     pctx = dict(common, p=f"{prefix}_plant", P=f"{prefix}_PLANT".upper(), guard=f"{prefix.upper()}_PLANT_H",
                 robot=prefix, n=gm.n, params=PL.describe(), params_size=PL.size, h_offset=PL.offsets["h"],
                 kernel=kernel.name(), work=emit.function_record_work(kernel),
                 casadi_code=emit.casadi_c(f"{prefix}_plant_gen", [kernel]))
-    for template, fname in (("plant.h.jinja", f"{prefix}_plant.h"), ("plant.c.jinja", f"{prefix}_plant.c")):
-        (dest / fname).write_text(env.get_template(template).render(ctx=dict(pctx, file=fname,
-                                                                             title="simulated plant")))
+    render(env, dest, pctx, [("plant.h.jinja", f"{prefix}_plant.h", "simulated plant"),
+                             ("plant.c.jinja", f"{prefix}_plant.c", "simulated plant")])
     if not sim_variants:
         return out
     sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
                 theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
                 nz_doc="2 N + state size + M")
-    for template, fname in (("sim.h.jinja", f"{prefix}_sim.h"), ("sim.c.jinja", f"{prefix}_sim.c")):
-        (dest / fname).write_text(env.get_template(template).render(ctx=dict(sctx, file=fname,
-                                                                             title="closed-loop simulation drivers")))
+    title = "closed-loop simulation drivers"
+    render(env, dest, sctx, [("sim.h.jinja", f"{prefix}_sim.h", title), ("sim.c.jinja", f"{prefix}_sim.c", title)])
     return out
 
 
@@ -210,11 +209,12 @@ def variants(gm: GeneratedModel) -> list[LawOptions]:
     return out
 
 
-def controllers(gm: GeneratedModel, dest: Path) -> dict:
-    """Serialize the controller steps (ramgen/laws.py) built from the model just written."""
-    out = {}
+def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
+    """Serialize the controller steps (ramgen/laws.py) built from the model just written;
+    returns their manifest records and the Functions themselves, by variant tag."""
+    out, steps = {}, {}
     for opts in variants(gm):
-        f = build_step(gm, opts)
+        f = steps[opts.tag] = build_step(gm, opts)
         emit.write_function(f, dest / f"{f.name()}.casadi")
         out[opts.tag] = {
             "function": f.name(), "file": f"{f.name()}.casadi", "scheme": opts.scheme,
@@ -223,7 +223,7 @@ def controllers(gm: GeneratedModel, dest: Path) -> dict:
             "state": state_layout(gm, opts).describe(), "gains": gains_layout(gm, opts).describe(),
             "inputs": input_layout(gm).describe(), "diagnostics": diag_layout(gm).describe(),
         }
-    return out
+    return out, steps
 
 
 def generate(robot_files: list[Path], out_dir: Path) -> list[str]:

@@ -115,6 +115,6 @@ def simulate_c(sc: Scenario, progress=False):
     if diverged:
         Z[done:] = np.nan
         Y[done:] = np.nan
-    r = assemble(sc, Z, Y, diverged, when, why, wall)
+    r = assemble(sc, t, xd, Z, Y, diverged, when, why, wall)
     r.meta["backend"] = "c"
     return r

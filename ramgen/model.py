@@ -69,6 +69,14 @@ class GeneratedModel:
             self.functions[quantity] = ca.Function.deserialize(path.read_text().strip())
         return self.functions[quantity]
 
+    def f_or_build(self, quantity: str, build) -> ca.Function:
+        """The serialized ``<robot>_<quantity>`` when generated/ has it, else ``build()``
+        (the same code that serialized it, for variants make generate does not emit)."""
+        try:
+            return self.f(quantity)
+        except ModelNotFound:
+            return build()
+
     def eval(self, quantity: str, *args) -> np.ndarray:
         """Evaluate a Function numerically; a single output comes back as an ndarray."""
         out = self.f(quantity)(*[np.asarray(a, dtype=float) for a in args])

@@ -65,10 +65,7 @@ def build_plant_substep(gm: GeneratedModel) -> ca.Function:
 
 def plant_substep_function(gm: GeneratedModel) -> ca.Function:
     """The serialized substep of generated/<robot>/ when present, else built now."""
-    path = gm.folder / f"{gm.name}_plant_substep.casadi"
-    if path.exists():
-        return ca.Function.deserialize(path.read_text().strip())
-    return build_plant_substep(gm)
+    return gm.f_or_build("plant_substep", lambda: build_plant_substep(gm))
 
 
 def build_plant_step(gm: GeneratedModel, substeps: int) -> ca.Function:

@@ -41,10 +41,7 @@ class Result:
 
 def controller_function(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     """The serialized step of generated/<robot>/ when present, else built now (same code)."""
-    path = gm.folder / f"{gm.name}_{opts.tag}_step.casadi"
-    if path.exists():
-        return ca.Function.deserialize(path.read_text().strip())
-    return build_step(gm, opts)
+    return gm.f_or_build(f"{opts.tag}_step", lambda: build_step(gm, opts))
 
 
 def initial_state(sc: Scenario) -> np.ndarray:
@@ -164,7 +161,7 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
         k += c
         bar.update(k)
     bar.close()
-    return assemble(sc, Z, Y, diverged, when, reason, time.perf_counter() - wall0)
+    return assemble(sc, t, xd, Z, Y, diverged, when, reason, time.perf_counter() - wall0)
 
 
 def drive_inputs(sc: Scenario):
@@ -174,12 +171,12 @@ def drive_inputs(sc: Scenario):
     return t, xd, xv, xa
 
 
-def assemble(sc: Scenario, Z, Y, diverged, when, reason, wall) -> Result:
-    """A Result from the per-period rows Z = [q, qd, state, x_held] and Y = [tau, diag, x]."""
+def assemble(sc: Scenario, t, xd, Z, Y, diverged, when, reason, wall) -> Result:
+    """A Result from the period times, the desired tasks and the per-period rows
+    Z = [q, qd, state, x_held] and Y = [tau, diag, x]."""
     gm, opts = sc.model, sc.options
     n = gm.n
     SL, DL = state_layout(gm, opts), diag_layout(gm)
-    t, xd, _, _ = drive_inputs(sc)
     q, qd = Z[:, :n], Z[:, n:2 * n]
     st = Z[:, 2 * n:2 * n + SL.size]
     tau = Y[:, :n]
