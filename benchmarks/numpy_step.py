@@ -225,10 +225,12 @@ def _inv2(B):
     return np.array([[B[1, 1], -B[0, 1]], [-B[1, 0], B[0, 0]]]) / det
 
 
-def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: LawOptions):
+def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: LawOptions, v_f=None):
     """qdr, G = d qdr/dx, qddr0 and (sigma, damping, mu).
 
-    ``theta_k_rate`` may be a callable mu -> rate (the RAM rate depends on mu)."""
+    ``theta_k_rate`` may be a callable mu -> rate (the RAM rate depends on mu).  With the
+    bounded resolution qdr = q1 + N1 v_f (``v_f`` the filter state) and ``v_target`` is the
+    bounded, saturated contribution the filter follows."""
     alpha, lam_max, eps = g["alpha"], g["lambda_max"], g["eps"]
     Jq = J(q, theta_k)
     xr = xd_dot + alpha * (xd - x)
@@ -259,21 +261,41 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
         den, dden_dsig = sigma ** 2 + damp ** 2, 2 * sigma + 2 * damp * ddamp_dsig
         Dl = g["Delta"]
         mu = 1.0 if damp <= Dl else math.exp(-(1 - damp / Dl) ** 2)
+        if opts.resolution == "bounded":
+            b = g["b_max"]
+            u2 = (sigma * b / 2) ** 2
+            den += 0.3 / b ** 2 * (1 - u2) ** 2 if u2 < 1 else 0.0   # the damping floor
     Astar = A.T / den                                  # (3, 1)
     K = np.zeros((1, M1)) if alt else J2 @ J1p         # (1, 2)
     NA = N1 @ Astar
     H = np.hstack([J1p - NA @ K, NA])                  # qdr = H xr
-    qdr = H @ xr
-    G = -alpha * H
-
-    # analytic derivative along (qd, theta_k_rate): Jdot (J is linear in theta_k), then the
-    # derivatives of (J1 J1^T)^-1, J1p, N1, A, sigma, the damping and A* by the product rule
+    out = {"J": Jq, "sigma": sigma, "damping": damp, "mu": mu, "gain": sigma / den}
     rate = theta_k_rate(mu) if callable(theta_k_rate) else theta_k_rate
     Jd = J_dot_q(q, qd, theta_k) + J(q, rate)
     J1d, J2d = Jd[:M1], Jd[M1:]
     Bd = J1d @ J1.T + J1 @ J1d.T
     J1pd = J1d.T @ Bi - J1p @ Bd @ Bi
     N1d = -(J1pd @ J1 + J1p @ J1d)
+    if opts.resolution == "bounded" and opts.scheme == "ram":
+        # qdr = J1^+ xdot_1r + N1 v_f: the lower level enters through the filter state only
+        v = NA @ (xr[M1:] - K @ xr[:M1])
+        r2 = float(v @ v)
+        knee = g["v_max"] / 2
+        if r2 > knee ** 2:
+            r = math.sqrt(r2)
+            v = v * (knee + knee * math.tanh((r - knee) / knee)) / r
+        v_rate = (v - v_f) / g["T_v"]
+        qdr = J1p @ xr[:M1] + N1 @ v_f
+        G = np.hstack([-alpha * J1p, np.zeros((N_JOINTS, len(xr) - M1))])
+        qddr0 = J1pd @ xr[:M1] + J1p @ (xd_ddot[:M1] + alpha * xd_dot[:M1]) + N1d @ v_f + N1 @ v_rate
+        out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, v_target=v, v_rate=v_rate,
+                   lower_norm=math.sqrt(float((NA @ (xr[M1:] - K @ xr[:M1])) @ (NA @ (xr[M1:] - K @ xr[:M1])))))
+        return out
+    qdr = H @ xr
+    G = -alpha * H
+
+    # analytic derivative along (qd, theta_k_rate): Jdot (J is linear in theta_k), then the
+    # derivatives of (J1 J1^T)^-1, J1p, N1, A, sigma, the damping and A* by the product rule
     Ad = J2d if alt else J2d @ N1 + J2 @ N1d
     sigd = float((A @ Ad.T)[0, 0]) / sigma
     dend = dden_dsig * sigd
@@ -282,8 +304,9 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     NAd = N1d @ Astar + N1 @ Astard
     Hd = np.hstack([J1pd - NAd @ K - NA @ Kd, NAd])
     qddr0 = Hd @ xr + H @ (xd_ddot + alpha * xd_dot)
-    return {"J": Jq, "qdr": qdr, "G": G, "qddr0": qddr0, "sigma": sigma, "damping": damp, "mu": mu,
-            "theta_k_rate": rate}
+    v = NA @ (xr[M1:] - K @ xr[:M1])
+    out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, lower_norm=math.sqrt(float(v @ v)))
+    return out
 
 
 # --- bounded-gain forgetting ---------------------------------------------------------------
@@ -374,11 +397,14 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         e_k = s["W_k"] @ th_k - y_k
         Rk, Rd = g["Rk"], g["Rd"]
 
+        lim = np.asarray(g["tau_limit"], dtype=float)
+        free_prev = 0.0 if np.any(np.abs(s["tau_prev"]) >= lim) else 1.0
+
         def rate(mu):
             track = Yk1.T @ (Km1 @ xt[:M1]) + mu * (Yk2.T @ (Km2 @ xt[M1:]))
-            return s["P_k"] @ (-2 * alpha * track - s["W_k"].T @ (Rk @ e_k))
+            return s["P_k"] @ (-2 * alpha * free_prev * track - s["W_k"].T @ (Rk @ e_k))
 
-    r = resolution(q, qd, th_k, rate, x, xd, xdd, xddd, g, opts)
+    r = resolution(q, qd, th_k, rate, x, xd, xdd, xddd, g, opts, v_f=s.get("v_f"))
     Jq, qdr, G, qddr0, mu = r["J"], r["qdr"], r["G"], r["qddr0"], r["mu"]
     th_k_rate = r["theta_k_rate"]
     s_q = qdr - qd
@@ -388,6 +414,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         Km_sx = Km_sx + mu * (Jq[M1:].T @ (Km2 @ sx[M1:]))
     Kp = g["Kp"]
 
+    saturated = 0.0
     if opts.scheme == "ch":
         qddr = qddr0 + G @ (Jq @ qd)
         Ydr_ch = Ydr(q, qd, qdr, qddr, terms)
@@ -405,11 +432,14 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         regime = 1.0 if r["damping"] > g["Delta"] else 0.0
         switch = s["started"] < 0.5 or abs(regime - s["regime"]) > 0.5
         shape = s["tau_prev"] - tau if switch else s["shape"] * math.exp(-h / g["T_shape"])
-        tau_cmd = tau + shape
+        tau_pre = tau + shape
+        tau_cmd = np.clip(tau_pre, -lim, lim)
+        saturated = 1.0 if np.any(np.abs(tau_pre) > lim) else 0.0
+        free = 1.0 - saturated
 
-        th_d_rate = s["P_d"] @ (Ydr_.T @ s_q - W_d.T @ (Rd @ e_d))
-        grad_dk = g["L_dk"] * (Yb_dk.T @ s_q)
-        grad_D = g["L_r"] * s_q * th_
+        th_d_rate = s["P_d"] @ (free * (Ydr_.T @ s_q) - W_d.T @ (Rd @ e_d))
+        grad_dk = free * g["L_dk"] * (Yb_dk.T @ s_q)
+        grad_D = free * g["L_r"] * s_q * th_
         if opts.law == "paper":
             th_dk_new = th_dk + h * (grad_dk - g["S"] * th_dk)
             D_new = D + h * (grad_D - g["N"] * D)
@@ -418,6 +448,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
             W2_new = s["W2"] + h * lam_f * (Yb_ - s["W2"])
             x_f_new = x_fn + h * lam_fk * (x - x_fn)
             W_k_new = s["W_k"] + h * lam_fk[:, None] * (Yk_ - s["W_k"])
+            v_f_new = s["v_f"] + h * r["v_rate"] if "v_rate" in r else None
         else:
             th_dk_new = math.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * float(np.sum(Yb_dk ** 2)))
             D_new = math.exp(-g["N"] * h) * D + h * grad_D
@@ -428,14 +459,17 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
             W2_new = a_f * s["W2"] + (1 - a_f) * Yb_
             x_f_new = a_k * x_fn + (1 - a_k) * x
             W_k_new = a_k[:, None] * s["W_k"] + (1 - a_k[:, None]) * Yk_
+            v_f_new = (r["v_target"] - math.exp(-h / g["T_v"]) * (r["v_target"] - s["v_f"])
+                       if "v_target" in r else None)
         P_d_new = _bgf(s["P_d"], W_d, Rd, g["lambda_d"], g["k0_d"], h, opts.law)
         P_k_new = _bgf(s["P_k"], s["W_k"], Rk, g["lambda_k"], g["k0_k"], h, opts.law)
         state_new = _pack(SL, {
             "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
             "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
-            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0})
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0, "v_f": v_f_new})
 
     diag = _pack(DL, {"sigma": r["sigma"], "damping": r["damping"], "mu": mu, "xtilde": xt, "s_q": s_q,
-                      "tau": tau, "qdr": qdr})
+                      "tau": tau, "qdr": qdr, "gain": r["gain"], "lower_norm": r["lower_norm"],
+                      "saturated": saturated})
     return state_new, tau_cmd, diag

@@ -107,8 +107,7 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
-C_VARIANTS = (LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper", "gaussian"),
-              LawOptions("ch", "paper", "gaussian"))
+C_VARIANTS = (LawOptions("ram", "default"), LawOptions("ram", "paper"), LawOptions("ch"))
 
 
 def render(env, dest: Path, ctx: dict, artifacts):
@@ -150,10 +149,12 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
                          {"name": "P_d0", "field": "P_d", "size": len(gm.theta_d) ** 2, "required": True},
                          {"name": "P_k0", "field": "P_k", "size": len(gm.theta_k) ** 2, "required": True}]
             if opts.law == "default":
-                title = "RAM controller (default law, Gaussian singularity-robust resolution)"
+                title = "RAM controller (default law, bounded Gaussian singularity-robust resolution)"
                 summary = ("Robust adaptive multi-priority control, eqs 33-43 and 61-66, with ramgen's "
                            "1 kHz discretization (normalized coupling law, exact filters, information-form "
-                           "bounded-gain forgetting) and transition shaping.")
+                           "bounded-gain forgetting), a resolution whose damped-inverse gain and lower-level "
+                           "joint velocity are bounded, actuator limits with anti-windup, and transition "
+                           "shaping.")
             else:
                 title = "RAM controller (the paper's laws, forward Euler; needs ~10 kHz)"
                 summary = ("Robust adaptive multi-priority control, eqs 33-43 and 61-66, every internal "
@@ -174,7 +175,8 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
                    state_size=SL.size, gains_size=GL.size, inputs_size=IL.size, diag_size=DL.size,
                    h_offset=GL.offsets["h"], init_args=init_args, n_theta_dk=len(gm.manifest["coupling"]),
                    kernel=kernel.name(), work=work,
-                   positive_offsets=[GL.offsets[k] for k in positive],
+                   positive_offsets=[GL.offsets[k] for k in positive]
+                   + ([GL.offsets["tau_limit"] + j for j in range(gm.n)] if "tau_limit" in GL else []),
                    rate_products=[(GL.offsets[a], GL.offsets[b]) for a, b in rates],
                    stack_bytes=8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size + GL.size
                                     + IL.size + gm.n + DL.size),
@@ -194,6 +196,7 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
         return out
     sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
                 theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
+                diag_tau_offset=diag_layout(gm).offsets["tau"],
                 nz_doc="2 N + state size + M")
     title = "closed-loop simulation drivers"
     render(env, dest, sctx, [("sim.h.jinja", f"{prefix}_sim.h", title), ("sim.c.jinja", f"{prefix}_sim.c", title)])
@@ -202,10 +205,11 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
 
 def variants(gm: GeneratedModel) -> list[LawOptions]:
     """The controller variants serialized for a robot (others are built on demand)."""
-    out = [LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper", "gaussian")]
+    out = [LawOptions("ram", "default"), LawOptions("ram", "paper")]
     if len(gm.tasks) == 2:
-        out += [LawOptions("ram", "default", "exact"), LawOptions("ram", "default", "alternative")]
-    out.append(LawOptions("ch", "paper", "gaussian"))
+        out += [LawOptions("ram", "default", "gaussian"), LawOptions("ram", "default", "exact"),
+                LawOptions("ram", "default", "alternative")]
+    out.append(LawOptions("ch"))
     return out
 
 

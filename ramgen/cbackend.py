@@ -21,9 +21,8 @@ import numpy as np
 from derive.robot import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
-from .plant import plant_params
 from .scenario import Scenario
-from .simulate import assemble, drive_inputs, gains_vector, initial_state
+from .simulate import assemble, drive_inputs, gains_vector, initial_state, plant_vector
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _LIBS: dict = {}
@@ -99,7 +98,7 @@ def simulate_c(sc: Scenario, progress=False):
     Y = np.full((K, ny), np.nan)
     st0 = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
-    pp = np.ascontiguousarray(plant_params(gm, sc.disturbance, sc.h))
+    pp = np.ascontiguousarray(plant_vector(sc))
     q0, qd0 = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
     reason = ctypes.c_int(0)
     wall0 = time.perf_counter()

@@ -13,8 +13,53 @@ Variants (``LawOptions``):
 * ``law``: ``"paper"`` keeps the paper's continuous-time laws and integrates every
   internal state by forward Euler at the control rate, exactly as a direct
   implementation would.  ``"default"`` is the law ramgen ships for 1 kHz (see below).
-* ``resolution``: ``"gaussian"`` (eqs 61-63, dependent case), ``"exact"`` (eq. 21,
-  independent case: mu = 1 and the exact pseudo-inverse), ``"alternative"`` (eq. 68).
+* ``resolution``: ``"bounded"`` (eqs 61-63 made safe for any estimate, see below; the
+  default law's), ``"gaussian"`` (eqs 61-63 as published; the paper law's), ``"exact"``
+  (eq. 21, independent case: mu = 1 and the exact pseudo-inverse), ``"alternative"``
+  (eq. 68).  A variant's tag names the resolution only where it is not its law's own.
+
+The bounded resolution
+----------------------
+The Gaussian damping ``lambda_G = lambda_max exp(-(sigma/eps)^2)`` only engages at
+sigma ~ eps; for sigma in (eps, 3 eps) it is negligible, so the lower level's gain
+``|A*| = sigma/(sigma^2 + lambda^2)`` grows like 1/sigma before any damping acts.  Measured
+on the paper's arm with perturbed initial estimates, the danger is less the size of qdr
+than its *sensitivity*: G = d qdr/dx reaches ~200 (alpha times the lower level's gain),
+and the coupling torque Ybar_dr theta_dk = (estimate of) M G xdot then acts as a velocity
+feedback of that gain whose sign depends on the estimation error -- s_q grows from 1 to
+10 rad/s within ~60 ms and the torque to ~1 kN m, with qdr itself below 2 rad/s.  The
+bounded resolution keeps the paper's structure (priority, Gaussian SRI, mu, shaping) and
+
+1. bounds the gain of every singular direction by ``b_max`` with a damping floor:
+   ``lambda^2 = lambda_G^2 + lambda_B^2``, ``lambda_B^2 = (c/b_max^2) (1 - u^2)^2`` for
+   ``u = sigma b_max / 2 < 1``, else 0, with c = 0.3.  Proof of the bound: for
+   sigma >= 1/b_max, sigma/(sigma^2 + lambda^2) <= 1/sigma <= b_max; for sigma < 1/b_max the
+   bound needs lambda^2 >= sigma/b_max - sigma^2, i.e. c (1 - w^2/4)^2 >= w - w^2 with
+   w = sigma b_max in (0, 1); the maximum of (w - w^2)/(1 - w^2/4)^2 there is 0.2904 < c.
+   The floor vanishes with its slope at sigma = 2/b_max (C^1);
+2. saturates the lower level's joint-velocity contribution ``v = N1 A* (xdot_2r - J2 qdot_1)``
+   smoothly: ``v -> v s(|v|)/|v|`` with s(r) = r for r <= v_max/2 and
+   ``v_max/2 (1 + tanh((r - v_max/2)/(v_max/2)))`` above (C^2 at the knee, s < v_max);
+3. passes that contribution through a first-order filter, a state v_f with
+   ``v_f' = (v - v_f)/T_v``, and uses ``qdr = J1^+ xdot_1r + N1 v_f``.  The filter is what
+   removes the sensitivity: qdr no longer depends on x through the lower level, so G keeps
+   only the primary task's alpha J1^+; the reference acceleration stays exact (the AD of
+   qdr along v_f' = (v - v_f)/T_v).  For a one-row subtask the loop x2 -> v -> v_f is of
+   second order with damping ratio 1/(2 sqrt(alpha T_v)).
+
+N1 v_f lies in the null space of J1, so the primary task is met exactly (J1 qdr = xdot_1r)
+whatever the bound, the saturation and the filter do.  Far from the singularity
+(sigma >= 2/b_max, lambda_G negligible) the damped inverse is the exact pseudo-inverse.
+
+Actuator limits (RAM): the command is clipped to ``tau_limit`` (the plant's limits; a
+value larger than any torque means none), the shaping and the torque filter use the clipped
+command (the torque actually applied), and while any joint is clipped the adaptation
+terms driven by the tracking errors (Y_dr^T s_q, Ybar^T s_q, the robust bound's s_q term,
+the task-error term of theta_k) are frozen.  Those terms come from cancelling the
+closed-loop cross terms of eq. 47, which assumes the computed torque is applied; while it
+is not, s_q and x~ grow for a reason no parameter explains, and integrating them would wind
+the estimates up.  The prediction-error terms (W_d, W_k) stay on: y_d is the filtered
+applied torque, so W_d theta_d = y_d holds during saturation too.
 
 Why the default law holds at 1 kHz where the paper's diverges
 --------------------------------------------------------------
@@ -60,14 +105,16 @@ from .model import GeneratedModel
 
 SCHEMES = ("ram", "ch")
 LAWS = ("paper", "default")
-RESOLUTIONS = ("gaussian", "exact", "alternative")
+RESOLUTIONS = ("bounded", "gaussian", "exact", "alternative")
+CANONICAL_RESOLUTION = {"default": "bounded", "paper": "gaussian"}
+LAMBDA_B_C = 0.3   # damping-floor constant of the bounded resolution (> 0.2904, see above)
 
 
 @dataclass(frozen=True)
 class LawOptions:
     scheme: str = "ram"
     law: str = "default"
-    resolution: str = "gaussian"
+    resolution: str | None = None   # None: the law's own (CANONICAL_RESOLUTION)
 
     def __post_init__(self):
         # C-H has one discretization (forward Euler of its gradient laws) and its own
@@ -75,12 +122,15 @@ class LawOptions:
         if self.scheme == "ch":
             object.__setattr__(self, "law", "paper")
             object.__setattr__(self, "resolution", "gaussian")
+        elif self.resolution is None:
+            object.__setattr__(self, "resolution", CANONICAL_RESOLUTION.get(self.law, "gaussian"))
 
     @property
     def tag(self) -> str:
         if self.scheme == "ch":
             return "ch"
-        res = "" if self.resolution == "gaussian" else f"_{self.resolution}"
+        own = CANONICAL_RESOLUTION.get(self.law)
+        res = "" if self.resolution == own else f"_{self.resolution}"
         return f"ram_{self.law}{res}"
 
 
@@ -134,7 +184,12 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("lambda_k", 1, 1, "BGF maximum forgetting rate for P_k [1/s]"),
           Block("k0_k", 1, 1, "BGF bound on |P_k|_F"),
           Block("T_shape", 1, 1, "transition shaping time constant T [s]"),
-          Block("nu", 1, 1, "coupling-law normalization nu (default law only)")]
+          Block("nu", 1, 1, "coupling-law normalization nu (default law only)"),
+          Block("tau_limit", n, 1, "actuator torque limits [N m] (larger than any torque: none)")]
+    if m2 and opts.resolution == "bounded":
+        B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
+              Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
+              Block("T_v", 1, 1, "time constant of the lower level's contribution filter [s]")]
     return Layout(f"{gm.name}_{opts.tag}_gains", B)
 
 
@@ -159,6 +214,8 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("shape", n, 1, "transition-shaping offset [N m]"),
           Block("regime", 1, 1, "1 while the largest lambda_G exceeds Delta, else 0"),
           Block("started", 1, 1, "0 before the first step, then 1")]
+    if _split_tasks(gm)[1] and opts.resolution == "bounded":
+        B.append(Block("v_f", n, 1, "filtered lower-level joint-velocity contribution [rad/s]"))
     return Layout(f"{gm.name}_{opts.tag}_state", B)
 
 
@@ -184,7 +241,11 @@ def diag_layout(gm: GeneratedModel) -> Layout:
         Block("xtilde", m, 1, "task errors x_d - x"),
         Block("s_q", n, 1, "joint sliding vector qdr - qd"),
         Block("tau", n, 1, "unshaped control torque [N m]"),
-        Block("qdr", n, 1, "reference joint velocity")])
+        Block("qdr", n, 1, "reference joint velocity"),
+        Block("gain", 1, 1, "gain of the lower level's damped inverse |(J2 N1)*| (0 with one task)"),
+        Block("lower_norm", 1, 1, "norm of the lower level's joint-velocity contribution before "
+              "saturation [rad/s]"),
+        Block("saturated", 1, 1, "1 while the command is clipped to tau_limit (RAM), else 0")])
 
 
 def _sym_inv(A):
@@ -221,7 +282,14 @@ class _Resolution:
         self.gm, self.opts, self.g = gm, opts, g
         self.m1, self.m2 = _split_tasks(gm)
 
-    def __call__(self, q, theta_k, x, xd, xd_dot):
+    @property
+    def filtered(self) -> bool:
+        """The bounded resolution filters the lower level's contribution (a state v_f)."""
+        return bool(self.m2) and self.opts.resolution == "bounded" and self.opts.scheme == "ram"
+
+    def __call__(self, q, theta_k, x, xd, xd_dot, v_f=None):
+        """qdr and its diagnostics; with the bounded resolution qdr = q1 + N1 v_f (v_f the
+        filter state) and info["v_target"] is the bounded contribution v_f follows."""
         gm, g, m1, m2 = self.gm, self.g, self.m1, self.m2
         n = gm.n
         J = gm.f("J")(q, theta_k)
@@ -229,9 +297,10 @@ class _Resolution:
         J1 = J[:m1, :]
         J1p = _pinv_rows(J1)
         q1 = ca.mtimes(J1p, xr[:m1])
-        one = ca.SX(1)
+        one, zero = ca.SX(1), ca.SX(0)
         if not m2:
-            return q1, {"sigma": _smallest_singular_value(J1), "damping": ca.SX(0), "mu": one}
+            return q1, {"sigma": _smallest_singular_value(J1), "damping": zero, "mu": one,
+                        "gain": zero, "lower_norm": zero, "v_target": ca.SX.zeros(n)}
         J2 = J[m1:, :]
         N1 = ca.SX.eye(n) - ca.mtimes(J1p, J1)
         if self.opts.resolution == "alternative":
@@ -245,18 +314,52 @@ class _Resolution:
             # classical variable damping (eq. 60) with gamma_max = lambda_max
             gam2 = ca.if_else(sigma >= g["eps"], 0, (1 - (sigma / g["eps"]) ** 2) * g["lambda_max"] ** 2)
             damp = ca.sqrt(gam2)
-            Astar = A.T / (sigma ** 2 + gam2)
+            den = sigma ** 2 + gam2
             mu = one
         elif self.opts.resolution == "exact":
-            damp = ca.SX(0)
-            Astar = A.T / sigma ** 2
+            damp = zero
+            den = sigma ** 2
             mu = one
         else:
             damp = g["lambda_max"] * ca.exp(-(sigma / g["eps"]) ** 2)   # eq. 63
-            Astar = A.T / (sigma ** 2 + damp ** 2)                         # eq. 62
+            den = sigma ** 2 + damp ** 2                                   # eq. 62
+            if self.opts.resolution == "bounded":
+                den = den + damping_floor(sigma, g["b_max"])
             mu = ca.if_else(damp <= g["Delta"], 1, ca.exp(-(1 - damp / g["Delta"]) ** 2))  # eq. 66
-        qdr = q1 + ca.mtimes(N1, ca.mtimes(Astar, rhs))
-        return qdr, {"sigma": sigma, "damping": damp, "mu": mu}
+        Astar = A.T / den
+        v = ca.mtimes(N1, ca.mtimes(Astar, rhs))
+        lower_norm = ca.sqrt(ca.sumsqr(v))
+        if self.filtered:
+            v = v * saturation_scale(ca.sumsqr(v), g["v_max"])
+            qdr = q1 + ca.mtimes(N1, v_f)
+        else:
+            qdr = q1 + v
+        return qdr, {"sigma": sigma, "damping": damp, "mu": mu, "gain": sigma / den,
+                     "lower_norm": lower_norm, "v_target": v}
+
+
+def damping_floor(sigma, b_max):
+    """lambda_B^2 of the bounded resolution: sigma/(sigma^2 + lambda_B^2) <= b_max for every
+    sigma >= 0; zero, with its slope, from sigma = 2/b_max on (see the module docstring)."""
+    u2 = (sigma * b_max / 2) ** 2
+    return ca.if_else(u2 < 1, LAMBDA_B_C / b_max ** 2 * (1 - u2) ** 2, 0)
+
+
+def saturation_scale(r2, v_max):
+    """s(r)/r for r = sqrt(r2): 1 up to the knee r = v_max/2, then a tanh approach to v_max
+    (C^2 at the knee).  The square root is taken of max(r2, knee^2), so neither branch nor its
+    derivative is singular at r = 0."""
+    knee = v_max / 2
+    r = ca.sqrt(ca.fmax(r2, knee ** 2))
+    return ca.if_else(r2 > knee ** 2, (knee + knee * ca.tanh((r - knee) / knee)) / r, 1)
+
+
+def _any(flags):
+    """1 where any entry of a 0/1 SX column is 1, else 0."""
+    out = ca.SX(0)
+    for i in range(flags.size1()):
+        out = ca.logic_or(out, flags[i])
+    return ca.if_else(out, 1, 0)
 
 
 def _bgf(P, W, R, lam0, k0, h, law):
@@ -288,14 +391,21 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
 
     res = _Resolution(gm, opts, g)
     # qdr as a function of everything it depends on, for its exact derivative
-    sq_, sth_, sx_, sxd_, sxdd_ = (ca.SX.sym(k, v.size1()) for k, v in
-                                   (("q", q), ("th", th_k), ("x", x), ("xd", xd), ("xdd", xdd)))
-    qdr_expr, info_expr = res(sq_, sth_, sx_, sxd_, sxdd_)
+    sq_, sth_, sx_, sxd_, sxdd_, svf_ = (ca.SX.sym(k, v) for k, v in
+                                         (("q", n), ("th", th_k.size1()), ("x", m), ("xd", m), ("xdd", m),
+                                          ("vf", n)))
+    qdr_expr, info_expr = res(sq_, sth_, sx_, sxd_, sxdd_, svf_)
     G_expr = ca.jacobian(qdr_expr, sx_)
-    args = [sq_, sth_, sx_, sxd_, sxdd_]
-    fres = ca.Function("resolution", args + [zg], [qdr_expr, G_expr, info_expr["sigma"], info_expr["damping"],
-                                            info_expr["mu"]])
-    qdr, G, sigma, damp, mu = fres(q, th_k, x, xd, xdd, zg)
+    args = [sq_, sth_, sx_, sxd_, sxdd_, svf_]
+    info_keys = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")
+    fres = ca.Function("resolution", args + [zg], [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
+    v_f = s["v_f"] if res.filtered else ca.SX.zeros(n)
+    qdr, G, *info = fres(q, th_k, x, xd, xdd, v_f, zg)
+    info = dict(zip(info_keys, info))
+    # the lower level's filter (bounded resolution): v_f' = (v_target - v_f) / T_v
+    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else ca.SX.zeros(n)
+    sigma, damp, mu = info["sigma"], info["damping"], info["mu"]
+    saturated = ca.SX(0)
 
     J = gm.f("J")(q, th_k)
     J1 = J[:m1, :]
@@ -318,13 +428,17 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         track = ca.mtimes([Yk[:m1, :].T, Km1, xt[:m1]])
         if m2:
             track = track + mu * ca.mtimes([Yk[m1:, :].T, g["Km2"], xt[m1:]])
-        th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * track - ca.mtimes([s["W_k"].T, g["Rk"], e_k]))
+        # anti-windup: theta_k's rate enters qddr0 and so the torque itself, so its freeze
+        # follows the previous period's command (clipped commands sit exactly at the limit)
+        free_prev = 1 - _any(ca.fabs(s["tau_prev"]) >= g["tau_limit"])
+        th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * free_prev * track - ca.mtimes([s["W_k"].T, g["Rk"], e_k]))
 
     # exact total derivative of qdr, the xdot-term left out (it goes through G and theta_dk)
-    dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m)]
-    qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_), ca.vertcat(*dirs))
+    dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m),
+            ca.SX.sym("dvf", n)]
+    qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_), ca.vertcat(*dirs))
     fdd = ca.Function("qddr0", args + [zg] + dirs, [qddr0])
-    qddr0 = fdd(q, th_k, x, xd, xdd, zg, qd, th_k_rate, xdd, xddd)
+    qddr0 = fdd(q, th_k, x, xd, xdd, v_f, zg, qd, th_k_rate, xdd, xddd, v_f_rate)
 
     Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
     Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
@@ -350,11 +464,15 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         switch = ca.logic_or(s["started"] < 0.5, ca.fabs(regime - s["regime"]) > 0.5)
         decay = ca.exp(-h / g["T_shape"])
         shape = ca.if_else(switch, s["tau_prev"] - tau, s["shape"] * decay)
-        tau_cmd = tau + shape
+        tau_pre = tau + shape
+        lim = g["tau_limit"]
+        tau_cmd = ca.fmin(ca.fmax(tau_pre, -lim), lim)       # actuator limits
+        saturated = _any(ca.fabs(tau_pre) > lim)
+        free = 1 - saturated                                    # anti-windup (module docstring)
 
-        th_d_rate = ca.mtimes(s["P_d"], ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
-        grad_dk = g["L_dk"] * ca.mtimes(Ybar.T, s_q)
-        grad_D = g["L_r"] * s_q * ca.tanh(s_q / g["zeta"])
+        th_d_rate = ca.mtimes(s["P_d"], free * ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
+        grad_dk = free * g["L_dk"] * ca.mtimes(Ybar.T, s_q)
+        grad_D = free * g["L_r"] * s_q * ca.tanh(s_q / g["zeta"])
         lam_fk = g["lambda_fk"]
         if opts.law == "paper":
             th_dk_new = th_dk + h * (grad_dk - g["S"] * th_dk)
@@ -364,6 +482,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
             W2_new = s["W2"] + h * lam_f * (Yb - s["W2"])
             x_f_new = x_fn + h * lam_fk * (x - x_fn)
             W_k_new = s["W_k"] + h * ca.repmat(lam_fk, 1, Yk.size2()) * (Yk - s["W_k"])
+            v_f_new = v_f + h * v_f_rate
         else:
             th_dk_new = ca.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * ca.sumsqr(Ybar))
             D_new = ca.exp(-g["N"] * h) * D + h * grad_D
@@ -375,15 +494,17 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
             x_f_new = a_k * x_fn + (1 - a_k) * x
             A_k = ca.repmat(a_k, 1, Yk.size2())
             W_k_new = A_k * s["W_k"] + (1 - A_k) * Yk
+            v_f_new = info["v_target"] - ca.exp(-h / g["T_v"]) * (info["v_target"] - v_f) if res.filtered else v_f
         P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law)
         P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law)
         state_new = SL.pack_sx({
             "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
             "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
-            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1)})
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new})
 
     diag = DL.pack_sx({"sigma": sigma, "damping": damp, "mu": mu, "xtilde": xt, "s_q": s_q,
-                       "tau": tau, "qdr": qdr})
+                       "tau": tau, "qdr": qdr, "gain": info["gain"], "lower_norm": info["lower_norm"],
+                       "saturated": saturated})
     return ca.Function(f"{gm.name}_{opts.tag}_step", [zs, zi, zg], [state_new, tau_cmd, diag],
                        ["state", "inputs", "gains"], ["state_next", "tau", "diag"])

@@ -99,6 +99,11 @@ def compute_metrics(r: Result) -> dict:
         "main_singular_window": main_singular_window(r, eps),
         "mu": mu_stats,
         "max_abs_tau": np.max(np.abs(tau), axis=0).tolist(),
+        # the law's torque before shaping and actuator limits, and the time each joint spends
+        # at its limit (the plant applies the command clipped to +-tau_limit)
+        "max_abs_tau_law": np.max(np.abs(r.diag["tau"][np.isfinite(r.diag["tau"]).all(axis=1)]), axis=0).tolist(),
+        "saturation_time_s": (sc.h * np.sum(np.abs(tau) >= sc.tau_limit_vector, axis=0)).tolist(),
+        "max_abs_qd": float(np.max(np.abs(r.qd[np.isfinite(r.qd).all(axis=1)]))),
         "sum_abs_dtau": np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist(),
         "estimates": est,
         "diverged": bool(r.diverged), "diverged_at_s": r.diverged_at, "divergence_reason": r.divergence_reason,

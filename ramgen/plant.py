@@ -24,15 +24,23 @@ def plant_layout(gm: GeneratedModel) -> Layout:
         Block("bias", n, 1, "constant disturbance [N m]"),
         Block("amplitude", n, 1, "sinusoidal disturbance amplitude [N m]"),
         Block("omega", 1, 1, "disturbance angular frequency [rad/s]"),
-        Block("h", 1, 1, "control period [s]")])
+        Block("h", 1, 1, "control period [s]"),
+        Block("tau_limit", n, 1, "actuator torque limits [N m]: the applied torque is the command "
+              "clipped to +-tau_limit (NO_LIMIT: none)")])
 
 
-def plant_params(gm: GeneratedModel, disturbance: dict, h: float) -> np.ndarray:
+NO_LIMIT = 1e300   # a torque limit no command reaches (the C API takes finite numbers only)
+
+
+def plant_params(gm: GeneratedModel, disturbance: dict, h: float, theta_d=None, tau_limit=None) -> np.ndarray:
+    """The plant's parameter vector: the true parameters (``theta_d``: the model's unless
+    given), the disturbance of eq. 69, the period and the actuator limits (none unless given)."""
     d = disturbance
     return plant_layout(gm).pack({
-        "theta_d": gm.theta_d, "theta_kb": gm.theta_kb, "viscous": d["viscous"],
-        "coulomb": d["coulomb"], "bias": d["bias"], "amplitude": d["amplitude"],
-        "omega": 2 * np.pi * d["frequency_hz"], "h": h})
+        "theta_d": gm.theta_d if theta_d is None else theta_d, "theta_kb": gm.theta_kb,
+        "viscous": d["viscous"], "coulomb": d["coulomb"], "bias": d["bias"], "amplitude": d["amplitude"],
+        "omega": 2 * np.pi * d["frequency_hz"], "h": h,
+        "tau_limit": np.full(gm.n, NO_LIMIT) if tau_limit is None else tau_limit})
 
 
 def disturbance_torque(p: dict, qd, t):
@@ -41,7 +49,8 @@ def disturbance_torque(p: dict, qd, t):
 
 
 def build_plant_substep(gm: GeneratedModel) -> ca.Function:
-    """One classical RK4 step of length dt from time t, torque held constant."""
+    """One classical RK4 step of length dt from time t, torque held constant (and clipped to
+    the actuator limits: the applied torque)."""
     n = gm.n
     L = plant_layout(gm)
     q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
@@ -49,9 +58,10 @@ def build_plant_substep(gm: GeneratedModel) -> ca.Function:
     zp = ca.SX.sym("plant", L.size)
     p = L.unpack(zp)
     fd = gm.f("fd")
+    applied = ca.fmin(ca.fmax(tau, -p["tau_limit"]), p["tau_limit"])
 
     def rhs(qq, vv, tt):
-        return vv, fd(qq, vv, tau + disturbance_torque(p, vv, tt), p["theta_d"])
+        return vv, fd(qq, vv, applied + disturbance_torque(p, vv, tt), p["theta_d"])
 
     k1q, k1v = rhs(q, qd, t)
     k2q, k2v = rhs(q + dt / 2 * k1q, qd + dt / 2 * k1v, t + dt / 2)

@@ -16,6 +16,7 @@ import numpy as np
 from derive.robot import DescriptionError as ScenarioError
 from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
 from .model import GeneratedModel, ModelNotFound, load_model
+from .plant import NO_LIMIT
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
 
@@ -37,6 +38,13 @@ class Scenario:
     estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
     tau_max: float
     model: GeneratedModel = field(repr=False, default=None)
+    tau_limit: np.ndarray | None = None      # actuator limits per joint [N m]; None: none
+    plant_theta_d: np.ndarray | None = None  # the plant's true theta_d; None: the robot file's
+    resolution_given: bool = True            # False: the resolution follows the law (its own)
+
+    @property
+    def tau_limit_vector(self) -> np.ndarray:
+        return np.full(self.model.n, NO_LIMIT) if self.tau_limit is None else np.asarray(self.tau_limit, float)
 
     @property
     def h(self) -> float:
@@ -53,8 +61,11 @@ class Scenario:
     def with_overrides(self, **kw) -> "Scenario":
         opts = self.options
         if "scheme" in kw or "law" in kw or "resolution" in kw:
+            given = self.resolution_given or kw.get("resolution") is not None
+            keep = opts.resolution if self.resolution_given else None
             opts = _options(self.source, kw.pop("scheme", opts.scheme), kw.pop("law", opts.law),
-                            kw.pop("resolution", opts.resolution))
+                            kw.pop("resolution", None) or keep)
+            kw["resolution_given"] = given
         for k, v in list(kw.items()):
             if v is None:
                 kw.pop(k)
@@ -148,13 +159,13 @@ def _matrix(src, path, v, r, c, *, spd):
     raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
 
 
-def _options(src, scheme: str, law: str, resolution: str) -> LawOptions:
+def _options(src, scheme: str, law: str, resolution: str | None) -> LawOptions:
     """Validated law options (checked before LawOptions normalizes C-H's law)."""
     if scheme not in SCHEMES:
         raise ScenarioError(src, "scenario.scheme", f"unknown scheme {scheme!r} (known: {', '.join(SCHEMES)})")
     if law not in LAWS:
         raise ScenarioError(src, "scenario.law", f"unknown law {law!r} (known: {', '.join(LAWS)})")
-    if resolution not in RESOLUTIONS:
+    if resolution is not None and resolution not in RESOLUTIONS:
         raise ScenarioError(src, "scenario.resolution",
                             f"unknown resolution {resolution!r} (known: {', '.join(RESOLUTIONS)})")
     return LawOptions(scheme, law, resolution)
@@ -164,7 +175,7 @@ def _check_gain_set(sc: Scenario):
     """Every gain the variant needs is present (RAM and C-H need different sets)."""
     layout = gains_layout(sc.model, sc.options)
     for b in layout.blocks:
-        if b.name in ("h", "Gamma_d", "Gamma_k"):
+        if b.name in NOT_GAINS:
             continue
         if b.name not in sc.gains:
             raise ScenarioError(sc.source, f"gains.{b.name}", "missing")
@@ -179,6 +190,7 @@ def _check_gain_set(sc: Scenario):
 
 
 GAIN_NONNEG = ("nu",)
+NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, estimates and [limits]
 
 
 def scenario_from_dict(data: dict, src: str) -> Scenario:
@@ -197,9 +209,10 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     n, m = gm.n, gm.m
     duration = _num(src, "scenario.duration", _get(src, head, "scenario", "duration"), positive=True)
     rate = _num(src, "scenario.rate", _get(src, head, "scenario", "rate"), positive=True)
+    res = _get(src, head, "scenario", "resolution", None)
     opts = _options(src, str(_get(src, head, "scenario", "scheme", "ram")),
                     str(_get(src, head, "scenario", "law", "default")),
-                    str(_get(src, head, "scenario", "resolution", "gaussian")))
+                    None if res is None else str(res))
     if int(round(duration * rate)) < 1:
         raise ScenarioError(src, "scenario.duration", f"shorter than one control period (1/{rate:g} s)")
 
@@ -260,7 +273,7 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     gains = {}
     known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
     for key, v in graw.items():
-        if key not in known or key in ("h", "Gamma_d", "Gamma_k"):
+        if key not in known or key in NOT_GAINS:
             raise ScenarioError(src, f"gains.{key}", "unknown gain")
         b = known[key]
         if b.rows == 1 and b.cols == 1:
@@ -294,15 +307,21 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
         "P_k": _matrix(src, "estimates.P_k", _get(src, est, "estimates", "P_k"), pk, pk, spd=True),
     }
     lim = _table(src, data, "limits", required=False)
-    _keys(src, "limits", lim, ("tau_max",))
+    _keys(src, "limits", lim, ("tau_max", "torque"))
     tau_max = _num(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
+    tau_limit = None
+    if "torque" in lim:
+        v = lim["torque"]
+        tau_limit = (np.full(n, _num(src, "limits.torque", v, positive=True)) if not isinstance(v, list)
+                     else _vec(src, "limits.torque", v, n, positive=True))
     for key in data:
         if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
                        "estimates", "limits"):
             raise ScenarioError(src, key, "unknown section")
     sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
-                  gains=gains, estimates=estimates, tau_max=tau_max, model=gm)
+                  gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
+                  resolution_given=res is not None)
     _check_gain_set(sc)
     return sc
 

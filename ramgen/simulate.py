@@ -55,14 +55,20 @@ def initial_state(sc: Scenario) -> np.ndarray:
         vals.update(theta_dk=e["theta_dk"], D=e["D"], P_d=e["P_d"], P_k=e["P_k"],
                     y_d=np.zeros(n), W1=np.zeros((n, pd)), W2=np.zeros((n, pd)), x_f=np.zeros(m),
                     W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), regime=0.0,
-                    started=0.0)
-    return SL.pack(vals)
+                    started=0.0, v_f=np.zeros(n))
+    return SL.pack({b.name: vals[b.name] for b in SL.blocks})
+
+
+def plant_vector(sc: Scenario) -> np.ndarray:
+    """The plant's parameters for a scenario (true parameters, disturbance, limits)."""
+    return plant_params(sc.model, sc.disturbance, sc.h, theta_d=sc.plant_theta_d, tau_limit=sc.tau_limit_vector)
 
 
 def gains_vector(sc: Scenario) -> np.ndarray:
     GL = gains_layout(sc.model, sc.options)
     vals = dict(sc.gains)
     vals["h"] = sc.h
+    vals["tau_limit"] = sc.tau_limit_vector
     if sc.options.scheme == "ch":
         vals["Gamma_d"] = sc.estimates["P_d"]
         vals["Gamma_k"] = sc.estimates["P_k"]
@@ -125,7 +131,7 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     loop, nz = closed_loop(gm, opts, sc.substeps, ctrl)
     DL = diag_layout(gm)
     g = gains_vector(sc)
-    pp = plant_params(gm, sc.disturbance, sc.h)
+    pp = plant_vector(sc)
     t, xd, xv, xa = drive_inputs(sc)
     vis = (np.arange(K) % sc.vision_every == 0).astype(float)
     W = np.vstack([t, xd.T, xv.T, xa.T, vis])
@@ -147,7 +153,7 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
         Z[k + 1:k + c] = zs[:, :-1].T
         Y[k:k + c] = ys.T
         z = zs[:, -1]
-        tau_c = ys[:n]
+        tau_c = np.vstack([ys[:n], ys[n + DL.offsets["tau"]:n + DL.offsets["tau"] + n]])  # command, law
         bad = ~np.isfinite(ys).all(axis=0) | (np.abs(tau_c) > sc.tau_max).any(axis=0) | \
             ~np.isfinite(zs).all(axis=0)
         if bad.any():

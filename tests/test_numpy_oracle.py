@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.laws import LawOptions, build_step, diag_layout, input_layout, state_layout
+from ramgen.laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
 from ramgen.model import load_model
 from ramgen.scenario import load_scenario
 from ramgen.simulate import gains_vector, simulate
@@ -23,10 +23,12 @@ _spec = importlib.util.spec_from_file_location("numpy_step", ROOT / "benchmarks"
 ns = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ns)
 
-VARIANTS = [("ram", "default", "gaussian"), ("ram", "paper", "gaussian"), ("ch", "paper", "gaussian"),
+VARIANTS = [("ram", "default", "bounded"), ("ram", "default", "gaussian"), ("ram", "paper", "gaussian"),
+            ("ram", "paper", "bounded"), ("ch", "paper", "gaussian"),
             ("ram", "default", "alternative"), ("ram", "default", "exact"), ("ch", "default", "alternative")]
 DRAWS = 240
 TOL = 1e-9
+TAU_LIMIT = 4.0   # N m: the actuator limit of every other draw, low enough to clip often
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +84,13 @@ def _draw(rng, gm, opts: LawOptions, k: int):
             W1=Ya + rng.normal(0, 0.3, (n, 7)), W2=rng.normal(0, 0.5, (n, 7)),
             x_f=x + rng.normal(0, 0.01, m), W_k=ns.Yk(q, qd) + rng.normal(0, 0.1, (m, 6)),
             tau_prev=rng.normal(0, 5, n), shape=rng.normal(0, 1, n),
-            regime=float(rng.integers(0, 2)), started=float(k % 2 if k < DRAWS - 2 else 1))
-    return state_layout(gm, opts).pack(vals), inputs
+            regime=float(rng.integers(0, 2)), started=float(k % 2 if k < DRAWS - 2 else 1),
+            v_f=rng.normal(0, 0.5, n))
+        if k % 4 == 3:  # the previous command at an actuator limit (theta_k's freeze); just past
+            # it, so that a shaping switch (tau_pre = tau_prev) is not a rounding-level tie
+            vals["tau_prev"][rng.integers(0, n)] = 1.001 * TAU_LIMIT * rng.choice([-1, 1])
+    SL = state_layout(gm, opts)
+    return SL.pack({b.name: vals[b.name] for b in SL.blocks}), inputs
 
 
 @pytest.mark.parametrize("variant", VARIANTS, ids=["_".join(v) for v in VARIANTS])
@@ -97,11 +104,17 @@ def test_numpy_step_matches_casadi(gm, scenario, variant):
     worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
     sig = []
     regimes = set()
+    GL = gains_layout(gm, opts)
+    clipped = 0
     for k in range(DRAWS):
         st, inp = _draw(rng, gm, opts, k)
-        ref_s, ref_t, ref_d = (np.asarray(o).ravel() for o in F(st, inp, gv))
+        g = gv.copy()
+        if opts.scheme == "ram" and k % 2:
+            g[GL.slice("tau_limit")] = TAU_LIMIT
+        ref_s, ref_t, ref_d = (np.asarray(o).ravel() for o in F(st, inp, g))
+        clipped += int(ref_d[DL.slice("saturated")][0] > 0.5)
         assert np.isfinite(ref_t).all()
-        s1, t1, d1 = ns.step(st, inp, gv, variant)
+        s1, t1, d1 = ns.step(st, inp, g, variant)
         e = {"tau": _rel(t1, ref_t), "state": _rel(s1, ref_s), "diag": _rel(d1, ref_d)}
         for key, v in e.items():
             worst[key] = max(worst[key], v)
@@ -111,8 +124,10 @@ def test_numpy_step_matches_casadi(gm, scenario, variant):
     sig = np.array(sig)
     if opts.resolution != "exact":
         assert sig.min() < 1e-3 and (sig < sc.gains["eps"][0, 0]).sum() > DRAWS // 4   # near-singular draws
-    if opts.scheme == "ram" and opts.resolution == "gaussian":
+    if opts.scheme == "ram" and opts.resolution in ("gaussian", "bounded"):
         assert regimes == {True, False}
+    if opts.scheme == "ram":
+        assert DRAWS // 8 < clipped < DRAWS // 2, clipped   # the limits clip in some draws, not all
     print(f"\n{'/'.join(variant)}: max rel err tau {worst['tau']:.2e} state {worst['state']:.2e} diag {worst['diag']:.2e}"
           f" (sigma in [{sig.min():.1e}, {sig.max():.2f}])")
 

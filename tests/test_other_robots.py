@@ -26,7 +26,8 @@ def scenario(robot: str, q0, duration=4.0):
     traj += [{"offset": float(v)} for v in x0[2:]]
     gains = dict(BASE["gains"], lambda_fk=[20.0] * gm.m)
     if gm.m == 2:
-        gains.pop("Km2")  # no subtask
+        for key in ("Km2", "b_max", "v_max", "T_v"):  # no subtask: its gains do not exist
+            gains.pop(key)
     data = dict(BASE, scenario=dict(BASE["scenario"], robot=robot, duration=duration),
                 initial={"q": list(map(float, q0)), "qd": [0.0] * gm.n}, disturbance={}, trajectory=traj,
                 gains=gains, estimates={"theta_d_scale": 0.8, "theta_k": list(gm.theta_k * 1.1),

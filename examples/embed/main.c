@@ -90,6 +90,10 @@ static const paper_arm_ram_gains GAINS = {
     .k0_k = 10.0,                               /* BGF bound on |P_k|_F */
     .T_shape = 0.01,                            /* transition shaping time constant [s] */
     .nu = 5e-5,                                 /* coupling-law normalization */
+    .tau_limit = {1e300, 1e300, 1e300},         /* actuator limits [N m]: none */
+    .b_max = 25.0,                              /* bound on the subtask's damped-inverse gain */
+    .v_max = 3.0,                               /* bound on the subtask's joint velocity [rad/s] */
+    .T_v = 0.05,                                /* subtask contribution filter [s] */
 };
 
 /* Metrics accumulated over the run (the same definitions as ramgen.metrics). */
@@ -135,6 +139,7 @@ int main(int argc, char **argv) {
       .amplitude = {5.0, 0.25, -0.25}, /* sinusoidal disturbance [N m] */
       .omega = 2.0 * PI * 1.0,        /* 1 Hz [rad/s] */
       .h = H,                         /* control period [s] */
+      .tau_limit = {1e300, 1e300, 1e300}, /* actuator limits [N m]: none */
   }; /* .theta_d and .theta_kb (the true values) are copied from the header below */
   /* Joint state of the arm: q(0) = (60, -90, -30) deg, as np.radians converts it. */
   double q[NJ] = {60.0 * (PI / 180.0), -90.0 * (PI / 180.0), -30.0 * (PI / 180.0)}; /* [rad] */

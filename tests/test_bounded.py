@@ -1,0 +1,194 @@
+"""The bounded priority resolution and the actuator limits (ramgen/laws.py).
+
+On random states of the paper's arm, near-singular and exactly singular ones included:
+the lower level's damped-inverse gain never exceeds b_max, the primary task is met exactly
+whatever the bound, saturation and filter do, the exact pseudo-inverse is recovered far
+from the singularity, and the joint-velocity contribution stays below v_max.  In closed
+loop with actuator limits, the tracking-driven adaptation is frozen while the command is
+clipped.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ramgen.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
+                         saturation_scale, state_layout)
+from ramgen.model import load_model
+from ramgen.scenario import load_scenario
+from ramgen.simulate import gains_vector, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+DRAWS = 400
+
+
+@pytest.fixture(scope="module")
+def gm():
+    return load_model("paper_arm")
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(ROOT / "scenarios" / "paper.toml")
+
+
+def resolution_function(gm, opts=LawOptions("ram", "default", "bounded")):
+    """(q, theta_k, x, xd, xd_dot, v_f, gains) -> (qdr, gain, sigma, v_target, xdot_r, J)."""
+    GL = gains_layout(gm, opts)
+    zg = ca.SX.sym("g", GL.size)
+    g = GL.unpack(zg)
+    n, m = gm.n, gm.m
+    q, th, x, xd, xv, vf = (ca.SX.sym(k, s) for k, s in (("q", n), ("th", 6), ("x", m), ("xd", m), ("xv", m),
+                                                          ("vf", n)))
+    qdr, info = _Resolution(gm, opts, g)(q, th, x, xd, xv, vf)
+    xr = xv + g["alpha"] * (xd - x)
+    return ca.Function("res", [q, th, x, xd, xv, vf, zg],
+                       [qdr, info["gain"], info["sigma"], info["v_target"], xr, gm.f("J")(q, th)]), GL
+
+
+def _eval(F, *args):
+    """Outputs as arrays, scalars as floats, vectors flat."""
+    out = []
+    for o in F(*args):
+        a = np.asarray(o)
+        out.append(float(a.ravel()[0]) if a.size == 1 else (a.ravel() if 1 in a.shape else a))
+    return out
+
+
+def draw(rng, gm, k):
+    """A random state; every third one at (or within 1e-9 rad of) sigma(J2 N1) = 0."""
+    th = gm.theta_k * rng.uniform(0.5, 1.5, 6)
+    q = rng.uniform(-math.pi, math.pi, 3)
+    q[1] = rng.choice([-1, 1]) * rng.uniform(0.4, 2.6)
+    if k % 3 == 1:  # sigma = 2 |th5 sin q3 + th6 cos q3| |...|: zero at q3 = atan2(-th6, th5)
+        q[2] = math.atan2(-th[5], th[4]) + rng.choice([0.0, math.pi]) + (0.0 if k % 2 else 1e-9)
+    x = np.asarray(gm.f("x")(q, gm.theta_kb)).ravel()
+    return q, th, x, x + rng.normal(0, 0.05, 3), rng.normal(0, 0.5, 3), rng.normal(0, 2.0, 3)
+
+
+def test_floor_constant_proves_the_bound():
+    # c (1 - w^2/4)^2 >= w - w^2 on (0, 1) is what makes sigma/(sigma^2 + lambda_B^2) <= b_max
+    w = np.linspace(0.0, 1.0, 2_000_001)[1:]
+    need = np.max((w - w ** 2) / (1 - w ** 2 / 4) ** 2)
+    assert 0.29 < need < LAMBDA_B_C
+    # and on a sigma grid, with no Gaussian damping at all (the worst case)
+    for b in (5.0, 25.0, 400.0):
+        sig = np.concatenate([[0.0], np.logspace(-8, 2, 20001) / b])
+        f = ca.Function("f", [s := ca.SX.sym("s")], [damping_floor(s, b)])
+        floor = np.asarray(f(sig.reshape(1, -1))).ravel()
+        gain = sig / (sig ** 2 + floor)
+        assert np.all(gain <= b * (1 + 1e-12)), gain.max() / b
+        assert np.all(floor[sig >= 2 / b] == 0.0)   # inactive from sigma = 2/b_max on
+        assert gain.max() > 0.9 * b                 # and not needlessly conservative
+
+
+def test_gain_bounded_and_primary_exact_on_random_states(gm, scenario):
+    F, GL = resolution_function(gm)
+    gv = gains_vector(scenario)
+    b = float(scenario.gains["b_max"][0, 0])
+    rng = np.random.default_rng(11)
+    sigmas, worst_primary = [], 0.0
+    for k in range(DRAWS):
+        q, th, x, xd, xv, vf = draw(rng, gm, k)
+        qdr, gain, sigma, vt, xr, J = _eval(F, q, th, x, xd, xv, vf, gv)
+        sigmas.append(float(sigma))
+        assert np.isfinite(qdr).all() and np.isfinite(vt).all()
+        assert float(gain) <= b * (1 + 1e-12), (k, float(gain), float(sigma))
+        # J1 qdr = xdot_1r whatever v_f is (N1 v_f lies in the null space of J1)
+        e = np.abs(J[:2] @ qdr - xr[:2]).max() / max(1.0, np.abs(xr[:2]).max())
+        worst_primary = max(worst_primary, e)
+    assert min(sigmas) < 1e-8 and sum(s < 0.04 for s in sigmas) > DRAWS // 4
+    assert worst_primary <= 1e-12, worst_primary
+
+
+def test_exact_inverse_far_from_singularity(gm, scenario):
+    """With sigma >= 2/b_max and lambda_G negligible, v = N1 A^+ (xdot_2r - J2 J1^+ xdot_1r)."""
+    F, GL = resolution_function(gm)
+    sc = dataclasses.replace(scenario, gains=dict(scenario.gains, b_max=np.array([[100.0]]),
+                                                 eps=np.array([[0.004]]), v_max=np.array([[1e6]])))
+    gv = gains_vector(sc)
+    rng = np.random.default_rng(12)
+    checked = 0
+    for k in range(DRAWS):
+        q, th, x, xd, xv, vf = draw(rng, gm, 3 * k)    # never the singular kind
+        qdr, gain, sigma, vt, xr, J = _eval(F, q, th, x, xd, xv, vf, gv)
+        if float(sigma) < 0.03:                        # 7.5 eps: lambda_G^2 < 1e-24 sigma^2
+            continue
+        J1, J2 = J[:2], J[2:]
+        J1p = np.linalg.pinv(J1)
+        N1 = np.eye(3) - J1p @ J1
+        A = J2 @ N1
+        v = N1 @ np.linalg.pinv(A) @ (xr[2:] - J2 @ J1p @ xr[:2])
+        assert np.abs(vt - v).max() <= 1e-12 * max(1.0, np.abs(v).max()), k
+        assert abs(float(gain) - 1 / float(sigma)) <= 1e-12 / float(sigma)
+        checked += 1
+    assert checked > DRAWS // 4
+
+
+def test_velocity_saturation(gm, scenario):
+    f = ca.Function("s", [r2 := ca.SX.sym("r2"), vm := ca.SX.sym("vm")], [saturation_scale(r2, vm)])
+    r = np.concatenate([[0.0], np.logspace(-6, 4, 4001)])
+    for vmax in (0.5, 3.0):
+        s = np.asarray(f((r ** 2).reshape(1, -1), vmax)).ravel() * r
+        # (< and increasing in exact arithmetic; in floating point tanh rounds to 1, s(r) r to an ulp)
+        assert np.all(s <= vmax * (1 + 4e-16)) and np.all(np.diff(s) >= -4e-16 * vmax)
+        assert np.array_equal(s[r <= vmax / 2], r[r <= vmax / 2])     # identity up to the knee
+        # C^2 at the knee: one-sided first and second differences agree
+        k, d = vmax / 2, 1e-4
+        vals = np.asarray(f(np.array([[(k - 2 * d) ** 2, (k - d) ** 2, k ** 2, (k + d) ** 2, (k + 2 * d) ** 2]]),
+                            vmax)).ravel() * np.array([k - 2 * d, k - d, k, k + d, k + 2 * d])
+        left, right = (vals[2] - vals[1]) / d, (vals[3] - vals[2]) / d
+        assert abs(left - 1) < 1e-9 and abs(right - 1) < 1e-3
+        assert abs((vals[4] - 2 * vals[3] + vals[2]) / d ** 2) < 1e-2 * (1 / k)
+    # in the resolution: |v_target| < v_max for any state, however large the task error
+    F, GL = resolution_function(gm)
+    gv = gains_vector(scenario)
+    vmax = float(scenario.gains["v_max"][0, 0])
+    rng = np.random.default_rng(13)
+    for k in range(DRAWS):
+        q, th, x, xd, xv, vf = draw(rng, gm, k)
+        vt = np.asarray(F(q, th, x, xd + rng.normal(0, 1.0, 3), 10 * xv, vf, gv)[3]).ravel()
+        assert np.linalg.norm(vt) <= vmax * (1 + 1e-15)
+
+
+def test_adaptation_frozen_while_saturated(gm, scenario):
+    """Tight limits: the commands stay within them, and in every clipped period the
+    tracking-driven terms are off, so theta_dk and D only leak (exactly exp(-S h), exp(-N h))."""
+    lim = np.array([5.0, 4.0, 1.5])   # the nominal run needs up to 9, 8, 2 N m on [0, 3] s
+    sc = dataclasses.replace(scenario, tau_limit=lim).with_overrides(duration=3.0)
+    r = simulate(sc, progress=False)
+    assert not r.diverged
+    assert np.all(np.abs(r.tau) <= lim + 1e-12)
+    sat = r.diag["saturated"][:, 0] > 0.5
+    assert 0.05 < sat.mean() < 0.95, sat.mean()
+    h = sc.h
+    S, N = float(sc.gains["S"][0, 0]), float(sc.gains["N"][0, 0])
+    k = np.where(sat[:-1])[0]
+    for key, rate in (("theta_dk", S), ("D", N)):
+        now, nxt = r.state[key][k], r.state[key][k + 1]
+        assert np.allclose(nxt, math.exp(-rate * h) * now, rtol=1e-14, atol=1e-300), key
+    # and unclipped periods do adapt (the freeze is not always on)
+    free = np.where(~sat[:-1])[0]
+    assert np.any(np.abs(r.state["D"][free + 1] - math.exp(-N * h) * r.state["D"][free]) > 1e-9)
+    m = dict(zip(("theta_d", "theta_dk"), (np.abs(r.state["theta_d"]).max(), np.abs(r.state["theta_dk"]).max())))
+    assert m["theta_d"] < 10 * np.abs(gm.theta_d).max() and m["theta_dk"] < 10 * np.abs(gm.theta_dk).max(), m
+
+
+def test_limits_reach_the_plant_and_the_metrics(scenario):
+    from ramgen.metrics import compute_metrics
+    lim = np.array([60.0, 60.0, 30.0])
+    sc = dataclasses.replace(scenario, tau_limit=lim).with_overrides(duration=1.0)
+    for scheme in ("ram", "ch"):
+        r = simulate(sc.with_overrides(scheme=scheme), progress=False)
+        m = compute_metrics(r)
+        assert len(m["saturation_time_s"]) == 3 and all(t >= 0 for t in m["saturation_time_s"])
+        assert m["max_abs_qd"] > 0
+    # the layouts carry the limits: RAM's gains and the plant's parameters
+    gm = sc.model
+    assert "tau_limit" in gains_layout(gm, LawOptions("ram")) and "saturated" in diag_layout(gm)
+    assert "v_f" in state_layout(gm, LawOptions("ram")) and "v_f" not in state_layout(gm, LawOptions("ram", "paper"))
