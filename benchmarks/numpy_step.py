@@ -225,6 +225,36 @@ def _inv2(B):
     return np.array([[B[1, 1], -B[0, 1]], [-B[1, 0], B[0, 0]]]) / det
 
 
+def _sat_scale(r2, vmax):
+    """s(r)/r of ramgen.laws.saturation_scale."""
+    knee = vmax / 2
+    if r2 <= knee ** 2:
+        return 1.0
+    r = math.sqrt(r2)
+    return (knee + knee * math.tanh((r - knee) / knee)) / r
+
+
+def clamp_jacobian(e, vmax):
+    """d(e s(|e|))/de of the smooth clamp (identity up to the knee)."""
+    r2 = float(e @ e)
+    knee = vmax / 2
+    if r2 <= knee ** 2:
+        return np.eye(len(e))
+    r = math.sqrt(r2)
+    th = math.tanh((r - knee) / knee)
+    S, dS = knee + knee * th, 1 - th * th
+    s, ds = S / r, dS / r - S / r2
+    return s * np.eye(len(e)) + np.outer(e, e) * (ds / r)
+
+
+def reference_rate(xt, xd_dot, g, opts: LawOptions):
+    """xdot_r, the primary error clamped at e_max with the bounded resolution."""
+    e = np.array(xt, dtype=float)
+    if opts.resolution == "bounded" and opts.scheme == "ram":
+        e[:M1] *= _sat_scale(float(e[:M1] @ e[:M1]), g["e_max"])
+    return xd_dot + g["alpha"] * e
+
+
 def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: LawOptions, v_f=None):
     """qdr, G = d qdr/dx, qddr0 and (sigma, damping, mu).
 
@@ -233,7 +263,7 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     bounded, saturated contribution the filter follows."""
     alpha, lam_max, eps = g["alpha"], g["lambda_max"], g["eps"]
     Jq = J(q, theta_k)
-    xr = xd_dot + alpha * (xd - x)
+    xr = reference_rate(xd - x, xd_dot, g, opts)
     J1, J2 = Jq[:M1], Jq[M1:]
     B = J1 @ J1.T
     Bi = _inv2(B)
@@ -279,15 +309,12 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     if opts.resolution == "bounded" and opts.scheme == "ram":
         # qdr = J1^+ xdot_1r + N1 v_f: the lower level enters through the filter state only
         v = NA @ (xr[M1:] - K @ xr[:M1])
-        r2 = float(v @ v)
-        knee = g["v_max"] / 2
-        if r2 > knee ** 2:
-            r = math.sqrt(r2)
-            v = v * (knee + knee * math.tanh((r - knee) / knee)) / r
+        v = v * _sat_scale(float(v @ v), g["v_max"])
         v_rate = (v - v_f) / g["T_v"]
         qdr = J1p @ xr[:M1] + N1 @ v_f
-        G = np.hstack([-alpha * J1p, np.zeros((N_JOINTS, len(xr) - M1))])
-        qddr0 = J1pd @ xr[:M1] + J1p @ (xd_ddot[:M1] + alpha * xd_dot[:M1]) + N1d @ v_f + N1 @ v_rate
+        Jc = clamp_jacobian((xd - x)[:M1], g["e_max"])
+        G = np.hstack([-alpha * J1p @ Jc, np.zeros((N_JOINTS, len(xr) - M1))])
+        qddr0 = J1pd @ xr[:M1] + J1p @ (xd_ddot[:M1] + alpha * Jc @ xd_dot[:M1]) + N1d @ v_f + N1 @ v_rate
         out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, v_target=v, v_rate=v_rate,
                    lower_norm=math.sqrt(float((NA @ (xr[M1:] - K @ xr[:M1])) @ (NA @ (xr[M1:] - K @ xr[:M1])))))
         return out
@@ -408,7 +435,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     Jq, qdr, G, qddr0, mu = r["J"], r["qdr"], r["G"], r["qddr0"], r["mu"]
     th_k_rate = r["theta_k_rate"]
     s_q = qdr - qd
-    sx = xdd + alpha * xt - Jq @ qd
+    sx = reference_rate(xt, xdd, g, opts) - Jq @ qd
     Km_sx = Jq[:M1].T @ (Km1 @ sx[:M1])
     if Km2 is not None:  # RAM only; C-H uses the primary task's term alone
         Km_sx = Km_sx + mu * (Jq[M1:].T @ (Km2 @ sx[M1:]))

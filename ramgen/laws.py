@@ -190,6 +190,9 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
         B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
               Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
               Block("T_v", 1, 1, "time constant of the lower level's contribution filter [s]")]
+    if opts.resolution == "bounded" and opts.scheme == "ram":
+        B.append(Block("e_max", 1, 1, "clamp of the primary task error in the reference velocity "
+                       "(task units)"))
     return Layout(f"{gm.name}_{opts.tag}_gains", B)
 
 
@@ -293,7 +296,7 @@ class _Resolution:
         gm, g, m1, m2 = self.gm, self.g, self.m1, self.m2
         n = gm.n
         J = gm.f("J")(q, theta_k)
-        xr = xd_dot + g["alpha"] * (xd - x)
+        xr = reference_rate(xd - x, xd_dot, g, m1, self.opts)
         J1 = J[:m1, :]
         J1p = _pinv_rows(J1)
         q1 = ca.mtimes(J1p, xr[:m1])
@@ -336,6 +339,17 @@ class _Resolution:
             qdr = q1 + v
         return qdr, {"sigma": sigma, "damping": damp, "mu": mu, "gain": sigma / den,
                      "lower_norm": lower_norm, "v_target": v}
+
+
+def reference_rate(xt, xd_dot, g, m1, opts):
+    """xdot_r = xdot_d + alpha x~ (eq. 24); with the bounded resolution the primary task's
+    error term is clamped smoothly at e_max (saturation_scale on |x~_1|): the reference never
+    asks to close more than alpha e_max of task speed, however far the arm has fallen behind
+    (at an actuator limit, say).  Below e_max/2 it is the paper's term exactly."""
+    if opts.resolution != "bounded" or opts.scheme != "ram":
+        return xd_dot + g["alpha"] * xt
+    e1 = xt[:m1] * saturation_scale(ca.sumsqr(xt[:m1]), g["e_max"])
+    return xd_dot + g["alpha"] * ca.vertcat(e1, xt[m1:])
 
 
 def damping_floor(sigma, b_max):
@@ -412,7 +426,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     Yk = gm.f("Yk")(q, qd)
     Km1 = g["Km1"]
     s_q = qdr - qd
-    sx = xdd + alpha * xt - ca.mtimes(J, qd)     # eq. 24: xdot_r - J^ qd
+    sx = reference_rate(xt, xdd, g, m1, opts) - ca.mtimes(J, qd)     # eq. 24: xdot_r - J^ qd
 
     if opts.scheme == "ch":
         th_k_rate = -2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])

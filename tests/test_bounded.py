@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from ramgen.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
-                         saturation_scale, state_layout)
+                         reference_rate, saturation_scale, state_layout)
 from ramgen.model import load_model
 from ramgen.scenario import load_scenario
 from ramgen.simulate import gains_vector, simulate
@@ -46,7 +46,7 @@ def resolution_function(gm, opts=LawOptions("ram", "default", "bounded")):
     q, th, x, xd, xv, vf = (ca.SX.sym(k, s) for k, s in (("q", n), ("th", 6), ("x", m), ("xd", m), ("xv", m),
                                                           ("vf", n)))
     qdr, info = _Resolution(gm, opts, g)(q, th, x, xd, xv, vf)
-    xr = xv + g["alpha"] * (xd - x)
+    xr = reference_rate(xd - x, xv, g, 2, opts)   # xdot_r, the primary error clamped at e_max
     return ca.Function("res", [q, th, x, xd, xv, vf, zg],
                        [qdr, info["gain"], info["sigma"], info["v_target"], xr, gm.f("J")(q, th)]), GL
 
@@ -109,7 +109,7 @@ def test_gain_bounded_and_primary_exact_on_random_states(gm, scenario):
 def test_exact_inverse_far_from_singularity(gm, scenario):
     """With sigma >= 2/b_max and lambda_G negligible, v = N1 A^+ (xdot_2r - J2 J1^+ xdot_1r)."""
     F, GL = resolution_function(gm)
-    sc = dataclasses.replace(scenario, gains=dict(scenario.gains, b_max=np.array([[100.0]]),
+    sc = dataclasses.replace(scenario, gains=dict(scenario.gains, b_max=np.array([[100.0]]), e_max=np.array([[1e6]]),
                                                  eps=np.array([[0.004]]), v_max=np.array([[1e6]])))
     gv = gains_vector(sc)
     rng = np.random.default_rng(12)
@@ -192,3 +192,24 @@ def test_limits_reach_the_plant_and_the_metrics(scenario):
     gm = sc.model
     assert "tau_limit" in gains_layout(gm, LawOptions("ram")) and "saturated" in diag_layout(gm)
     assert "v_f" in state_layout(gm, LawOptions("ram")) and "v_f" not in state_layout(gm, LawOptions("ram", "paper"))
+
+
+def test_primary_error_clamp(gm, scenario):
+    """xdot_1r = xdot_1d + alpha x~_1 exactly while |x~_1| <= e_max/2, and its error term never
+    exceeds alpha e_max; the subtask rows are the paper's."""
+    opts = LawOptions("ram", "default", "bounded")
+    GL = gains_layout(gm, opts)
+    zg = ca.SX.sym("g", GL.size)
+    xt, xv = ca.SX.sym("xt", 3), ca.SX.sym("xv", 3)
+    f = ca.Function("xr", [xt, xv, zg], [reference_rate(xt, xv, GL.unpack(zg), 2, opts)])
+    gv = gains_vector(scenario)
+    alpha, e_max = float(scenario.gains["alpha"][0, 0]), float(scenario.gains["e_max"][0, 0])
+    rng = np.random.default_rng(14)
+    for k in range(DRAWS):
+        e = rng.normal(0, 10 ** rng.uniform(-4, 0), 3)
+        v = rng.normal(0, 0.3, 3)
+        xr = np.asarray(f(e, v, gv)).ravel()
+        if np.linalg.norm(e[:2]) <= e_max / 2:
+            assert np.array_equal(xr, v + alpha * e)
+        assert np.linalg.norm(xr[:2] - v[:2]) <= alpha * e_max * (1 + 1e-15)
+        assert xr[2] == v[2] + alpha * e[2]

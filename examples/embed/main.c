@@ -94,6 +94,7 @@ static const paper_arm_ram_gains GAINS = {
     .b_max = 25.0,                              /* bound on the subtask's damped-inverse gain */
     .v_max = 3.0,                               /* bound on the subtask's joint velocity [rad/s] */
     .T_v = 0.05,                                /* subtask contribution filter [s] */
+    .e_max = 0.05,                              /* clamp of the primary task error in xdot_r [m] */
 };
 
 /* Metrics accumulated over the run (the same definitions as ramgen.metrics). */
