@@ -247,6 +247,14 @@ def clamp_jacobian(e, vmax):
     return s * np.eye(len(e)) + np.outer(e, e) * (ds / r)
 
 
+def consistent_coupling(th_dk, th_d, th_k, rho):
+    """theta_dk projected onto |theta_dk - P| <= rho |P|, P = theta_dk(theta_d, theta_k)."""
+    P = theta_dk(th_d, th_k)
+    dev = th_dk - P
+    nd, r = float(np.linalg.norm(dev)), rho * float(np.linalg.norm(P))
+    return P + dev * (r / nd if nd > r else 1.0)
+
+
 def reference_rate(xt, xd_dot, g, opts: LawOptions):
     """xdot_r, the primary error clamped at e_max with the bounded resolution."""
     e = np.array(xt, dtype=float)
@@ -492,7 +500,8 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         P_k_new = _bgf(s["P_k"], s["W_k"], Rk, g["lambda_k"], g["k0_k"], h, opts.law)
         state_new = _pack(SL, {
             "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
-            "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
+            "theta_dk": (consistent_coupling(th_dk_new, th_d + h * th_d_rate, th_k + h * th_k_rate, g["rho_dk"])
+                         if opts.law == "default" else th_dk_new), "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
             "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0, "v_f": v_f_new})
 

@@ -51,6 +51,20 @@ N1 v_f lies in the null space of J1, so the primary task is met exactly (J1 qdr 
 whatever the bound, the saturation and the filter do.  Far from the singularity
 (sigma >= 2/b_max, lambda_G negligible) the damped inverse is the exact pseudo-inverse.
 
+Consistent coupling estimate (default law): the coupling parameters are products,
+theta_dk = theta_d (x) theta_k, but the gradient law (37) adapts them as free parameters; early
+in a run, under a disturbance the robust term has not yet learnt, s_q is large for reasons no
+parameter explains and theta_dk drifts within a fraction of a second to values whose
+coupling torque Ybar_dr theta_dk (the estimate of M G xdot, a braking term) pushes instead:
+measured, 120 N m of the 117 N m command in a draw whose true coupling is a few N m.  After
+each update theta_dk is therefore projected onto the ball
+``|theta_dk - P| <= rho_dk |P|``, ``P = theta_dk(theta_d, theta_k)`` of the current
+estimates: it may still differ from the product (the paper's reason to adapt it at all) but
+not by more than rho_dk relative.  The projection is the identity inside the ball and
+continuous; when the product of the estimates is within rho_dk of the true theta_dk the ball
+holds the true value and the projection cannot increase |theta_dk~| (the usual projection
+argument), otherwise it trades that guarantee for boundedness, like the normalization.
+
 Actuator limits (RAM): the command is clipped to ``tau_limit`` (the plant's limits; a
 value larger than any torque means none), the shaping and the torque filter use the clipped
 command (the torque actually applied), and while any joint is clipped the adaptation
@@ -186,6 +200,9 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("T_shape", 1, 1, "transition shaping time constant T [s]"),
           Block("nu", 1, 1, "coupling-law normalization nu (default law only)"),
           Block("tau_limit", n, 1, "actuator torque limits [N m] (larger than any torque: none)")]
+    if opts.law == "default":
+        B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
+                       "theta_dk(theta_d, theta_k) (default law)"))
     if m2 and opts.resolution == "bounded":
         B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
               Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
@@ -368,6 +385,15 @@ def saturation_scale(r2, v_max):
     return ca.if_else(r2 > knee ** 2, (knee + knee * ca.tanh((r - knee) / knee)) / r, 1)
 
 
+def consistent_coupling(gm, th_dk, th_d, th_k, rho):
+    """theta_dk projected onto the ball |theta_dk - P| <= rho |P| around the product
+    P = theta_dk(theta_d, theta_k) of the other two estimates (default law)."""
+    P = gm.f("theta_dk")(th_d, th_k)
+    dev = th_dk - P
+    nd2, r = ca.sumsqr(dev), rho * ca.sqrt(ca.sumsqr(P))
+    return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
+
+
 def _any(flags):
     """1 where any entry of a 0/1 SX column is 1, else 0."""
     out = ca.SX(0)
@@ -513,7 +539,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law)
         state_new = SL.pack_sx({
             "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
-            "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
+            "theta_dk": (consistent_coupling(gm, th_dk_new, th_d + h * th_d_rate, th_k + h * th_k_rate,
+                                             g["rho_dk"]) if opts.law == "default" else th_dk_new), "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
             "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new})
 

@@ -158,7 +158,8 @@ def test_velocity_saturation(gm, scenario):
 
 def test_adaptation_frozen_while_saturated(gm, scenario):
     """Tight limits: the commands stay within them, and in every clipped period the
-    tracking-driven terms are off, so theta_dk and D only leak (exactly exp(-S h), exp(-N h))."""
+    tracking-driven terms are off, so D only leaks (exactly exp(-N h)) and theta_dk is its
+    leaked value, projected onto its consistency ball around theta_dk(theta_d, theta_k)."""
     lim = np.array([5.0, 4.0, 1.5])   # the nominal run needs up to 9, 8, 2 N m on [0, 3] s
     sc = dataclasses.replace(scenario, tau_limit=lim).with_overrides(duration=3.0)
     r = simulate(sc, progress=False)
@@ -169,9 +170,13 @@ def test_adaptation_frozen_while_saturated(gm, scenario):
     h = sc.h
     S, N = float(sc.gains["S"][0, 0]), float(sc.gains["N"][0, 0])
     k = np.where(sat[:-1])[0]
-    for key, rate in (("theta_dk", S), ("D", N)):
-        now, nxt = r.state[key][k], r.state[key][k + 1]
-        assert np.allclose(nxt, math.exp(-rate * h) * now, rtol=1e-14, atol=1e-300), key
+    assert np.allclose(r.state["D"][k + 1], math.exp(-N * h) * r.state["D"][k], rtol=1e-14, atol=1e-300)
+    rho = float(sc.gains["rho_dk"][0, 0])
+    for j in k[::7]:
+        P = np.asarray(gm.f("theta_dk")(r.state["theta_d"][j + 1], r.state["theta_k"][j + 1])).ravel()
+        dev = math.exp(-S * h) * r.state["theta_dk"][j] - P
+        want = P + dev * min(1.0, rho * np.linalg.norm(P) / np.linalg.norm(dev))
+        assert np.allclose(r.state["theta_dk"][j + 1], want, rtol=1e-12, atol=1e-14), j
     # and unclipped periods do adapt (the freeze is not always on)
     free = np.where(~sat[:-1])[0]
     assert np.any(np.abs(r.state["D"][free + 1] - math.exp(-N * h) * r.state["D"][free]) > 1e-9)
@@ -213,3 +218,29 @@ def test_primary_error_clamp(gm, scenario):
             assert np.array_equal(xr, v + alpha * e)
         assert np.linalg.norm(xr[:2] - v[:2]) <= alpha * e_max * (1 + 1e-15)
         assert xr[2] == v[2] + alpha * e[2]
+
+
+def test_coupling_consistency_projection(gm):
+    """theta_dk stays within rho |P| of P = theta_dk(theta_d, theta_k); inside the ball the
+    projection is the identity, outside it lands on the sphere along the same direction."""
+    from ramgen.laws import consistent_coupling
+    p = len(gm.manifest["coupling"])
+    a, b, c, rho = ca.SX.sym("a", p), ca.SX.sym("b", 7), ca.SX.sym("c", 6), ca.SX.sym("rho")
+    f = ca.Function("proj", [a, b, c, rho], [consistent_coupling(gm, a, b, c, rho)])
+    rng = np.random.default_rng(15)
+    inside = outside = 0
+    for _ in range(DRAWS):
+        td, tk = gm.theta_d * rng.uniform(0.2, 2, 7), gm.theta_k * rng.uniform(0.5, 1.5, 6)
+        P = np.asarray(gm.f("theta_dk")(td, tk)).ravel()
+        x = P * (1 + rng.normal(0, 10 ** rng.uniform(-2, 0), p))
+        r = rng.uniform(0.05, 1.0)
+        y = np.asarray(f(x, td, tk, r)).ravel()
+        if np.linalg.norm(x - P) <= r * np.linalg.norm(P):
+            assert np.abs(y - x).max() <= 4e-16 * (np.abs(P) + np.abs(x)).max()   # P + (x - P), rounded
+            inside += 1
+        else:
+            assert abs(np.linalg.norm(y - P) - r * np.linalg.norm(P)) <= 1e-12 * np.linalg.norm(P)
+            u, v = (x - P) / np.linalg.norm(x - P), (y - P) / np.linalg.norm(y - P)
+            assert np.abs(u - v).max() <= 1e-12
+            outside += 1
+    assert inside > DRAWS // 10 and outside > DRAWS // 10

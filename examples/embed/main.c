@@ -90,9 +90,10 @@ static const paper_arm_ram_gains GAINS = {
     .k0_k = 10.0,                               /* BGF bound on |P_k|_F */
     .T_shape = 0.01,                            /* transition shaping time constant [s] */
     .nu = 5e-5,                                 /* coupling-law normalization */
+    .rho_dk = 0.4,                              /* theta_dk's consistency radius (relative) */
     .tau_limit = {1e300, 1e300, 1e300},         /* actuator limits [N m]: none */
     .b_max = 25.0,                              /* bound on the subtask's damped-inverse gain */
-    .v_max = 3.0,                               /* bound on the subtask's joint velocity [rad/s] */
+    .v_max = 2.5,                               /* bound on the subtask's joint velocity [rad/s] */
     .T_v = 0.05,                                /* subtask contribution filter [s] */
     .e_max = 0.05,                              /* clamp of the primary task error in xdot_r [m] */
 };
