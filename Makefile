@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 generate: venv
-	PYTHONHASHSEED=0 $(PY) -m derive $(ROBOTS)
+	PYTHONHASHSEED=0 $(PY) -m ramgen.derive --out generated $(ROBOTS)
 
 test: venv
 	$(PY) -m pytest -q

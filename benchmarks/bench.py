@@ -51,7 +51,7 @@ for p in (str(ROOT), str(HERE)):
 
 import casadi  # noqa: E402
 
-from derive.robot import load_robot  # noqa: E402
+from ramgen.derive.robot import load_robot  # noqa: E402
 from ramgen.cbackend import library, simulate_c  # noqa: E402
 from ramgen.laws import LawOptions, input_layout, state_layout  # noqa: E402
 from ramgen.scenario import load_scenario  # noqa: E402

@@ -1,5 +1,6 @@
 """Generation-time derivation of ramgen's models (SymPy -> CasADi -> C99).
 
-Run as ``python -m derive ROBOT.toml ...`` (``make generate``).  The runtime package
-``ramgen`` never imports this package.
+Installed as ``ramgen.derive`` (the folder ``derive/`` of the checkout).  Run as
+``ramgen generate ROBOT.toml ... --out DIR`` (``make generate``); the runtime imports
+this package only for that command.
 """

@@ -18,10 +18,12 @@ import casadi as ca
 import jinja2
 import sympy
 
+from ramgen.paths import PACKAGE, TEMPLATES
+
 from .functions import FunctionSpec
 
-ROOT = Path(__file__).resolve().parent.parent
-TEMPLATES = ROOT / "templates"
+DERIVE = Path(__file__).resolve().parent
+ROOT = DERIVE.parent  # the checkout (or, installed, the ramgen package folder)
 GENERATOR = "ramgen derive (derive/emit.py)"
 
 _OP_CLASSES = {
@@ -58,12 +60,14 @@ def tool_versions() -> dict:
 
 def generator_hash() -> str:
     """sha256 over the generator's sources (derive/, the control laws it serializes from
-    ramgen/) and the templates, sorted by relative path."""
+    ramgen/) and the templates, sorted by their path in the checkout (the same names when
+    installed, where derive/ is ramgen/derive/ and templates/ is ramgen/data/templates/)."""
     h = hashlib.sha256()
-    files = sorted(list((ROOT / "derive").glob("*.py")) + list(TEMPLATES.glob("*.jinja"))
-                   + [ROOT / "ramgen" / f for f in ("laws.py", "layout.py", "model.py", "plant.py")])
-    for p in files:
-        h.update(p.relative_to(ROOT).as_posix().encode())
+    files = sorted([(f"derive/{p.name}", p) for p in DERIVE.glob("*.py")]
+                   + [(f"templates/{p.name}", p) for p in TEMPLATES.glob("*.jinja")]
+                   + [(f"ramgen/{f}", PACKAGE / f) for f in ("laws.py", "layout.py", "model.py", "plant.py")])
+    for name, p in files:
+        h.update(name.encode())
         h.update(b"\0")
         h.update(p.read_bytes())
         h.update(b"\0")

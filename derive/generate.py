@@ -1,6 +1,6 @@
 """`make generate`: robot files -> generated/<robot>/ (CasADi Functions, manifest, C99).
 
-Usage: ``python -m derive [--out DIR] ROBOT.toml ...``.  Every robot file is validated
+Usage: ``ramgen generate ROBOT.toml ... --out DIR`` (``python -m ramgen.derive``).  Every robot file is validated
 and derived before anything is written; the results are rendered into a staging folder
 and moved into place together.  Errors are one line naming the file and field (exit 2).
 """
@@ -255,9 +255,9 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m derive", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="ramgen generate", description=__doc__.splitlines()[0])
     ap.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
-    ap.add_argument("--out", type=Path, default=emit.ROOT / "generated", help="output folder")
+    ap.add_argument("--out", type=Path, required=True, help="output folder (one subfolder per robot)")
     args = ap.parse_args(argv)
     if args.out.exists() and not args.out.is_dir():
         print(f"error: --out: {args.out} exists and is not a folder", file=sys.stderr)

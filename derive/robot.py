@@ -13,16 +13,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
+
 TASK_KINDS = ("tip_position", "squared_distance")
-
-
-class DescriptionError(ValueError):
-    """A robot or scenario file that cannot be used; the message is one line."""
-
-    def __init__(self, source: str, field_name: str, message: str):
-        self.source = source
-        self.field = field_name
-        super().__init__(f"{source}: {field_name}: {message}")
 
 
 @dataclass(frozen=True)

@@ -18,14 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from derive.robot import DescriptionError
+from .errors import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
 from .plant import plant_params
 from .scenario import Scenario
-from .simulate import assemble, drive_inputs, gains_vector, initial_state
+from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
+C_CHUNK = 20000   # periods per call into the C loop
 _LIBS: dict = {}
 
 
@@ -79,8 +80,11 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
-def simulate_c(sc: Scenario, progress=False):
-    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result."""
+def simulate_c(sc: Scenario, progress=False, save_every: int = 1):
+    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result.
+
+    The C loop runs chunk by chunk (each a multiple of the vision period, one period
+    longer than the chunk to read the state it ends in), so memory stays bounded."""
     gm, opts = sc.model, sc.options
     cvars = gm.manifest.get("c_controllers", {})
     if opts.tag not in cvars:
@@ -93,28 +97,42 @@ def simulate_c(sc: Scenario, progress=False):
     SL, DL = state_layout(gm, opts), diag_layout(gm)
     K = sc.steps
     nz, ny = 2 * n + SL.size + m, n + DL.size + m
-    t, xd, xv, xa = drive_inputs(sc)
-    W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
-    Z = np.full((K, nz), np.nan)
-    Y = np.full((K, ny), np.nan)
-    st0 = np.ascontiguousarray(initial_state(sc))
+    chunk = max(1, C_CHUNK // sc.vision_every) * sc.vision_every
+    rec = Recorder(sc, nz, ny, save_every)
+    st = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
     pp = np.ascontiguousarray(plant_params(gm, sc.disturbance, sc.h))
-    q0, qd0 = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
+    q, qd = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
     reason = ctypes.c_int(0)
+    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (C)", progress)
     wall0 = time.perf_counter()
-    done = fn(ctypes.c_long(K), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
-              ctypes.c_double(sc.tau_max), _ptr(st0), _ptr(g), _ptr(pp), _ptr(q0), _ptr(qd0), _ptr(W),
-              _ptr(Z), _ptr(Y), ctypes.byref(reason))
-    wall = time.perf_counter() - wall0
-    if done < 0:
-        raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")
-    diverged = reason.value != 0
-    when = float(t[done - 1]) if diverged else None
-    why = {0: "", 1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}[reason.value]
-    if diverged:
-        Z[done:] = np.nan
-        Y[done:] = np.nan
-    r = assemble(sc, t, xd, Z, Y, diverged, when, why, wall)
+    k, diverged, when, why = 0, False, None, ""
+    while k < K:
+        c = min(chunk, K - k)
+        run = c + 1 if k + c < K else c   # the extra period's Z row is the next chunk's start
+        t, xd, xv, xa = drive_inputs(sc, k, run)
+        W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
+        Z = np.full((run, nz), np.nan)
+        Y = np.full((run, ny), np.nan)
+        done = fn(ctypes.c_long(run), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
+                  ctypes.c_double(sc.tau_max), _ptr(st), _ptr(g), _ptr(pp), _ptr(q), _ptr(qd), _ptr(W),
+                  _ptr(Z), _ptr(Y), ctypes.byref(reason))
+        if done < 0:
+            raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")
+        if reason.value != 0 and done <= c:
+            diverged, when = True, float(t[done - 1])
+            why = {1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}.get(reason.value, "error")
+            rec.add(k, Z[:done], Y[:done])
+            break
+        rec.add(k, Z[:c], Y[:c])
+        if run > c:
+            zn = Z[c]
+            q = np.ascontiguousarray(zn[:n])
+            qd = np.ascontiguousarray(zn[n:2 * n])
+            st = np.ascontiguousarray(zn[2 * n:2 * n + SL.size])
+        k += c
+        bar.update(k)
+    bar.close()
+    r = rec.result(diverged, when, why, time.perf_counter() - wall0)
     r.meta["backend"] = "c"
     return r

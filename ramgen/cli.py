@@ -1,4 +1,4 @@
-"""Command line: ``ramgen simulate`` and ``ramgen compare``.
+"""Command line: ``ramgen simulate``, ``ramgen compare`` and ``ramgen generate``.
 
 Errors in the scenario or the arguments are reported in one line naming the field, with
 exit code 2; nothing is written unless the whole run succeeds (results are assembled in
@@ -19,9 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import ROOT
+from . import __version__
+from .paths import SCENARIOS, set_generated
 
-DEFAULT_SCENARIO = ROOT / "scenarios" / "paper.toml"
+DEFAULT_SCENARIO = SCENARIOS / "paper.toml"
+STORE_BUDGET_MB = 200
+EXIT_DIVERGED = 3
 
 
 class UsageError(Exception):
@@ -45,37 +48,71 @@ def _finite_positive(name):
     return conv
 
 
+def _positive_int(name):
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
+        return v
+    return conv
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="ramgen", description="Robust adaptive multi-priority control: simulate the paper's scenario")
+    ap = _Parser(prog="ramgen", description="Robust adaptive multi-priority control: derive a robot's "
+                 "model and controllers, simulate the paper's scenario")
+    ap.add_argument("--version", action="version", version=f"ramgen {__version__}")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser)
-    for name, helptext in (("simulate", "run one scheme and write results, metrics and figures"),
-                           ("compare", "run RAM and C-H and write side-by-side figures and a metrics table")):
-        p = sub.add_parser(name, help=helptext)
+    for name, helptext, out in (
+            ("simulate", "run one scheme and write results, metrics and figures", "results"),
+            ("compare", "run RAM and C-H and write side-by-side figures and a metrics table",
+             "results/compare")):
+        p = sub.add_parser(name, help=helptext, description=helptext)
         if name == "simulate":
             p.add_argument("--scheme", default=None, help="ram | ch (default: the scenario's)")
-        p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML file")
-        p.add_argument("--rate", type=_finite_positive("--rate"), default=None, help="control rate [Hz]")
-        p.add_argument("--duration", type=_finite_positive("--duration"), default=None, help="duration [s]")
-        p.add_argument("--law", default=None, help="paper | default (RAM adaptation law)")
-        p.add_argument("--backend", default="casadi", help="casadi | c")
-        p.add_argument("--out", type=Path, default=Path("results"), help="output folder")
+        p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
+                       help="scenario TOML file (default: the shipped paper.toml)")
+        p.add_argument("--rate", type=_finite_positive("--rate"), default=None,
+                       help="control rate [Hz] (default: the scenario's)")
+        p.add_argument("--duration", type=_finite_positive("--duration"), default=None,
+                       help="duration [s] (default: the scenario's)")
+        p.add_argument("--law", default=None, help="paper | default, the RAM adaptation law (default: the scenario's)")
+        p.add_argument("--backend", default="casadi", help="casadi | c (default: casadi)")
+        p.add_argument("--save-every", type=_positive_int("--save-every"), default=None, metavar="K",
+                       help="store every K-th period of the time series (default: 1, or what keeps "
+                       f"the stored series under {STORE_BUDGET_MB} MB)")
+        p.add_argument("--generated", type=Path, default=None, metavar="DIR",
+                       help="folder of generated models (default: $RAMGEN_GENERATED, else the shipped ones)")
+        p.add_argument("--out", type=Path, default=Path(out), help=f"output folder (default: {out})")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p = sub.add_parser("generate", help="derive robots' models and C controllers (SymPy -> CasADi -> C99)",
+                       description="derive robots' models and C controllers (SymPy -> CasADi -> C99)")
+    p.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (one subfolder per robot)")
     return ap
+
+
+def csv_header(n: int, rows: list[str]) -> list[str]:
+    """Columns of results.csv: joints by number, task values by task row name (SI units:
+    s, rad, m or m^2, N m; sigma, damping and mu are dimensionless)."""
+    return (["t"] + [f"q{i + 1}" for i in range(n)] + rows + [f"{nm}_desired" for nm in rows]
+            + [f"tau{i + 1}" for i in range(n)] + ["sigma", "damping", "mu"])
 
 
 def save_result(r, folder: Path, prefix: str = ""):
     """results.npz (every series), a CSV of the main ones, metrics.json."""
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, task_rows
     arrays = {"t": r.t, "q": r.q, "qd": r.qd, "x": r.x, "xd": r.xd, "tau": r.tau}
     arrays.update({f"diag_{k}": v for k, v in r.diag.items()})
     arrays.update({f"state_{k}": v for k, v in r.state.items()})
     np.savez_compressed(folder / f"{prefix}results.npz", **arrays)
-    n, m = r.q.shape[1], r.x.shape[1]
+    n = r.q.shape[1]
+    rows = [nm for nm, _ in task_rows(r.scenario.model)]
     with open(folder / f"{prefix}results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t"] + [f"q{i + 1}" for i in range(n)] + [f"x{i + 1}" for i in range(m)]
-                   + [f"xd{i + 1}" for i in range(m)] + [f"tau{i + 1}" for i in range(n)]
-                   + ["sigma", "damping", "mu"])
+        w.writerow(csv_header(n, rows))
         for k in range(len(r.t)):
             w.writerow([f"{r.t[k]:.10g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]
@@ -92,6 +129,12 @@ def check_out(out: Path) -> Path:
     return out
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def staged_output(out: Path):
     """A temporary folder beside ``out`` (same filesystem), published into ``out`` only
@@ -105,6 +148,7 @@ def staged_output(out: Path):
             d.mkdir()
             made.append(d)
     tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a result folder follows the umask
     try:
         yield tmp
         if not out.exists():
@@ -128,10 +172,32 @@ def _run(sc, args, scheme=None):
     if args.law:
         kw["law"] = args.law
     sc = sc.with_overrides(**kw)
+    every = storage_plan(sc, args.save_every)
     if args.backend == "c":
         from .cbackend import simulate_c
-        return simulate_c(sc, progress=not args.no_progress)
-    return simulate(sc, progress=not args.no_progress)
+        return simulate_c(sc, progress=not args.no_progress, save_every=every)
+    return simulate(sc, progress=not args.no_progress, save_every=every)
+
+
+def storage_plan(sc, save_every: int | None) -> int:
+    """The decimation of the stored series: ``--save-every`` if given (refused when the
+    stored rows would exceed STORE_BUDGET_MB), else the smallest that fits the budget.
+    Runs longer than MAX_STEPS periods are refused up front."""
+    from .simulate import MAX_STEPS, row_bytes
+    src = f"{sc.source}: --duration"
+    if sc.steps > MAX_STEPS:
+        raise UsageError(f"{src}: {sc.duration:g} s at {sc.rate:g} Hz is {sc.steps:.3g} periods; "
+                         f"ramgen runs at most {MAX_STEPS:.0e} periods in one go")
+    per_row = row_bytes(sc)
+    budget = STORE_BUDGET_MB * 1e6
+    if save_every is None:
+        return max(1, math.ceil(sc.steps * per_row / budget))
+    rows = math.ceil(sc.steps / save_every)
+    if rows * per_row > budget:
+        need = math.ceil(sc.steps * per_row / budget)
+        raise UsageError(f"ramgen: --save-every {save_every}: {rows} stored periods need "
+                         f"{rows * per_row / 1e6:.0f} MB (budget {STORE_BUDGET_MB} MB); use --save-every {need} or more")
+    return save_every
 
 
 def cmd_simulate(args) -> int:
@@ -145,10 +211,17 @@ def cmd_simulate(args) -> int:
         metrics = save_result(r, tmp)
         all_figures([r], tmp)
     print(table([metrics]))
-    if r.diverged:
-        print(f"diverged at t = {r.diverged_at:.4f} s ({r.divergence_reason})")
     print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)")
-    return 0
+    return _divergence_status([r])
+
+
+def _divergence_status(runs) -> int:
+    """Exit status 3 when a run diverged (its results are written), saying when and why."""
+    bad = [r for r in runs if r.diverged]
+    for r in bad:
+        print(f"error: {r.scenario.options.tag} diverged at t = {r.diverged_at:.4f} s "
+              f"({r.divergence_reason}); results up to then are written", file=sys.stderr)
+    return EXIT_DIVERGED if bad else 0
 
 
 def cmd_compare(args) -> int:
@@ -165,18 +238,30 @@ def cmd_compare(args) -> int:
         (tmp / "metrics_table.txt").write_text(text + "\n")
     print(text)
     print(f"wrote {args.out}/")
-    return 0
+    return _divergence_status(runs)
+
+
+def cmd_generate(args) -> int:
+    """The generator, in a child process with PYTHONHASHSEED=0 (byte-identical output);
+    the runtime itself never imports it."""
+    import subprocess
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    cmd = [sys.executable, "-m", "ramgen.derive", "--out", str(args.out), *map(str, args.robots)]
+    return subprocess.run(cmd, env=env).returncode
 
 
 def main(argv=None) -> int:
-    from derive.robot import DescriptionError
+    from .errors import DescriptionError
 
     from .cbackend import CBackendError
     ap = _parser()
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate or compare")
+            raise UsageError("ramgen: choose a command: simulate, compare or generate")
+        if args.command == "generate":
+            return cmd_generate(args)
+        set_generated(args.generated)
         if getattr(args, "scheme", None) not in (None, "ram", "ch"):
             raise UsageError(f"ramgen simulate: --scheme: unknown scheme {args.scheme!r} (known: ram, ch)")
         if args.law not in (None, "paper", "default"):

@@ -49,6 +49,30 @@ def task_error_stats(r: Result, t0: float, t1: float) -> dict:
     return _stats((r.xd - r.x)[mk])
 
 
+def task_rows(gm) -> list[tuple[str, str]]:
+    """(name, unit) of every task row: x1_x, x1_y for a tip position x1, x2 for a squared distance."""
+    rows = []
+    for t in gm.tasks:
+        if t["kind"] == "tip_position":
+            rows += [(f"{t['name']}_x", "m"), (f"{t['name']}_y", "m")]
+        else:
+            rows += [(t["name"] if t["dim"] == 1 else f"{t['name']}_{i}", "m^2") for i in range(t["dim"])]
+    return rows
+
+
+def window_stats(r: Result, a: float, b: float) -> dict:
+    """Error statistics on [a, b], cut at the run's end or its divergence: the real end
+    is in ``end_s`` and ``label`` (e.g. [1,4.64] when the run diverged at 4.64 s)."""
+    end = min(b, r.scenario.duration)
+    cut = bool(r.diverged and r.diverged_at is not None and r.diverged_at < end)
+    if cut:
+        end = r.diverged_at
+    st = task_error_stats(r, a, end)
+    st.update(start_s=a, end_s=float(end), label=f"[{a:g},{float(end):.3g}]",
+              cut_by_divergence=cut, empty=bool(end < a))
+    return st
+
+
 def identifiable_sums(gm) -> list[tuple[int, ...]]:
     """Groups of theta_d indices merged in the coupling structure (same j, several i)."""
     groups = []
@@ -62,10 +86,9 @@ def identifiable_sums(gm) -> list[tuple[int, ...]]:
 def compute_metrics(r: Result) -> dict:
     sc, gm = r.scenario, r.scenario.model
     eps = float(sc.gains["eps"][0, 0])
-    row_names = []
-    for t in gm.tasks:
-        row_names += [f"{t['name']}[{i}]" for i in range(t["dim"])] if t["dim"] > 1 else [t["name"]]
-    errors = {f"[{a:g},{b:g}]": task_error_stats(r, a, b) for a, b in WINDOWS}
+    rows = task_rows(gm)
+    row_names = [nm for nm, _ in rows]
+    errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
     mu = r.diag["mu"][:, 0]
     okmu = np.isfinite(mu)
     mu_stats = {
@@ -75,6 +98,11 @@ def compute_metrics(r: Result) -> dict:
         "crossings_of_0.5": int(np.count_nonzero(np.diff((mu[okmu] < 0.5).astype(int)))),
     }
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
+    if "max_abs_tau" in r.meta:   # every period, also where only every K-th one is stored
+        max_tau, dtau = r.meta["max_abs_tau"], r.meta["sum_abs_dtau"]
+    else:
+        max_tau = np.max(np.abs(tau), axis=0).tolist()
+        dtau = np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist()
     th_d = r.state["theta_d"]
     th_k = r.state["theta_k"]
     last = np.where(np.isfinite(th_d).all(axis=1))[0][-1]
@@ -98,11 +126,17 @@ def compute_metrics(r: Result) -> dict:
         "singular_windows": singular_windows(r, eps),
         "main_singular_window": main_singular_window(r, eps),
         "mu": mu_stats,
-        "max_abs_tau": np.max(np.abs(tau), axis=0).tolist(),
-        "sum_abs_dtau": np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist(),
+        "max_abs_tau": max_tau,
+        "sum_abs_dtau": dtau,
+        "save_every": int(r.meta.get("save_every", 1)),
         "estimates": est,
         "diverged": bool(r.diverged), "diverged_at_s": r.diverged_at, "divergence_reason": r.divergence_reason,
         "wall_time_s": r.wall_time,
+        "units": {"task_errors": dict(rows), "max_abs_tau": "N m", "sum_abs_dtau": "N m",
+                  "singular_windows": "s", "main_singular_window": "s", "diverged_at_s": "s",
+                  "rate_hz": "Hz", "duration_s": "s", "wall_time_s": "s", "mu": "1",
+                  "estimates": "SI (per parameter: kg m^2, kg m, m, m^2; D in N m)",
+                  "max_norm_P": "1 (Frobenius norm of the gain matrix)"},
     }
     if "P_d" in r.state:
         okp = np.isfinite(r.state["P_d"]).all(axis=1)
@@ -111,30 +145,36 @@ def compute_metrics(r: Result) -> dict:
 
 
 def table(metrics: list[dict]) -> str:
-    """A plain-text table of the headline metrics, one column per run."""
+    """A plain-text table of the headline metrics, one column per run; every row names its unit."""
     rows = []
     heads = [f"{m['scheme']}/{m['law']} {m['rate_hz']:g} Hz" for m in metrics]
     rows.append(("", heads))
     names = metrics[0]["task_rows"]
+    units = metrics[0]["units"]["task_errors"]
     for w in ("[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
+        labels = {m["task_errors"][w]["label"] for m in metrics if w in m["task_errors"]}
+        wl = w if labels == {w} or not labels else "/".join(sorted(labels))
+        if all(m["task_errors"].get(w, {}).get("empty", True) for m in metrics):
+            continue   # the window lies beyond every run
         for i, nm in enumerate(names):
             vals = []
             for m in metrics:
                 st = m["task_errors"].get(w)
                 vals.append("-" if st is None or st["rms"][i] is None else f"{st['rms'][i]:.3e}")
-            rows.append((f"RMS {nm} {w}", vals))
+            rows.append((f"RMS {nm} {wl} [{units[nm]}]", vals))
     for i in range(len(metrics[0]["max_abs_tau"])):
-        rows.append((f"max|tau{i + 1}| [Nm]", [f"{m['max_abs_tau'][i]:.2f}" for m in metrics]))
+        rows.append((f"max|tau{i + 1}| [N m]", [f"{m['max_abs_tau'][i]:.2f}" for m in metrics]))
     for i in range(len(metrics[0]["sum_abs_dtau"])):
-        rows.append((f"sum|dtau{i + 1}| [Nm]", [f"{m['sum_abs_dtau'][i]:.1f}" for m in metrics]))
+        rows.append((f"sum|dtau{i + 1}| [N m]", [f"{m['sum_abs_dtau'][i]:.1f}" for m in metrics]))
     rows.append(("singular window [s]", [
         "-" if m["main_singular_window"] is None else
         f"{m['main_singular_window'][0]:.3f}-{m['main_singular_window'][1]:.3f}" for m in metrics]))
-    rows.append(("mu min / mean", [f"{m['mu']['min']:.3f} / {m['mu']['mean']:.3f}" for m in metrics]))
-    rows.append(("diverged", [("at %.3f s" % m["diverged_at_s"]) if m["diverged"] else "no" for m in metrics]))
-    if all("theta_d4+theta_d6" in m["estimates"] for m in metrics):
-        rows.append(("theta_d4+theta_d6 (true %.4f)" % metrics[0]["estimates"]["theta_d4+theta_d6"]["true"],
-                     [f"{m['estimates']['theta_d4+theta_d6']['final']:.4f}" for m in metrics]))
+    rows.append(("mu min / mean [1]", [f"{m['mu']['min']:.3f} / {m['mu']['mean']:.3f}" for m in metrics]))
+    rows.append(("diverged [s]", [("at %.3f" % m["diverged_at_s"]) if m["diverged"] else "no" for m in metrics]))
+    sums = [k for k in metrics[0]["estimates"] if "+" in k and all(k in m["estimates"] for m in metrics)]
+    for key in sums:
+        rows.append((f"{key} (true {metrics[0]['estimates'][key]['true']:.4f})",
+                     [f"{m['estimates'][key]['final']:.4f}" for m in metrics]))
     w0 = max(len(r[0]) for r in rows)
     w1 = max(max(len(v) for v in r[1]) for r in rows)
     lines = []

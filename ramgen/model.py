@@ -8,8 +8,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-GENERATED = ROOT / "generated"
+from .paths import generated_dir
 
 
 class ModelNotFound(FileNotFoundError):
@@ -87,7 +86,7 @@ class GeneratedModel:
 
 
 def load_model(name: str, generated: Path | None = None) -> GeneratedModel:
-    folder = Path(generated or GENERATED) / name
+    folder = Path(generated or generated_dir()) / name
     mf = folder / "manifest.json"
     if not mf.exists():
         raise ModelNotFound(f"{mf}: no generated model {name!r} (run `make generate`)")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from derive.robot import DescriptionError as ScenarioError
+from .errors import DescriptionError as ScenarioError
 from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
 from .model import GeneratedModel, ModelNotFound, load_model
 

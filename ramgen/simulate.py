@@ -19,6 +19,7 @@ from .plant import build_plant_step, plant_layout, plant_params
 from .scenario import Scenario
 
 CHUNK = 250
+MAX_STEPS = 10 ** 8   # periods in one run; longer requests are refused up front
 
 
 @dataclass
@@ -92,7 +93,8 @@ def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Fu
 
 
 class Progress:
-    """A one-line progress bar on stderr, shown only for runs longer than a second."""
+    """A one-line progress bar on stderr (elapsed time and ETA), shown only for runs longer
+    than a second."""
 
     def __init__(self, total: float, label: str, enabled: bool = True):
         self.total, self.label, self.enabled = total, label, enabled and sys.stderr.isatty() or enabled == "force"
@@ -108,7 +110,8 @@ class Progress:
         self.shown = True
         frac = min(1.0, done / self.total)
         bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  {el:5.1f} s")
+        eta = el * (1 - frac) / frac if frac > 0 else float("nan")
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  {el:6.1f} s, ETA {eta:6.1f} s ")
         sys.stderr.flush()
 
     def close(self):
@@ -117,7 +120,55 @@ class Progress:
             sys.stderr.flush()
 
 
-def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None = None) -> Result:
+class Recorder:
+    """Collects the per-period rows Z = [q, qd, state, x_held] and Y = [tau, diag, x] chunk
+    by chunk: keeps every ``save_every``-th period (memory bounded by the stored rows, not
+    by the run's length) and the torque statistics of every period."""
+
+    def __init__(self, sc: Scenario, nz: int, ny: int, save_every: int = 1):
+        self.sc, self.every, self.n = sc, int(save_every), sc.model.n
+        rows = -(-sc.steps // self.every)
+        self.idx = np.arange(rows) * self.every
+        self.t = self.idx * sc.h
+        self.xd = sc.desired(self.t)[0]
+        self.Z = np.full((rows, nz), np.nan)
+        self.Y = np.full((rows, ny), np.nan)
+        self.tau_max = np.zeros(self.n)
+        self.tau_dsum = np.zeros(self.n)
+        self.tau_last = None
+
+    def add(self, k0: int, Zc: np.ndarray, Yc: np.ndarray):
+        """Rows of periods k0, k0 + 1, ... (period-major)."""
+        first = (-k0) % self.every
+        sel = slice(first, len(Zc), self.every)
+        r0 = (k0 + first) // self.every
+        zs, ys = Zc[sel], Yc[sel]
+        self.Z[r0:r0 + len(zs)] = zs
+        self.Y[r0:r0 + len(ys)] = ys
+        tau = Yc[:, :self.n]
+        tau = tau[np.isfinite(tau).all(axis=1)]
+        if len(tau):
+            self.tau_max = np.maximum(self.tau_max, np.abs(tau).max(axis=0))
+            seq = tau if self.tau_last is None else np.vstack([self.tau_last, tau])
+            self.tau_dsum += np.abs(np.diff(seq, axis=0)).sum(axis=0)
+            self.tau_last = tau[-1:]
+
+    def result(self, diverged, when, reason, wall) -> "Result":
+        r = assemble(self.sc, self.t, self.xd, self.Z, self.Y, diverged, when, reason, wall)
+        r.meta.update(save_every=self.every, max_abs_tau=self.tau_max.tolist(),
+                      sum_abs_dtau=self.tau_dsum.tolist())
+        return r
+
+
+def row_bytes(sc: Scenario) -> int:
+    """Bytes a stored period takes (t, x_d, Z and Y rows)."""
+    gm, opts = sc.model, sc.options
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    return 8 * (1 + gm.m + (2 * gm.n + SL.size + gm.m) + (gm.n + DL.size + gm.m))
+
+
+def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None = None,
+             save_every: int = 1) -> Result:
     gm, opts = sc.model, sc.options
     n, m = gm.n, gm.m
     K = sc.steps
@@ -126,14 +177,9 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     DL = diag_layout(gm)
     g = gains_vector(sc)
     pp = plant_params(gm, sc.disturbance, sc.h)
-    t, xd, xv, xa = drive_inputs(sc)
-    vis = (np.arange(K) % sc.vision_every == 0).astype(float)
-    W = np.vstack([t, xd.T, xv.T, xa.T, vis])
-    z0 = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
-    Z = np.full((K, nz), np.nan)
-    Y = np.full((K, n + DL.size + m), np.nan)
+    z = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
+    rec = Recorder(sc, nz, n + DL.size + m, save_every)
     maps = {}
-    z = z0
     bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz", progress)
     diverged, when, reason = False, None, ""
     k = 0
@@ -141,32 +187,34 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
         c = min(CHUNK, K - k)
         if c not in maps:
             maps[c] = loop.mapaccum(f"loop{c}", c)
-        zs, ys = maps[c](z, W[:, k:k + c], g, pp)
+        t, xd, xv, xa = drive_inputs(sc, k, c)
+        vis = ((k + np.arange(c)) % sc.vision_every == 0).astype(float)
+        zs, ys = maps[c](z, np.vstack([t, xd.T, xv.T, xa.T, vis]), g, pp)
         zs, ys = np.asarray(zs), np.asarray(ys)
-        Z[k] = z
-        Z[k + 1:k + c] = zs[:, :-1].T
-        Y[k:k + c] = ys.T
+        Zc = np.vstack([z[None, :], zs[:, :-1].T])
         z = zs[:, -1]
         tau_c = ys[:n]
         bad = ~np.isfinite(ys).all(axis=0) | (np.abs(tau_c) > sc.tau_max).any(axis=0) | \
             ~np.isfinite(zs).all(axis=0)
         if bad.any():
             j = int(np.argmax(bad))
-            diverged, when = True, float(t[k + j])
+            diverged, when = True, float(t[j])
             reason = ("non-finite value" if not (np.isfinite(ys[:, j]).all() and np.isfinite(zs[:, j]).all())
                       else f"|tau| > {sc.tau_max:g} N m")
-            Z[k + j + 1:] = np.nan
-            Y[k + j + 1:] = np.nan
+            rec.add(k, Zc[:j + 1], ys[:, :j + 1].T)
             break
+        rec.add(k, Zc, ys.T)
         k += c
         bar.update(k)
     bar.close()
-    return assemble(sc, t, xd, Z, Y, diverged, when, reason, time.perf_counter() - wall0)
+    return rec.result(diverged, when, reason, time.perf_counter() - wall0)
 
 
-def drive_inputs(sc: Scenario):
-    """Per-period inputs of the closed loop: times and the desired trajectory."""
-    t = np.arange(sc.steps) * sc.h
+def drive_inputs(sc: Scenario, k0: int = 0, count: int | None = None):
+    """Per-period inputs of the closed loop for periods k0 .. k0 + count - 1 (default: all):
+    times and the desired trajectory."""
+    count = sc.steps - k0 if count is None else count
+    t = (k0 + np.arange(count)) * sc.h
     xd, xv, xa = sc.desired(t)
     return t, xd, xv, xa
 

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from derive.robot import load_robot
+from ramgen.derive.robot import load_robot
 from ramgen.model import load_model
 
 ROOT = Path(__file__).resolve().parent.parent

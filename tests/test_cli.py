@@ -29,7 +29,8 @@ def test_simulate_writes_results(tmp_path):
     assert m["scheme"] == "ram" and m["law"] == "default" and m["rate_hz"] == 1000.0
     data = np.load(out / "results.npz")
     assert data["tau"].shape == (500, 3) and data["state_theta_d"].shape == (500, 7)
-    assert "RMS x1[0] [0,10]" in p.stdout
+    assert "RMS x1_x [0,0.5] [m]" in p.stdout and "RMS x2 [0,0.5] [m^2]" in p.stdout
+    assert "[1,10]" not in p.stdout  # windows beyond the run are left out of the table
 
 
 def test_compare_writes_table(tmp_path):
@@ -129,7 +130,7 @@ def test_runtime_never_imports_sympy():
     code = ("import sys, ramgen.cli, ramgen.simulate, ramgen.cbackend, ramgen.plots\n"
             "from ramgen.scenario import load_scenario\n"
             "load_scenario('scenarios/paper.toml')\n"
-            "print('sympy' in sys.modules)")
+            "print('sympy' in sys.modules or any(k.startswith('ramgen.derive') for k in sys.modules))")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "False"

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import sympy
 
-from derive import emit
+from ramgen.derive import emit
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"

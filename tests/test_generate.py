@@ -1,4 +1,4 @@
-"""`python -m derive`: reproducible output, and bad robot files rejected without side effects.
+"""`ramgen generate`: reproducible output, and bad robot files rejected without side effects.
 
 * Regenerating the three example robots gives byte-identical files to ``generated/``, both
   into an empty folder and over an existing copy of ``generated/`` (one run each, in
@@ -6,7 +6,7 @@
 * A bad robot file (mutations of ``robots/paper_arm.toml``) exits with status 2 and a
   single stderr line naming the file and the field, with no traceback, and leaves the
   output folder exactly as it was - also when passed together with a good file.
-* ``derive.robot.load_robot`` raises :class:`DescriptionError` with the field in ``.field``.
+* ``ramgen.derive.robot.load_robot`` raises :class:`DescriptionError` with the field in ``.field``.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from derive.robot import DescriptionError, load_robot
+from ramgen.derive.robot import DescriptionError, load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -31,7 +31,7 @@ TIMEOUT = 240
 
 
 def derive_cmd(out: Path, files) -> list[str]:
-    return [sys.executable, "-m", "derive", "--out", str(out), *map(str, files)]
+    return [sys.executable, "-m", "ramgen", "generate", "--out", str(out), *map(str, files)]
 
 
 def derive_env() -> dict:
