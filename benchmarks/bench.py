@@ -53,7 +53,7 @@ import casadi  # noqa: E402
 
 from ramgen.derive.robot import load_robot  # noqa: E402
 from ramgen.cbackend import library, simulate_c  # noqa: E402
-from ramgen.laws import LawOptions, input_layout, state_layout  # noqa: E402
+from ramgen.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
 from ramgen.scenario import load_scenario  # noqa: E402
 from ramgen.simulate import controller_function, gains_vector, simulate  # noqa: E402
 
@@ -208,7 +208,8 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
     tab.title(f"1. controller step: {ROBOT} RAM {'/'.join(VARIANT[1:])}, paper-scenario gains, "
               f"state and inputs of t = {T_MID:g} s of a simulate() run")
     exe = tmp / "step_bench"
-    cmd = [CC, *CFLAGS, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
+    pick = [f'-DRAM_HEADER="{ROBOT}_ram.h"', f"-DRAM_PREFIX={ROBOT}_ram", f"-DRAM_MACRO={ROBOT.upper()}_RAM"]
+    cmd = [CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
            gen / f"{ROBOT}_model.c", "-lm"]
     p = run_cmd(cmd)
     if p.returncode != 0:
@@ -222,7 +223,7 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
     fn.argtypes = [ctypes.c_void_p] * 5
     fn.restype = ctypes.c_int
     work = st0.copy()
-    tau_c, diag_c = np.zeros(3), np.zeros(15)
+    tau_c, diag_c = np.zeros(gm.n), np.zeros(diag_layout(gm).size)
     pw, pg, pt, pdg = _vp(work), _vp(g), _vp(tau_c), _vp(diag_c)
     p_inp = [_vp(row) for row in inp_all]           # rows of a C-contiguous array
 

@@ -18,9 +18,12 @@
  *            the PERIODS recorded periods, one call each (the controller retraces the
  *            recorded run); PERIODS calls;
  *   memcpy   the restore of "restore" alone (its cost); CALLS copies.
- * Prints "<kind> <ns per call>" per batch, then "tau_first t0 t1 t2" (first period from the
- * recorded state), "tau_last t0 t1 t2" (last period at the end of a replay) and
- * "status <number of calls that did not return OK>".
+ * Prints "<kind> <ns per call>" per batch, then "tau_first t0 .. t(n-1)" (the robot's n
+ * torques of the first period from the recorded state), "tau_last t0 .. t(n-1)" (last
+ * period at the end of a replay) and "status <number of calls that did not return OK>".
+ *
+ * The robot and variant are chosen at compile time (default: the paper's arm, RAM):
+ *     -DRAM_HEADER='"planar2_ram.h"' -DRAM_PREFIX=planar2_ram -DRAM_MACRO=PLANAR2_RAM
  */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -28,12 +31,22 @@
 #include <string.h>
 #include <time.h>
 
-#include "paper_arm_ram.h"
+#ifndef RAM_HEADER
+#define RAM_HEADER "paper_arm_ram.h"
+#define RAM_PREFIX paper_arm_ram
+#define RAM_MACRO PAPER_ARM_RAM
+#endif
+#include RAM_HEADER
 
-#define NS PAPER_ARM_RAM_STATE_SIZE
-#define NI PAPER_ARM_RAM_INPUTS_SIZE
-#define NG PAPER_ARM_RAM_GAINS_SIZE
-#define ND PAPER_ARM_RAM_DIAG_SIZE
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+#define NS CAT(RAM_MACRO, _STATE_SIZE)
+#define NI CAT(RAM_MACRO, _INPUTS_SIZE)
+#define NG CAT(RAM_MACRO, _GAINS_SIZE)
+#define ND CAT(RAM_MACRO, _DIAG_SIZE)
+#define N CAT(RAM_MACRO, _N)
+#define STEP CAT(RAM_PREFIX, _step_flat)
+#define STEP_OK CAT(RAM_MACRO, _OK)
 
 static double now_ns(void) {
   struct timespec ts;
@@ -44,7 +57,7 @@ static double now_ns(void) {
 static const char *KINDS[3] = {"restore", "replay", "memcpy"};
 
 int main(int argc, char **argv) {
-  double s0[NS], g[NG], s[NS], tau[3], diag[ND], tau_first[3], tau_last[3];
+  double s0[NS], g[NG], s[NS], tau[N], diag[ND], tau_first[N], tau_last[N];
   double *in;
   volatile double sink = 0.0;
   long periods, batches, calls, b, k, bad = 0;
@@ -70,7 +83,7 @@ int main(int argc, char **argv) {
   /* warm-up (about 20 ms): caches, branch predictors, the CPU's clock */
   for (k = 0; k < 20000; ++k) {
     memcpy(s, s0, sizeof s);
-    paper_arm_ram_step_flat(s, in, g, tau, diag);
+    STEP(s, in, g, tau, diag);
   }
 
   for (b = 0; b < batches; ++b) {
@@ -82,10 +95,10 @@ int main(int argc, char **argv) {
       if (kind == 0) {
         for (k = 0; k < calls; ++k) {
           memcpy(s, s0, sizeof s);
-          bad += paper_arm_ram_step_flat(s, in, g, tau, diag) != PAPER_ARM_RAM_OK;
+          bad += STEP(s, in, g, tau, diag) != STEP_OK;
         }
       } else if (kind == 1) {
-        for (k = 0; k < periods; ++k) bad += paper_arm_ram_step_flat(s, in + NI * k, g, tau, diag) != PAPER_ARM_RAM_OK;
+        for (k = 0; k < periods; ++k) bad += STEP(s, in + NI * k, g, tau, diag) != STEP_OK;
         n = (double)periods;
       } else {
         for (k = 0; k < calls; ++k) {
@@ -99,11 +112,14 @@ int main(int argc, char **argv) {
     }
   }
   memcpy(s, s0, sizeof s);
-  paper_arm_ram_step_flat(s, in, g, tau_first, diag);
-  for (k = 1; k < periods; ++k) paper_arm_ram_step_flat(s, in + NI * k, g, tau, diag);
+  STEP(s, in, g, tau_first, diag);
+  for (k = 1; k < periods; ++k) STEP(s, in + NI * k, g, tau, diag);
   memcpy(tau_last, periods > 1 ? tau : tau_first, sizeof tau_last);
-  printf("tau_first %.17g %.17g %.17g\n", tau_first[0], tau_first[1], tau_first[2]);
-  printf("tau_last %.17g %.17g %.17g\n", tau_last[0], tau_last[1], tau_last[2]);
+  printf("tau_first");
+  for (i = 0; i < N; ++i) printf(" %.17g", tau_first[i]);
+  printf("\ntau_last");
+  for (i = 0; i < N; ++i) printf(" %.17g", tau_last[i]);
+  printf("\n");
   printf("status %ld\n", bad);
   free(in);
   return sink == 12345.678 ? 1 : 0; /* use sink */

@@ -188,6 +188,11 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
             tasks.append(Task(tname, kind))
     if sum(_task_dim(t) for t in tasks) > n:
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {n} joints")
+    for i, t in enumerate(tasks):
+        twin = next((u for u in tasks[:i] if (u.kind, u.frame_from, u.frame_to) == (t.kind, t.frame_from, t.frame_to)),
+                    None)
+        if twin is not None:
+            raise DescriptionError(src, f"tasks[{i}]", f"duplicates task {twin.name!r} (same kind and frames)")
     return Robot(name=name, description=desc, gravity=(float(grav[0]), float(grav[1])),
                  links=tuple(links), tool=tool, tasks=tuple(tasks), source_hash=source_hash)
 

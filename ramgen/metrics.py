@@ -151,11 +151,13 @@ def table(metrics: list[dict]) -> str:
     rows.append(("", heads))
     names = metrics[0]["task_rows"]
     units = metrics[0]["units"]["task_errors"]
+    shown = set()
     for w in ("[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
         labels = {m["task_errors"][w]["label"] for m in metrics if w in m["task_errors"]}
         wl = w if labels == {w} or not labels else "/".join(sorted(labels))
-        if all(m["task_errors"].get(w, {}).get("empty", True) for m in metrics):
-            continue   # the window lies beyond every run
+        if all(m["task_errors"].get(w, {}).get("empty", True) for m in metrics) or wl in shown:
+            continue   # the window lies beyond every run, or a shorter run made it the same as another
+        shown.add(wl)
         for i, nm in enumerate(names):
             vals = []
             for m in metrics:

@@ -1,4 +1,7 @@
-"""Figures like the paper's Figs 5-7, drawn from measured runs (PNG)."""
+"""Figures like the paper's Figs 5-7, drawn from measured runs (PNG), for any task list.
+
+Each run's panels shade that run's own singular window (σ < ε of the Jacobian it
+inverts) and mark where it diverged."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,8 +10,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
-from .metrics import main_singular_window  # noqa: E402
+from .metrics import identifiable_sums, main_singular_window  # noqa: E402
 from .simulate import Result  # noqa: E402
 
 STYLE = {"ram": dict(color="tab:blue", lw=1.3), "ch": dict(color="tab:red", lw=1.0, ls="--")}
@@ -28,44 +32,75 @@ def _sigma_name(r: Result) -> str:
     return "Ĵ2" if r.scenario.options.resolution == "alternative" else "Ĵ2N̂1"
 
 
-def _shade(ax, window, name="Ĵ2N̂1"):
-    if window is not None:
-        ax.axvspan(window[0], window[1], color="0.85", zorder=0, label=f"σ({name}) < ε")
-
-
-def _window(runs):
-    r = next((r for r in runs if r.scenario.options.scheme == "ram"), runs[0])
+def _window(r: Result):
+    """The run's own longest singular window (each scheme inverts its own Jacobian)."""
     return main_singular_window(r, float(r.scenario.gains["eps"][0, 0]))
 
 
+SHADE = {"ram": dict(color="0.85"), "ch": dict(facecolor="none", edgecolor="tab:red", hatch="///", lw=0.0,
+                                               alpha=0.5)}
+
+
+def _mark(ax, runs: list[Result]):
+    """Shade each run's singular window and mark where a run diverged."""
+    for r in runs:
+        win = _window(r)
+        sch = r.scenario.options.scheme
+        if win is not None:
+            who = f", {LABEL[sch]}" if len(runs) > 1 else ""
+            ax.axvspan(win[0], win[1], zorder=0, label=f"σ({_sigma_name(r)}) < ε{who}", **SHADE[sch])
+        if r.diverged and r.diverged_at is not None:
+            ax.axvline(r.diverged_at, color="k", lw=1.0, ls="-.",
+                       label=f"{LABEL[sch]} diverged, t = {r.diverged_at:.3f} s")
+
+
+def _rows(gm):
+    """(title, axis label, unit) of every task row."""
+    out = []
+    for t in gm.tasks:
+        if t["kind"] == "tip_position":
+            out += [(f"task {t['name']} (tip position), x axis", f"x̃ ({t['name']})", "m"),
+                    (f"task {t['name']} (tip position), y axis", f"ỹ ({t['name']})", "m")]
+        else:
+            what = f"squared distance {t['frame_from']} → {t['frame_to']}"
+            out += [(f"task {t['name']} ({what})", f"x̃ ({t['name']})", "m²")]
+    return out
+
+
 def fig5(runs: list[Result], path: Path):
-    """(a, b) primary task errors, (c) subtask error, (d) tip path in the plane."""
+    """One panel per task row (its error), and the tip path in the plane where a task is
+    the tip position."""
     gm = runs[0].scenario.model
-    win = _window(runs)
-    fig, axs = plt.subplots(2, 2, figsize=(12, 8))
-    titles = ["(a) primary task error, x axis", "(b) primary task error, y axis", "(c) subtask error"]
-    units = ["m", "m", "m²"]
-    rows = min(3, gm.m)
-    for i in range(rows):
+    rows = _rows(gm)
+    tip = next((t["row"] for t in gm.tasks if t["kind"] == "tip_position"), None)
+    panels = len(rows) + (tip is not None)
+    ncol = 1 if panels == 1 else 2
+    nrow = -(-panels // ncol)
+    fig, axs = plt.subplots(nrow, ncol, figsize=(6 * ncol, 4 * nrow), squeeze=False)
+    letters = "abcdefghijklmnop"
+    for i, (title, ylab, unit) in enumerate(rows):
         ax = axs.flat[i]
-        _shade(ax, win, _sigma_name(runs[0]))
+        _mark(ax, runs)
         for r in runs:
             ax.plot(r.t, r.xd[:, i] - r.x[:, i], label=_label(r), **STYLE[r.scenario.options.scheme])
-        ax.set_title(titles[i])
+        ax.set_title(f"({letters[i]}) error of {title}")
         ax.set_xlabel("t [s]")
-        ax.set_ylabel(f"x̃ [{units[i]}]")
+        ax.set_ylabel(f"{ylab} [{unit}]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    ax = axs.flat[3]
-    ax.plot(runs[0].xd[:, 0], runs[0].xd[:, 1], color="k", lw=2.5, alpha=0.35, label="desired")
-    for r in runs:
-        ax.plot(r.x[:, 0], r.x[:, 1], label=_label(r), **STYLE[r.scenario.options.scheme])
-    ax.set_title("(d) primary task in the X-Y plane")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if tip is not None:
+        ax = axs.flat[len(rows)]
+        ax.plot(runs[0].xd[:, tip], runs[0].xd[:, tip + 1], color="k", lw=2.5, alpha=0.35, label="desired")
+        for r in runs:
+            ax.plot(r.x[:, tip], r.x[:, tip + 1], label=_label(r), **STYLE[r.scenario.options.scheme])
+        ax.set_title(f"({letters[len(rows)]}) tip position in the X-Y plane")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axs.flat)[panels:]:
+        ax.set_visible(False)
     fig.suptitle("Multi-task tracking (cf. Fig. 5)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -74,10 +109,9 @@ def fig5(runs: list[Result], path: Path):
 
 def fig6(runs: list[Result], path: Path):
     """Commanded joint torques, one panel per run."""
-    win = _window(runs)
     fig, axs = plt.subplots(len(runs), 1, figsize=(11, 3.6 * len(runs)), squeeze=False)
     for k, (ax, r) in enumerate(zip(axs[:, 0], runs)):
-        _shade(ax, win, _sigma_name(r))
+        _mark(ax, [r])
         for j in range(r.tau.shape[1]):
             ax.plot(r.t, r.tau[:, j], lw=1.0, label=f"τ{j + 1}")
         ax.set_title(f"({'abcdefgh'[k]}) commanded joint torques, {_label(r)}")
@@ -91,21 +125,48 @@ def fig6(runs: list[Result], path: Path):
     plt.close(fig)
 
 
+def _estimates(ax, r: Result, key: str, title: str):
+    """Estimates as solid lines, their true values dotted in the same colour; theta_d
+    entries that act only through their sum are drawn as that sum."""
+    gm = r.scenario.model
+    names, true, est = gm.names(key), gm.true(key), r.state[key]
+    curves = []
+    groups = identifiable_sums(gm) if key == "theta_d" else []
+    grouped = {i for g in groups for i in g}
+    for j, nm in enumerate(names):
+        if j not in grouped:
+            curves.append((nm.replace("theta_", "θ"), est[:, j], true[j]))
+    for g in groups:
+        curves.append(("+".join(names[i].replace("theta_", "θ") for i in g),
+                       est[:, list(g)].sum(axis=1), float(true[list(g)].sum())))
+    for label, y, y_true in curves:
+        line, = ax.plot(r.t, y, lw=1.0, label=label)
+        ax.axhline(y_true, color=line.get_color(), lw=0.9, ls=":")
+    h, lab = ax.get_legend_handles_labels()
+    h.append(Line2D([], [], color="0.3", lw=0.9, ls=":"))
+    lab.append("true value (dotted, same colour)")
+    ax.legend(h, lab, fontsize=7, ncol=2)
+    note = " (sums where only the sum is identifiable)" if groups else ""
+    ax.set_title(title + note)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("estimate [SI]")
+    ax.grid(alpha=0.3)
+
+
 def fig7(r: Result, path: Path):
     """(a) damping and sigma (and mu), (b) bound estimates, (c) theta_d, (d) theta_k."""
     gm = r.scenario.model
-    win = _window([r])
     fig, axs = plt.subplots(2, 2, figsize=(12, 8))
     ax = axs[0, 0]
-    _shade(ax, win, _sigma_name(r))
+    _mark(ax, [r])
     ax.plot(r.t, r.diag["sigma"][:, 0], label=f"σ of {_sigma_name(r)}")
     ax.plot(r.t, r.diag["damping"][:, 0], label="damping λ_G")
     ax.axhline(float(r.scenario.gains["eps"][0, 0]), color="k", lw=0.8, ls=":", label="ε")
-    ax.set_ylabel("σ, λ_G")
+    ax.set_ylabel("σ, λ_G [1]")
     ax.set_xlabel("t [s]")
     ax2 = ax.twinx()
     ax2.plot(r.t, r.diag["mu"][:, 0], color="tab:green", lw=0.8, alpha=0.7, label="μ")
-    ax2.set_ylabel("μ")
+    ax2.set_ylabel("μ [1]")
     ax2.set_ylim(-0.05, 1.05)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
@@ -114,24 +175,25 @@ def fig7(r: Result, path: Path):
     ax.grid(alpha=0.3)
     ax = axs[0, 1]
     if "D" in r.state:
+        _mark(ax, [r])
         for j in range(gm.n):
             ax.plot(r.t, r.state["D"][:, j], label=f"D̂{j + 1}")
         ax.legend(fontsize=8)
-    ax.set_title("(b) estimates of the disturbance bounds")
+        ax.set_title("(b) estimates of the disturbance bounds")
+    else:
+        ax.text(0.5, 0.5, f"{LABEL[r.scenario.options.scheme]} estimates no disturbance bound",
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set_title("(b) disturbance bounds")
+        ax.set_xticks([])
+        ax.set_yticks([])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("D̂ [N m]")
     ax.grid(alpha=0.3)
-    for ax, key, title in ((axs[1, 0], "theta_d", "(c) dynamic parameter estimates"),
-                           (axs[1, 1], "theta_k", "(d) kinematic parameter estimates")):
-        names = gm.names(key)
-        true = gm.true(key)
-        for j, nm in enumerate(names):
-            line, = ax.plot(r.t, r.state[key][:, j], lw=1.0, label=nm.replace("theta_", "θ"))
-            ax.axhline(true[j], color=line.get_color(), lw=0.7, ls=":")
-        ax.set_title(title + " (dotted: true)")
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
+    _estimates(axs[1, 0], r, "theta_d", "(c) dynamic parameter estimates")
+    _estimates(axs[1, 1], r, "theta_k", "(d) kinematic parameter estimates")
+    for ax in (axs[1, 0], axs[1, 1]):
+        if r.diverged and r.diverged_at is not None:
+            ax.axvline(r.diverged_at, color="k", lw=1.0, ls="-.")
     fig.suptitle(f"Parameter adaptation, {_label(r)} (cf. Fig. 7)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -139,15 +201,13 @@ def fig7(r: Result, path: Path):
 
 
 def all_figures(runs: list[Result], out: Path) -> list[str]:
+    """Figs 5 and 6 for all runs together, a Fig. 7 per run (RAM and C-H)."""
     out = Path(out)
     files = ["fig5_tracking.png", "fig6_torques.png"]
     fig5(runs, out / files[0])
     fig6(runs, out / files[1])
     for r in runs:
-        if r.scenario.options.scheme == "ram":
-            name = "fig7_adaptation.png" if len(runs) == 1 else f"fig7_adaptation_{r.scenario.options.tag}.png"
-            fig7(r, out / name)
-            files.append(name)
+        name = "fig7_adaptation.png" if len(runs) == 1 else f"fig7_adaptation_{r.scenario.options.tag}.png"
+        fig7(r, out / name)
+        files.append(name)
     return files
-
-

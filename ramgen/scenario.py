@@ -179,6 +179,7 @@ def _check_gain_set(sc: Scenario):
 
 
 GAIN_NONNEG = ("nu",)
+PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
 
 
 def scenario_from_dict(data: dict, src: str) -> Scenario:
@@ -264,10 +265,15 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
             raise ScenarioError(src, f"gains.{key}", "unknown gain")
         b = known[key]
         if b.rows == 1 and b.cols == 1:
+            if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
+                v = v[0]   # the per-row list of a one-row task set
             val = _num(src, f"gains.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
             gains[key] = np.array([[val]])
         elif b.cols == 1:
             if isinstance(v, list):
+                if len(v) != b.rows:
+                    raise ScenarioError(src, f"gains.{key}", f"must be a number or a list of {b.rows} numbers "
+                                        f"(one per row), got {len(v)}")
                 gains[key] = _vec(src, f"gains.{key}", v, b.rows, positive=True).reshape(-1, 1)
             else:
                 gains[key] = np.full((b.rows, 1), _num(src, f"gains.{key}", v, positive=True))
