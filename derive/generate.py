@@ -7,11 +7,15 @@ and moved into place together.  Errors are one line naming the file and field (e
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import shutil
 import sys
+import tomllib
 from pathlib import Path
+
+import numpy as np
 
 from . import emit
 from .functions import model_functions
@@ -20,6 +24,7 @@ from .robot import DescriptionError, load_robot
 from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
                          input_layout, state_layout)
 from ramgen.model import GeneratedModel
+from ramgen.paths import SCENARIOS
 from ramgen.plant import build_plant_substep, plant_layout
 
 
@@ -103,8 +108,54 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     substep = build_plant_substep(gm)
     manifest["plant"] = plant(substep, gm, dest)
     manifest["c_controllers"] = render_c_runtime(gm, dest, ctx, env, steps, substep)
+    gains = render_gains(gm, dest, ctx, env, manifest["c_controllers"])
+    if gains:
+        manifest["gains_header"] = gains
     manifest["files"] = sorted(p.name for p in dest.iterdir()) + ["manifest.json"]
     (dest / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def default_scenario(name: str) -> Path | None:
+    """The scenario that <robot>_gains.h is filled from: the first scenarios/*.toml (by
+    file name) that runs this robot with the shipped law (scheme ram, law default)."""
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        head = tomllib.loads(path.read_text(encoding="utf-8")).get("scenario", {})
+        if (head.get("robot") == name and head.get("scheme", "ram") == "ram"
+                and head.get("law", "default") == "default"):
+            return path
+    return None
+
+
+def render_gains(gm: GeneratedModel, dest: Path, base: dict, env, c_out: dict) -> dict | None:
+    """<robot>_gains.h: <variant>_gains_default() and <variant>_init_default() with the
+    values of the robot's scenario, exactly as the scenario loader packs them."""
+    path = default_scenario(gm.name)
+    if path is None or not c_out:
+        return None
+    from ramgen.scenario import load_scenario
+    from ramgen.simulate import gains_vector
+    sc = load_scenario(path, model=gm)
+    est = sc.estimates
+    flat = {"theta_d0": est["theta_d"], "theta_k0": est["theta_k"], "theta_dk0": est["theta_dk"],
+            "D0": est["D"], "P_d0": np.asarray(est["P_d"]).flatten(order="F"),
+            "P_k0": np.asarray(est["P_k"]).flatten(order="F")}
+    variants = []
+    for opts in C_VARIANTS:
+        if opts.tag not in c_out:
+            continue
+        scv = sc.with_overrides(scheme=opts.scheme, law=opts.law, resolution=opts.resolution)
+        GL, vec = gains_layout(gm, opts), gains_vector(scv)
+        blocks = [{"name": b.name, "size": b.size, "vals": [_fmt(v) for v in vec[GL.slice(b.name)]]}
+                  for b in GL.blocks]
+        names = ["theta_d0", "theta_k0"] + (["theta_dk0", "D0", "P_d0", "P_k0"] if opts.scheme == "ram" else [])
+        init = [{"name": a, "size": len(flat[a]), "vals": [_fmt(v) for v in flat[a]]} for a in names]
+        variants.append({"p": c_out[opts.tag]["c_name"], "tag": opts.tag, "gains": blocks, "init": init})
+    fname = f"{gm.name}_gains.h"
+    ctx = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "generator_hash", "tools")}
+    ctx.update(robot=gm.name, guard=f"{gm.name.upper()}_GAINS_H", variants=variants, scenario=_rel(path),
+               scenario_hash=hashlib.sha256(path.read_bytes()).hexdigest(), rate=sc.rate)
+    render(env, dest, ctx, [("gains.h.jinja", fname, "gains and initial estimates from a scenario")])
+    return {"file": fname, "scenario": _rel(path)}
 
 
 C_VARIANTS = (LawOptions("ram", "default", "gaussian"), LawOptions("ram", "paper", "gaussian"),
@@ -129,6 +180,24 @@ def _c_names(prefix: str, tag: str) -> str:
     return f"{prefix}_{'ram' if tag == 'ram_default' else tag}"
 
 
+def stack_bound(estimate: int) -> int:
+    """The stack figure the header states: the step's arrays, copies and kernel scalars,
+    plus 1 kB for frames and spills, rounded up to 256 bytes (tests/test_usability.py
+    checks it against gcc's -fstack-usage of step + step_flat + kernel, -O0 to -O3, -Os)."""
+    return -(-(estimate + 1024) // 256) * 256
+
+
+def task_rows(gm: GeneratedModel) -> list[str]:
+    """Each task row as the header documents it: name, what it is, its unit."""
+    rows = []
+    for t in gm.tasks:
+        if t["kind"] == "tip_position":
+            rows += [f"{t['name']}_x: tip x [m]", f"{t['name']}_y: tip y [m]"]
+        else:
+            rows.append(f"{t['name']}: squared distance {t['frame_from']} -> {t['frame_to']} [m^2]")
+    return rows
+
+
 def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dict, sub) -> dict:
     """Embeddable C: one controller API per C variant, the plant step, the sim drivers."""
     prefix = gm.name
@@ -147,8 +216,10 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
                          {"name": "theta_dk0", "field": "theta_dk", "size": len(gm.manifest["coupling"]),
                           "required": False},
                          {"name": "D0", "field": "D", "size": gm.n, "required": True},
-                         {"name": "P_d0", "field": "P_d", "size": len(gm.theta_d) ** 2, "required": True},
-                         {"name": "P_k0", "field": "P_k", "size": len(gm.theta_k) ** 2, "required": True}]
+                         {"name": "P_d0", "field": "P_d", "size": len(gm.theta_d) ** 2, "required": True,
+                          "square": len(gm.theta_d)},
+                         {"name": "P_k0", "field": "P_k", "size": len(gm.theta_k) ** 2, "required": True,
+                          "square": len(gm.theta_k)}]
             if opts.law == "default":
                 title = "RAM controller (default law, Gaussian singularity-robust resolution)"
                 summary = ("Robust adaptive multi-priority control, eqs 33-43 and 61-66, with ramgen's "
@@ -167,6 +238,7 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
         work = emit.function_record_work(kernel)
         code = emit.casadi_c(f"{p}_gen", [kernel])
         positive = [b.name for b in GL.blocks if b.size == 1 and b.name != "nu"]
+        nonneg = [b.name for b in GL.blocks if b.name == "nu"]
         rates = [("lambda_d", "h"), ("lambda_k", "h")] if opts.scheme == "ram" else []
         ctx = dict(common, p=p, P=p.upper(), guard=f"{p.upper()}_H", robot=prefix, scheme=opts.scheme,
                    title=title, summary=summary, n=gm.n, m=gm.m,
@@ -175,9 +247,10 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
                    h_offset=GL.offsets["h"], init_args=init_args, n_theta_dk=len(gm.manifest["coupling"]),
                    kernel=kernel.name(), work=work,
                    positive_offsets=[GL.offsets[k] for k in positive],
+                   nonneg_offsets=[GL.offsets[k] for k in nonneg], task_rows=task_rows(gm),
                    rate_products=[(GL.offsets[a], GL.offsets[b]) for a, b in rates],
-                   stack_bytes=8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size + GL.size
-                                    + IL.size + gm.n + DL.size),
+                   stack_bytes=stack_bound(8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size
+                                                + GL.size + IL.size + gm.n + DL.size)),
                    casadi_code=code)
         render(env, dest, ctx, [("controller.h.jinja", f"{p}.h", title), ("controller.c.jinja", f"{p}.c", title)])
         out[opts.tag] = {"c_name": p, "header": f"{p}.h", "source": f"{p}.c"}

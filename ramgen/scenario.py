@@ -182,14 +182,14 @@ GAIN_NONNEG = ("nu",)
 PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
 
 
-def scenario_from_dict(data: dict, src: str) -> Scenario:
+def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
     head = _table(src, data, "scenario")
     _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
     robot = _get(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
     try:
-        gm = load_model(robot)
+        gm = model if model is not None and model.name == robot else load_model(robot)
     except ModelNotFound:
         raise ScenarioError(src, "scenario.robot", f"no generated model {robot!r}") from None
     if gm.manifest.get("controllers_unsupported"):
@@ -313,7 +313,9 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, model: GeneratedModel | None = None) -> Scenario:
+    """Read and validate a scenario file (against ``model`` when given and it is the
+    scenario's robot, else the generated model of that name)."""
     path = Path(path)
     src = str(path)
     try:
@@ -326,4 +328,4 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, "<toml>", f"not valid TOML ({exc})") from None
-    return scenario_from_dict(data, src)
+    return scenario_from_dict(data, src, model)

@@ -15,7 +15,8 @@
  * run (`ramgen simulate --scenario scenarios/paper.toml`) period for period.
  *
  * Only C99 and the generated headers are used; nothing allocates (the controller state is
- * one struct on the stack, about 1.7 kB; one step uses about 7.5 kB of stack).
+ * one struct on the stack, about 1.7 kB; one step uses at most 12032 bytes of stack, the
+ * figure paper_arm_ram.h states).
  *
  * Usage: embed [--tau FILE] [--duration SECONDS]
  *   --tau FILE          write the commanded torque of every period to FILE, one line per
