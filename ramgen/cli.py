@@ -1,8 +1,9 @@
 """Command line: ``ramgen simulate``, ``ramgen compare`` and ``ramgen generate``.
 
 Errors in the scenario or the arguments are reported in one line naming the field, with
-exit code 2; nothing is written unless the whole run succeeds (results are assembled in
-a temporary folder and moved into ``--out`` at the end).
+exit code 2; nothing is written unless the whole run completes (results are assembled in
+a temporary folder and moved into ``--out`` at the end).  A run that diverges is a
+completed run: its results are written and the exit code is 3 (EXIT_DIVERGED).
 """
 from __future__ import annotations
 

@@ -89,6 +89,8 @@ def compute_metrics(r: Result) -> dict:
     rows = task_rows(gm)
     row_names = [nm for nm, _ in rows]
     errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
+    if sc.duration > WINDOWS[0][1]:   # a longer run also gets its whole length
+        errors["run"] = window_stats(r, 0.0, sc.duration)
     mu = r.diag["mu"][:, 0]
     okmu = np.isfinite(mu)
     mu_stats = {
@@ -152,7 +154,7 @@ def table(metrics: list[dict]) -> str:
     names = metrics[0]["task_rows"]
     units = metrics[0]["units"]["task_errors"]
     shown = set()
-    for w in ("[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
+    for w in ("run", "[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
         labels = {m["task_errors"][w]["label"] for m in metrics if w in m["task_errors"]}
         wl = w if labels == {w} or not labels else "/".join(sorted(labels))
         if all(m["task_errors"].get(w, {}).get("empty", True) for m in metrics) or wl in shown:
