@@ -24,7 +24,7 @@ from . import __version__
 from .paths import SCENARIOS, set_generated
 
 DEFAULT_SCENARIO = SCENARIOS / "paper.toml"
-STORE_BUDGET_MB = 200
+STORE_BUDGET_MB = 150
 EXIT_DIVERGED = 3
 
 

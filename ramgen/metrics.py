@@ -62,13 +62,13 @@ def task_rows(gm) -> list[tuple[str, str]]:
 
 def window_stats(r: Result, a: float, b: float) -> dict:
     """Error statistics on [a, b], cut at the run's end or its divergence: the real end
-    is in ``end_s`` and ``label`` (e.g. [1,4.64] when the run diverged at 4.64 s)."""
+    is in ``end_s`` and ``label`` (e.g. [1,4.644] when the run diverged at 4.644 s)."""
     end = min(b, r.scenario.duration)
     cut = bool(r.diverged and r.diverged_at is not None and r.diverged_at < end)
     if cut:
         end = r.diverged_at
     st = task_error_stats(r, a, end)
-    st.update(start_s=a, end_s=float(end), label=f"[{a:g},{float(end):.3g}]",
+    st.update(start_s=a, end_s=float(end), label=f"[{a:g},{round(float(end), 3):g}]",
               cut_by_divergence=cut, empty=bool(end < a))
     return st
 

@@ -152,7 +152,7 @@ def test_huge_duration_refused_in_one_line(tmp_path):
 
 def test_save_every_over_the_memory_budget_refused(tmp_path):
     line = one_line_error(ramgen("simulate", "--duration", "2000", "--save-every", "1", "--out", tmp_path / "o"))
-    assert "--save-every 1" in line and "budget 200 MB" in line and "use --save-every" in line
+    assert "--save-every 1" in line and "budget 150 MB" in line and "use --save-every" in line
 
 
 def test_storage_plan_keeps_long_runs_under_the_budget():
@@ -195,7 +195,7 @@ def test_diverged_run_exits_3_with_results(tmp_path):
     assert m["diverged"] and 4.0 < m["diverged_at_s"] < 5.0
     w = m["task_errors"]["[1,10]"]
     assert w["cut_by_divergence"] and w["end_s"] == m["diverged_at_s"]
-    assert w["label"] == f"[1,{m['diverged_at_s']:.3g}]"
+    assert w["label"] == f"[1,{round(m['diverged_at_s'], 3):g}]"
     assert m["task_errors"]["[6,10]"]["empty"]
     assert {"fig5_tracking.png", "fig6_torques.png", "fig7_adaptation.png"} <= {f.name for f in out.iterdir()}
     assert f"RMS x1_x {w['label']} [m]" in p.stdout
@@ -421,3 +421,14 @@ def test_runtime_paths_follow_the_override(tmp_path, monkeypatch):
     monkeypatch.delenv("RAMGEN_GENERATED")
     assert paths.generated_dir() == paths.DATA / "generated"
     assert os.path.isfile(paths.SCENARIOS / "paper.toml") and os.path.isdir(paths.TEMPLATES)
+
+
+def test_progress_bar_shows_eta(capsys):
+    from ramgen.simulate import Progress
+    bar = Progress(100, "ram_default 1000 Hz", enabled="force")
+    bar.t0 -= 2.0                       # as if 2 s had passed
+    bar.update(25)
+    bar.close()
+    err = capsys.readouterr().err
+    eta = float(re.search(r"ETA\s+([0-9.]+) s", err).group(1))
+    assert "25.0%" in err and 5.5 < eta < 6.5   # 2 s for a quarter: about 6 s to go
