@@ -21,9 +21,8 @@ import numpy as np
 from .errors import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
-from .plant import plant_params
 from .scenario import Scenario
-from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state
+from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 C_CHUNK = 20000   # periods per call into the C loop
@@ -101,7 +100,7 @@ def simulate_c(sc: Scenario, progress=False, save_every: int = 1):
     rec = Recorder(sc, nz, ny, save_every)
     st = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
-    pp = np.ascontiguousarray(plant_params(gm, sc.disturbance, sc.h))
+    pp = np.ascontiguousarray(plant_vector(sc))
     q, qd = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
     reason = ctypes.c_int(0)
     bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (C)", progress)

@@ -100,6 +100,7 @@ def compute_metrics(r: Result) -> dict:
         "crossings_of_0.5": int(np.count_nonzero(np.diff((mu[okmu] < 0.5).astype(int)))),
     }
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
+    every = int(r.meta.get("save_every", 1))
     if "max_abs_tau" in r.meta:   # every period, also where only every K-th one is stored
         max_tau, dtau = r.meta["max_abs_tau"], r.meta["sum_abs_dtau"]
     else:
@@ -129,12 +130,19 @@ def compute_metrics(r: Result) -> dict:
         "main_singular_window": main_singular_window(r, eps),
         "mu": mu_stats,
         "max_abs_tau": max_tau,
+        # the law's torque before shaping and actuator limits, and the time each joint spends
+        # at its limit (the plant applies the command clipped to +-tau_limit); over the stored
+        # periods (every save_every-th)
+        "max_abs_tau_law": np.max(np.abs(r.diag["tau"][np.isfinite(r.diag["tau"]).all(axis=1)]), axis=0).tolist(),
+        "saturation_time_s": (every * sc.h * np.sum(np.abs(tau) >= sc.tau_limit_vector, axis=0)).tolist(),
+        "max_abs_qd": float(np.max(np.abs(r.qd[np.isfinite(r.qd).all(axis=1)]))),
         "sum_abs_dtau": dtau,
-        "save_every": int(r.meta.get("save_every", 1)),
+        "save_every": every,
         "estimates": est,
         "diverged": bool(r.diverged), "diverged_at_s": r.diverged_at, "divergence_reason": r.divergence_reason,
         "wall_time_s": r.wall_time,
         "units": {"task_errors": dict(rows), "max_abs_tau": "N m", "sum_abs_dtau": "N m",
+                  "max_abs_tau_law": "N m", "saturation_time_s": "s", "max_abs_qd": "rad/s",
                   "singular_windows": "s", "main_singular_window": "s", "diverged_at_s": "s",
                   "rate_hz": "Hz", "duration_s": "s", "wall_time_s": "s", "mu": "1",
                   "estimates": "SI (per parameter: kg m^2, kg m, m, m^2; D in N m)",

@@ -56,14 +56,20 @@ def initial_state(sc: Scenario) -> np.ndarray:
         vals.update(theta_dk=e["theta_dk"], D=e["D"], P_d=e["P_d"], P_k=e["P_k"],
                     y_d=np.zeros(n), W1=np.zeros((n, pd)), W2=np.zeros((n, pd)), x_f=np.zeros(m),
                     W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), regime=0.0,
-                    started=0.0)
-    return SL.pack(vals)
+                    started=0.0, v_f=np.zeros(n))
+    return SL.pack({b.name: vals[b.name] for b in SL.blocks})
+
+
+def plant_vector(sc: Scenario) -> np.ndarray:
+    """The plant's parameters for a scenario (true parameters, disturbance, limits)."""
+    return plant_params(sc.model, sc.disturbance, sc.h, theta_d=sc.plant_theta_d, tau_limit=sc.tau_limit_vector)
 
 
 def gains_vector(sc: Scenario) -> np.ndarray:
     GL = gains_layout(sc.model, sc.options)
     vals = dict(sc.gains)
     vals["h"] = sc.h
+    vals["tau_limit"] = sc.tau_limit_vector
     if sc.options.scheme == "ch":
         vals["Gamma_d"] = sc.estimates["P_d"]
         vals["Gamma_k"] = sc.estimates["P_k"]
@@ -176,7 +182,7 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     loop, nz = closed_loop(gm, opts, sc.substeps, ctrl)
     DL = diag_layout(gm)
     g = gains_vector(sc)
-    pp = plant_params(gm, sc.disturbance, sc.h)
+    pp = plant_vector(sc)
     z = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
     rec = Recorder(sc, nz, n + DL.size + m, save_every)
     maps = {}
@@ -193,7 +199,7 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
         zs, ys = np.asarray(zs), np.asarray(ys)
         Zc = np.vstack([z[None, :], zs[:, :-1].T])
         z = zs[:, -1]
-        tau_c = ys[:n]
+        tau_c = np.vstack([ys[:n], ys[n + DL.offsets["tau"]:n + DL.offsets["tau"] + n]])  # command, law
         bad = ~np.isfinite(ys).all(axis=0) | (np.abs(tau_c) > sc.tau_max).any(axis=0) | \
             ~np.isfinite(zs).all(axis=0)
         if bad.any():

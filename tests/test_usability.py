@@ -75,8 +75,9 @@ def reach_scenario(gen: Path) -> str:
     lambda_fk as the one-entry list of its one task row."""
     data = tomllib.loads(PAPER.read_text())
     man = json.loads((gen / "reach2" / "manifest.json").read_text())
-    g = dict(data["gains"], lambda_fk=[20.0])
-    g.pop("Km2")
+    from ramgen.laws import gains_layout
+    known = {b.name for b in gains_layout(load_model("reach2", gen), LawOptions("ram")).blocks}
+    g = {k: v for k, v in dict(data["gains"], lambda_fk=[20.0]).items() if k in known}  # no subtask gains
     lines = ['[scenario]\nrobot = "reach2"\nduration = 2.0\nrate = 1000.0\n',
              "[initial]\nq_deg = [30.0, 60.0]\nqd = [0.0, 0.0]\n",
              "[plant]\nsubstep = 1e-4\n",
@@ -370,8 +371,9 @@ def test_controller_ignores_the_time_input():
     """in.t is logged only: the same state and inputs at another t give the same step."""
     gm = load_model("paper_arm")
     sc = load_scenario(PAPER)
-    for opts in (LawOptions("ram", "default", "gaussian"), LawOptions("ch", "paper", "gaussian")):
-        s = sc.with_overrides(scheme=opts.scheme, law=opts.law)
+    for scheme in ("ram", "ch"):
+        s = sc.with_overrides(scheme=scheme)
+        opts = s.options
         F = controller_function(gm, opts)
         x0 = gm.eval("x", s.q0, gm.theta_kb)
         xd, xv, xa = s.desired(np.array([0.3]))
