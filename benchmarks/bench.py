@@ -1,11 +1,11 @@
 """ramgen benchmarks (`make bench`): one plain-text table, sections 1-3 and the targets.
 
-1. Controller step (paper_arm, RAM default law, Gaussian resolution, paper-scenario gains)
+1. Controller step (paper_arm, RAM default law, bounded resolution, paper-scenario gains)
    at a mid-run state: the state and inputs of period t = 2 s of a simulate() run.
      - C timed inside C (benchmarks/step_bench.c, gcc -O2 -std=c99 against the generated
        paper_arm_ram.c + paper_arm_model.c): paper_arm_ram_step_flat in batches of calls,
        clock_gettime(CLOCK_MONOTONIC) around each batch.  Baseline: every call starts from
-       the mid-run state (restored by a memcpy of the 211 doubles before every call, inside
+       the mid-run state (restored by a memcpy of the state vector before every call, inside
        the timed region; the memcpy alone is timed too).  Second row: a replay of the 1000
        recorded periods from t = 2 s, the state evolving in place (restored per batch,
        untimed), so the controller retraces the recorded run.  (Letting the state evolve
@@ -51,9 +51,9 @@ for p in (str(ROOT), str(HERE)):
 
 import casadi  # noqa: E402
 
-from derive.robot import load_robot  # noqa: E402
+from ramgen.derive.robot import load_robot  # noqa: E402
 from ramgen.cbackend import library, simulate_c  # noqa: E402
-from ramgen.laws import LawOptions, input_layout, state_layout  # noqa: E402
+from ramgen.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
 from ramgen.scenario import load_scenario  # noqa: E402
 from ramgen.simulate import controller_function, gains_vector, simulate  # noqa: E402
 
@@ -61,7 +61,7 @@ import numpy_step  # noqa: E402
 
 ROBOT = "paper_arm"
 SCENARIO = ROOT / "scenarios" / "paper.toml"
-VARIANT = ("ram", "default", "gaussian")
+VARIANT = ("ram", "default", "bounded")   # the variant of the generated paper_arm_ram.c
 T_MID = 2.0                           # s: the mid-run state of section 1
 REPLAY = 1000                         # recorded periods from T_MID on (the "replay" rows)
 TARGET_STEP_US = 2.0                  # C step median, timed in C
@@ -208,7 +208,8 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
     tab.title(f"1. controller step: {ROBOT} RAM {'/'.join(VARIANT[1:])}, paper-scenario gains, "
               f"state and inputs of t = {T_MID:g} s of a simulate() run")
     exe = tmp / "step_bench"
-    cmd = [CC, *CFLAGS, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
+    pick = [f'-DRAM_HEADER="{ROBOT}_ram.h"', f"-DRAM_PREFIX={ROBOT}_ram", f"-DRAM_MACRO={ROBOT.upper()}_RAM"]
+    cmd = [CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
            gen / f"{ROBOT}_model.c", "-lm"]
     p = run_cmd(cmd)
     if p.returncode != 0:
@@ -222,7 +223,7 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
     fn.argtypes = [ctypes.c_void_p] * 5
     fn.restype = ctypes.c_int
     work = st0.copy()
-    tau_c, diag_c = np.zeros(3), np.zeros(15)
+    tau_c, diag_c = np.zeros(gm.n), np.zeros(diag_layout(gm).size)
     pw, pg, pt, pdg = _vp(work), _vp(g), _vp(tau_c), _vp(diag_c)
     p_inp = [_vp(row) for row in inp_all]           # rows of a C-contiguous array
 

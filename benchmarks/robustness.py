@@ -57,13 +57,13 @@ class ToolTheta:
     """The true theta_d of the paper's arm with its tool's mass scaled (derived once per mass)."""
 
     def __init__(self, robot_file: Path):
-        from derive.robot import load_robot
+        from ramgen.derive.robot import load_robot
         self.robot = load_robot(robot_file)
 
     def __call__(self, scale: float) -> np.ndarray:
         import sympy as sp
 
-        from derive.dynamics import derive_dynamics, physical_symbols
+        from ramgen.derive.dynamics import derive_dynamics, physical_symbols
         tool = dataclasses.replace(self.robot.tool, mass=self.robot.tool.mass * scale)
         robot = dataclasses.replace(self.robot, tool=tool)
         n = robot.n

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from derive.robot import DescriptionError as ScenarioError
+from .errors import DescriptionError as ScenarioError
 from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
 from .model import GeneratedModel, ModelNotFound, load_model
 from .plant import NO_LIMIT
@@ -190,17 +190,18 @@ def _check_gain_set(sc: Scenario):
 
 
 GAIN_NONNEG = ("nu",)
+PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
 NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, estimates and [limits]
 
 
-def scenario_from_dict(data: dict, src: str) -> Scenario:
+def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
     head = _table(src, data, "scenario")
     _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
     robot = _get(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
     try:
-        gm = load_model(robot)
+        gm = model if model is not None and model.name == robot else load_model(robot)
     except ModelNotFound:
         raise ScenarioError(src, "scenario.robot", f"no generated model {robot!r}") from None
     if gm.manifest.get("controllers_unsupported"):
@@ -277,10 +278,15 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
             raise ScenarioError(src, f"gains.{key}", "unknown gain")
         b = known[key]
         if b.rows == 1 and b.cols == 1:
+            if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
+                v = v[0]   # the per-row list of a one-row task set
             val = _num(src, f"gains.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
             gains[key] = np.array([[val]])
         elif b.cols == 1:
             if isinstance(v, list):
+                if len(v) != b.rows:
+                    raise ScenarioError(src, f"gains.{key}", f"must be a number or a list of {b.rows} numbers "
+                                        f"(one per row), got {len(v)}")
                 gains[key] = _vec(src, f"gains.{key}", v, b.rows, positive=True).reshape(-1, 1)
             else:
                 gains[key] = np.full((b.rows, 1), _num(src, f"gains.{key}", v, positive=True))
@@ -326,7 +332,9 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, model: GeneratedModel | None = None) -> Scenario:
+    """Read and validate a scenario file (against ``model`` when given and it is the
+    scenario's robot, else the generated model of that name)."""
     path = Path(path)
     src = str(path)
     try:
@@ -339,4 +347,4 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, "<toml>", f"not valid TOML ({exc})") from None
-    return scenario_from_dict(data, src)
+    return scenario_from_dict(data, src, model)
