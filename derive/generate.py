@@ -21,6 +21,7 @@ from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout
                          input_layout, state_layout)
 from ramgen.model import GeneratedModel
 from ramgen.plant import build_plant_substep, plant_layout
+from ramgen.sensing import MAX_LATENCY
 
 
 def _rel(path: Path) -> str:
@@ -194,7 +195,7 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
         return out
     sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
                 theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
-                nz_doc="2 N + state size + M")
+                nz_doc="2 N + state size + M", max_latency=MAX_LATENCY)
     title = "closed-loop simulation drivers"
     render(env, dest, sctx, [("sim.h.jinja", f"{prefix}_sim.h", title), ("sim.c.jinja", f"{prefix}_sim.c", title)])
     return out

@@ -21,9 +21,9 @@ import numpy as np
 from derive.robot import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
-from .plant import plant_params
+from .physical import plant_vector
 from .scenario import Scenario
-from .simulate import assemble, drive_inputs, gains_vector, initial_state
+from .simulate import assemble, drive_inputs, gains_vector, initial_state, sensing_inputs
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _LIBS: dict = {}
@@ -75,7 +75,9 @@ def library(gm: GeneratedModel, cc: str | None = None) -> ctypes.CDLL:
     return lib
 
 
-def _ptr(a: np.ndarray):
+def _ptr(a: np.ndarray | None):
+    if a is None:
+        return None
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
@@ -87,25 +89,32 @@ def simulate_c(sc: Scenario, progress=False):
         raise DescriptionError(sc.source, "--backend",
                                f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
     lib = library(gm)
-    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate")
+    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate_sensed")
     fn.restype = ctypes.c_long
     n, m = gm.n, gm.m
     SL, DL = state_layout(gm, opts), diag_layout(gm)
     K = sc.steps
-    nz, ny = 2 * n + SL.size + m, n + DL.size + m
+    se = sc.sensing
+    nz, ny = 2 * n + SL.size + se.state_size(n, m), n + DL.size + m
     t, xd, xv, xa = drive_inputs(sc)
     W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
     Z = np.full((K, nz), np.nan)
     Y = np.full((K, ny), np.nan)
     st0 = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
-    pp = np.ascontiguousarray(plant_params(gm, sc.disturbance, sc.h))
+    pp = np.ascontiguousarray(plant_vector(sc))
+    noise, s0 = sensing_inputs(sc)
+    noise = None if noise is None else np.ascontiguousarray(noise)
+    res = np.ascontiguousarray(se.resolution()) if se.quantized else None
+    s0 = np.ascontiguousarray(s0)
+    vel_a = se.filter_coefficient(sc.h) if se.filtered else -1.0
     q0, qd0 = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
     reason = ctypes.c_int(0)
     wall0 = time.perf_counter()
     done = fn(ctypes.c_long(K), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
-              ctypes.c_double(sc.tau_max), _ptr(st0), _ptr(g), _ptr(pp), _ptr(q0), _ptr(qd0), _ptr(W),
-              _ptr(Z), _ptr(Y), ctypes.byref(reason))
+              ctypes.c_int(se.vision_latency), ctypes.c_double(sc.tau_max), _ptr(st0), _ptr(g), _ptr(pp),
+              _ptr(q0), _ptr(qd0), _ptr(W), _ptr(noise), _ptr(res), ctypes.c_double(vel_a),
+              ctypes.c_double(sc.h), _ptr(s0), _ptr(Z), _ptr(Y), ctypes.byref(reason))
     wall = time.perf_counter() - wall0
     if done < 0:
         raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")

@@ -16,6 +16,8 @@ import numpy as np
 from derive.robot import DescriptionError as ScenarioError
 from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
 from .model import GeneratedModel, ModelNotFound, load_model
+from .physical import parse_tool
+from .sensing import Sensing, parse_sensing
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
 
@@ -37,6 +39,8 @@ class Scenario:
     estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
     tau_max: float
     model: GeneratedModel = field(repr=False, default=None)
+    sensing: Sensing = field(default_factory=Sensing)
+    tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
 
     @property
     def h(self) -> float:
@@ -181,14 +185,16 @@ def _check_gain_set(sc: Scenario):
 GAIN_NONNEG = ("nu",)
 
 
-def scenario_from_dict(data: dict, src: str) -> Scenario:
+def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
+    """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
+    loading generated/<robot> again (sweeps build many scenarios of one robot)."""
     head = _table(src, data, "scenario")
     _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
     robot = _get(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
     try:
-        gm = load_model(robot)
+        gm = model if model is not None and model.name == robot else load_model(robot)
     except ModelNotFound:
         raise ScenarioError(src, "scenario.robot", f"no generated model {robot!r}") from None
     if gm.manifest.get("controllers_unsupported"):
@@ -212,11 +218,16 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
 
     plant = _table(src, data, "plant")
-    _keys(src, "plant", plant, ("substep", "vision_every"))
+    _keys(src, "plant", plant, ("substep", "vision_every", "tool"))
     substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
     ve = _get(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
+    sensing, ve_s = parse_sensing(src, _table(src, data, "sensing", required=False), n, m)
+    if ve_s is not None:
+        if "vision_every" in plant:
+            raise ScenarioError(src, "sensing.vision_every", "give one of plant.vision_every or sensing.vision_every")
+        ve = ve_s
 
     dist = _table(src, data, "disturbance", required=False)
     _keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
@@ -298,11 +309,12 @@ def scenario_from_dict(data: dict, src: str) -> Scenario:
     tau_max = _num(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
     for key in data:
         if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
-                       "estimates", "limits"):
+                       "estimates", "limits", "sensing", "sweep"):
             raise ScenarioError(src, key, "unknown section")
     sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
-                  gains=gains, estimates=estimates, tau_max=tau_max, model=gm)
+                  gains=gains, estimates=estimates, tau_max=tau_max, model=gm, sensing=sensing,
+                  tool=parse_tool(src, gm, plant.get("tool", {})))
     _check_gain_set(sc)
     return sc
 

@@ -15,8 +15,10 @@ import numpy as np
 
 from .laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
 from .model import GeneratedModel
-from .plant import build_plant_step, plant_layout, plant_params
+from .physical import plant_vector
+from .plant import build_plant_step, plant_layout
 from .scenario import Scenario
+from .sensing import Sensing
 
 CHUNK = 250
 
@@ -69,26 +71,55 @@ def gains_vector(sc: Scenario) -> np.ndarray:
     return GL.pack({b.name: vals[b.name] for b in GL.blocks})
 
 
-def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Function | None = None):
-    """One period: (z = [q, qd, state, x_held], w = [t, xd, xd', xd'', vision?], gains, plant)."""
+def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Function | None = None,
+                sensing: Sensing | None = None, h: float | None = None):
+    """One period: (z = [q, qd, state, sensing state], w = [t, xd, xd', xd'', vision?, noise?],
+    gains, plant).  The sensing state is the held image (ideal sensing), or the delay line
+    of the last ``vision_latency`` images, then the encoder filter (ramgen.sensing)."""
     n, m = gm.n, gm.m
+    se = sensing or Sensing()
     SL, GL, PL = state_layout(gm, opts), gains_layout(gm, opts), plant_layout(gm)
     ctrl = ctrl or controller_function(gm, opts)
     plant = build_plant_step(gm, substeps)
-    nz = 2 * n + SL.size + m
-    z, w = ca.MX.sym("z", nz), ca.MX.sym("w", 1 + 3 * m + 1)
+    ns = 2 * n + SL.size
+    nz = ns + se.state_size(n, m)
+    z, w = ca.MX.sym("z", nz), ca.MX.sym("w", 1 + 3 * m + 1 + (m if se.noisy else 0))
     zg, zp = ca.MX.sym("gains", GL.size), ca.MX.sym("plant", PL.size)
-    q, qd, st, xh = z[:n], z[n:2 * n], z[2 * n:2 * n + SL.size], z[2 * n + SL.size:]
+    q, qd, st = z[:n], z[n:2 * n], z[2 * n:ns]
+    tail = [z[ns + i * m:ns + (i + 1) * m] for i in range(se.tail)]
     t, xd, xv, xa, vis = w[0], w[1:1 + m], w[1 + m:1 + 2 * m], w[1 + 2 * m:1 + 3 * m], w[1 + 3 * m]
     P = PL.unpack(zp)
     x_true = gm.f("x")(q, P["theta_kb"])
-    x_meas = ca.if_else(vis > 0.5, x_true, xh)
-    inputs = ca.vertcat(t, q, qd, x_meas, xd, xv, xa)
+    image = x_true + w[2 + 3 * m:] if se.noisy else x_true
+    camera = ca.if_else(vis > 0.5, image, tail[-1])
+    x_meas = tail[0] if se.vision_latency else camera
+    q_meas, qd_meas, extra = q, qd, []
+    if se.quantized:
+        res = ca.DM(se.resolution())
+        q_meas = res * ca.floor(q / res + 0.5)
+    if se.filtered:
+        a = se.filter_coefficient(h)
+        q_prev, v_prev = z[ns + se.tail * m:ns + se.tail * m + n], z[ns + se.tail * m + n:]
+        qd_meas = a * v_prev + (1 - a) * ((q_meas - q_prev) / h)
+        extra = [q_meas, qd_meas]
+    inputs = ca.vertcat(t, q_meas, qd_meas, x_meas, xd, xv, xa)
     st_next, tau, diag = ctrl(st, inputs, zg)
     q_next, qd_next = plant(q, qd, tau, t, zp)
-    z_next = ca.vertcat(q_next, qd_next, st_next, x_meas)
+    z_next = ca.vertcat(q_next, qd_next, st_next, *tail[1:], camera, *extra)
     out = ca.vertcat(tau, diag, x_true)
     return ca.Function("loop", [z, w, zg, zp], [z_next, out]), nz
+
+
+def sensing_inputs(sc: Scenario):
+    """(noise (K, m) or None, initial sensing state) of a scenario, for both backends."""
+    gm, se = sc.model, sc.sensing
+    noise = se.noise(sc.steps, gm.m) if se.noisy else None
+    x0 = np.zeros(gm.m)
+    if se.vision_latency:
+        kb = plant_vector(sc)[plant_layout(gm).slice("theta_kb")]
+        x0 = np.asarray(gm.f("x")(sc.q0, kb)).ravel()
+    n0 = noise[0] if noise is not None else np.zeros(gm.m)
+    return noise, se.initial(x0, n0, sc.q0, sc.qd0, sc.h)
 
 
 class Progress:
@@ -122,14 +153,15 @@ def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None
     n, m = gm.n, gm.m
     K = sc.steps
     wall0 = time.perf_counter()
-    loop, nz = closed_loop(gm, opts, sc.substeps, ctrl)
+    loop, nz = closed_loop(gm, opts, sc.substeps, ctrl, sc.sensing, sc.h)
     DL = diag_layout(gm)
     g = gains_vector(sc)
-    pp = plant_params(gm, sc.disturbance, sc.h)
+    pp = plant_vector(sc)
     t, xd, xv, xa = drive_inputs(sc)
     vis = (np.arange(K) % sc.vision_every == 0).astype(float)
-    W = np.vstack([t, xd.T, xv.T, xa.T, vis])
-    z0 = np.concatenate([sc.q0, sc.qd0, initial_state(sc), np.zeros(m)])
+    noise, s0 = sensing_inputs(sc)
+    W = np.vstack([t, xd.T, xv.T, xa.T, vis] + ([noise.T] if noise is not None else []))
+    z0 = np.concatenate([sc.q0, sc.qd0, initial_state(sc), s0])
     Z = np.full((K, nz), np.nan)
     Y = np.full((K, n + DL.size + m), np.nan)
     maps = {}
