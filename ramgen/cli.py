@@ -60,6 +60,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--backend", default="casadi", help="casadi | c")
         p.add_argument("--out", type=Path, default=Path("results"), help="output folder")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .sweep import add_parser
+    add_parser(sub, _finite_positive)
     return ap
 
 
@@ -172,6 +174,7 @@ def main(argv=None) -> int:
     from derive.robot import DescriptionError
 
     from .cbackend import CBackendError
+    from .sweep import SweepError
     ap = _parser()
     try:
         args = ap.parse_args(argv)
@@ -183,8 +186,11 @@ def main(argv=None) -> int:
             raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")
         if args.backend not in ("casadi", "c"):
             raise UsageError(f"ramgen: --backend: unknown backend {args.backend!r} (known: casadi, c)")
+        if args.command == "sweep":
+            from .sweep import cmd_sweep
+            return cmd_sweep(args)
         return cmd_simulate(args) if args.command == "simulate" else cmd_compare(args)
-    except (UsageError, DescriptionError) as exc:
+    except (UsageError, DescriptionError, SweepError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CBackendError as exc:
