@@ -354,7 +354,7 @@ class Bar:
             sys.stderr.write("\n")
 
 
-def connect(scheduler: str | None, workers: int, timeout: float = 8.0):
+def connect(scheduler: str | None, workers: int, timeout: float = 5.0):
     """(client, cluster) of Dask: the scheduler at ADDRESS, or a LocalCluster of K worker
     processes with one thread each."""
     import logging
