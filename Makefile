@@ -39,3 +39,4 @@ $(VENV)/.bench: $(VENV)/.installed
 
 bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py
+	$(PY) benchmarks/sweep_bench.py
