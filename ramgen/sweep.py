@@ -266,9 +266,26 @@ class Plan:
                 "overrides": self.overrides}
 
 
+def read_sweep_file(path: Path) -> tuple[dict, str]:
+    """A TOML file holding only a [sweep] table (``--sweep FILE``): (table, text)."""
+    src = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+    except OSError as exc:
+        raise ScenarioError(src, "<file>", f"cannot read ({exc.strerror})") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(src, "<toml>", f"not valid TOML ({exc})") from None
+    for k in data:
+        if k != "sweep":
+            raise ScenarioError(src, k, "unknown section (a sweep file holds only [sweep])")
+    return data.get("sweep"), text
+
+
 def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, overrides: dict,
-         check_samples: bool = True) -> Plan:
-    """Everything checked before anything runs or is written."""
+         check_samples: bool = True, sweep_file: Path | None = None) -> Plan:
+    """Everything checked before anything runs or is written.  ``sweep_file``: a file with
+    the [sweep] table to use instead of the scenario's own."""
     from .scenario import load_scenario
     src = str(path)
     if samples <= 0:
@@ -278,7 +295,13 @@ def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, over
     base = load_scenario(path)
     text = path.read_text(encoding="utf-8")
     data = tomllib.loads(text)
-    entries = parse_sweep(src, data.get("sweep"))
+    if sweep_file is not None:
+        data["sweep"], stext = read_sweep_file(sweep_file)
+        text += "\n# --sweep " + str(sweep_file) + "\n" + stext   # the identity covers both files
+        src_sweep = str(sweep_file)
+    else:
+        src_sweep = src
+    entries = parse_sweep(src_sweep, data.get("sweep"))
     p = Plan(src, text, data, entries, seed, samples, schemes, backend, overrides)
     job = p.job()
     _CACHE.setdefault(base.model.name, base.model)
@@ -287,7 +310,9 @@ def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, over
         try:
             build(job, {e.path: probe}, schemes[0])
         except ScenarioError as exc:
-            raise ScenarioError(src, f"sweep.{e.path!r}", str(exc).split(": ", 1)[-1]) from None
+            detail = str(exc).split(": ", 1)[-1]
+            detail = detail.removeprefix(f"sweep.{e.path!r}: ")
+            raise ScenarioError(src_sweep, f"sweep.{e.path!r}", detail) from None
     if check_samples:
         for i in range(samples):
             params = sample(entries, seed, i)
@@ -297,7 +322,7 @@ def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, over
                 except ScenarioError as exc:
                     shown = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}"
                                       for k, v in params.items() if k != "sensing.seed")
-                    raise ScenarioError(src, f"sweep sample {i} ({shown})", str(exc)) from None
+                    raise ScenarioError(src_sweep, f"sweep sample {i} ({shown})", str(exc)) from None
     return p
 
 
@@ -589,6 +614,8 @@ def add_parser(sub, finite_positive):
     p.add_argument("--scheduler", default=None, help="address of a running Dask scheduler")
     p.add_argument("--workers", type=int, default=2,
                    help="local worker processes (default 2; 0: run serially in this process)")
+    p.add_argument("--sweep", type=Path, default=None,
+                   help="a TOML file with the [sweep] table to use instead of the scenario's")
     p.add_argument("--schemes", default=None, help="ram, ch or ram,ch (paired on the same samples)")
     p.add_argument("--backend", default="c", help="c | casadi")
     p.add_argument("--law", default=None, help="paper | default (RAM adaptation law)")
@@ -620,7 +647,7 @@ def cmd_sweep(args) -> int:
         if bad or not schemes:
             raise SweepError(f"ramgen sweep: --schemes: give ram, ch or ram,ch, got {args.schemes!r}")
     overrides = {"rate": args.rate, "duration": args.duration, "law": args.law}
-    p = plan(args.scenario, args.samples, args.seed, schemes, args.backend, overrides)
+    p = plan(args.scenario, args.samples, args.seed, schemes, args.backend, overrides, sweep_file=args.sweep)
     client = cluster = None
     if args.scheduler or args.workers > 0:
         client, cluster = connect(args.scheduler, args.workers)
