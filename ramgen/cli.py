@@ -179,7 +179,7 @@ def main(argv=None) -> int:
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate or compare")
+            raise UsageError("ramgen: choose a command: simulate, compare or sweep")
         if getattr(args, "scheme", None) not in (None, "ram", "ch"):
             raise UsageError(f"ramgen simulate: --scheme: unknown scheme {args.scheme!r} (known: ram, ch)")
         if args.law not in (None, "paper", "default"):

@@ -220,3 +220,68 @@ def test_tool_changes_the_generated_dynamics_cannot_hold_are_refused(tool, field
     with pytest.raises(ScenarioError) as ei:
         scenario(plant={"tool": tool})
     assert field in str(ei.value) and "\n" not in str(ei.value)
+
+
+def test_sensed_driver_under_sanitizers(tmp_path):
+    """The longest delay line, noise, quantization and the filter in exactly sized heap
+    buffers under ASan + UBSan; out-of-range latency is refused."""
+    import os
+    import shutil
+    import subprocess
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        pytest.skip("no C compiler")
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in RAW.items()}
+    data["sensing"] = {"vision_noise": 1e-3, "vision_latency": 64, "encoder_counts": 4096,
+                       "velocity_cutoff_hz": 50.0, "seed": 2}
+    sc = short(scenario_from_dict(data, str(PAPER)), duration=0.1)
+    gm, se = sc.model, sc.sensing
+    K = sc.steps
+    from ramgen.simulate import sensing_inputs
+    noise, s0 = sensing_inputs(sc)
+    t, xd, xv, xa = drive_inputs(sc)
+    W = np.vstack([t, xd.T, xv.T, xa.T]).T
+    SL, DL = state_layout(gm, sc.options), diag_layout(gm)
+    nz, ny = 2 * gm.n + SL.size + se.state_size(gm.n, gm.m), gm.n + DL.size + gm.m
+
+    def arr(name, v):
+        v = np.ravel(v)
+        return f"static const double {name}[{v.size}] = {{{', '.join(repr(float(x)) for x in v)}}};"
+    src = "\n".join([
+        "#include <stdio.h>", "#include <stdlib.h>", "#include <string.h>",
+        '#include "paper_arm_sim.h"',
+        arr("S0", initial_state(sc)), arr("G", gains_vector(sc)), arr("PP", plant_vector(sc)),
+        arr("Q0", sc.q0), arr("QD0", sc.qd0), arr("RES", se.resolution()),
+        "int main(void) {",
+        f"  double *W = malloc(sizeof(double) * {W.size}), *N = malloc(sizeof(double) * {noise.size});",
+        f"  double *S = malloc(sizeof(double) * {s0.size});",
+        f"  double *Z = malloc(sizeof(double) * {K * nz}), *Y = malloc(sizeof(double) * {K * ny});",
+        "  int reason = 0; long done, bad;",
+        arr("W0", W).replace("static const", "  static const"),
+        arr("N0", noise).replace("static const", "  static const"),
+        arr("SE", s0).replace("static const", "  static const"),
+        "  memcpy(W, W0, sizeof W0); memcpy(N, N0, sizeof N0); memcpy(S, SE, sizeof SE);",
+        f"  done = paper_arm_ram_simulate_sensed({K}, {sc.substeps}, 1, 64, 1e4, S0, G, PP, Q0, QD0, W, N, RES,",
+        f"                                       {se.filter_coefficient(sc.h)!r}, {sc.h!r}, S, Z, Y, &reason);",
+        f"  bad = paper_arm_ram_simulate_sensed({K}, {sc.substeps}, 1, 65, 1e4, S0, G, PP, Q0, QD0, W, N, RES,",
+        f"                                      0.5, {sc.h!r}, S, Z, Y, &reason);",
+        '  printf("%ld %ld %.17g\\n", done, bad, Y[0]);',
+        "  free(W); free(N); free(S); free(Z); free(Y);",
+        "  return 0;", "}"])
+    (tmp_path / "drv.c").write_text(src)
+    folder = gm.folder
+    srcs = [folder / f for f in ("paper_arm_sim.c", "paper_arm_model.c", "paper_arm_plant.c", "paper_arm_ram.c",
+                                  "paper_arm_ram_paper.c", "paper_arm_ch.c")]
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g", "-fsanitize=address,undefined",
+             "-fno-sanitize-recover=all"]
+    b = subprocess.run([cc, *flags, "-I", str(folder), "-o", str(tmp_path / "drv"), str(tmp_path / "drv.c"),
+                        *map(str, srcs), "-lm"], capture_output=True, text=True, timeout=300)
+    if b.returncode != 0 and "sanitize" in b.stderr:
+        pytest.skip(f"sanitizer runtime unavailable: {b.stderr[:200]}")
+    assert b.returncode == 0, b.stderr
+    r = subprocess.run([str(tmp_path / "drv")], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, ASAN_OPTIONS="detect_leaks=0:halt_on_error=1"))
+    assert r.returncode == 0, r.stderr
+    done, bad, y0 = r.stdout.split()
+    assert int(done) == K and int(bad) == -1
+    assert float(y0) == simulate_c(sc).tau[0, 0]

@@ -213,3 +213,16 @@ def test_unreachable_scheduler_fails_fast(scen, tmp_path):
     assert time.perf_counter() - t0 < 10.0   # the connection gives up after 5 s
     assert p.returncode == 2 and "--scheduler" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_sweep_file_replaces_the_scenarios_table(tmp_path):
+    scen = ROOT / "scenarios/paper.toml"
+    own = sweep.plan(scen, 2, 0, ("ram",), "c", OVR)
+    other = sweep.plan(scen, 2, 0, ("ram",), "c", OVR, sweep_file=ROOT / "scenarios/noise_breakdown.toml")
+    assert [e.path for e in own.entries] == [e.path for e in other.entries]
+    assert own.entries[0].args != other.entries[0].args and own.identity() != other.identity()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[gains]\nKp = 1.0\n[sweep]\n"gains.Kp" = { dist = "uniform", low = 1.0, high = 2.0 }\n')
+    p = ramgen("sweep", scen, "--sweep", bad, "--samples", 2, "--workers", 0, "--out", tmp_path / "out")
+    assert p.returncode == 2 and "bad.toml: gains" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
