@@ -203,7 +203,13 @@ def build(job: dict, params: dict, scheme: str):
     """The Scenario of one run (validated like any scenario file)."""
     data = apply(job["data"], params, job["source"])
     robot = data.get("scenario", {}).get("robot") if isinstance(data.get("scenario"), dict) else None
-    gm = _model(robot) if isinstance(robot, str) and re.fullmatch(r"[a-z][a-z0-9_]*", robot) else None
+    gm = None
+    if isinstance(robot, str) and re.fullmatch(r"[a-z][a-z0-9_]*", robot):
+        from .model import ModelNotFound
+        try:
+            gm = _model(robot)
+        except ModelNotFound:   # scenario_from_dict says so in one line
+            pass
     sc = scenario_from_dict(data, job["source"], model=gm)
     kw = {k: v for k, v in job["overrides"].items() if v is not None}
     return sc.with_overrides(scheme=scheme, **kw)
@@ -409,18 +415,18 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
     out.mkdir(parents=True, exist_ok=True)
     ident = p.identity()
     idf = out / "sweep.json"
-    if idf.exists():
-        old = json.loads(idf.read_text())
-        if {k: v for k, v in old.items() if k != "samples"} != ident:
-            raise SweepError(f"ramgen sweep: --out {out}: holds another sweep (different scenario, seed, "
-                             "schemes, backend or overrides); choose another folder")
-    idf.write_text(json.dumps({**ident, "samples": max(p.samples, json.loads(idf.read_text()).get("samples", 0)
-                                                      if idf.exists() else 0)}, indent=2, sort_keys=True) + "\n")
+    old = json.loads(idf.read_text()) if idf.exists() else {}
+    if old and {k: v for k, v in old.items() if k != "samples"} != ident:
+        raise SweepError(f"ramgen sweep: --out {out}: holds another sweep (different scenario, seed, "
+                         "schemes, backend or overrides); choose another folder")
+    samples = max(p.samples, old.get("samples", 0))   # the most samples this folder was asked for
+    idf.write_text(json.dumps({**ident, "samples": samples}, indent=2, sort_keys=True) + "\n")
     runs = out / "runs.jsonl"
     have = {(r["index"], r["scheme"]) for r in read_rows(runs)}
     todo = [(i, s) for i in range(p.samples) for s in p.schemes if (i, s) not in have]
     job = p.job()
-    nw = workers if client is None else max(1, len(client.scheduler_info().get("workers", {})) or workers)
+    nw = workers if client is None else len(client.scheduler_info().get("workers", {})) or workers
+    # about 8 tasks per worker (load balance, little lost on interrupt), at most 20 runs each
     size = batch or max(1, min(20, math.ceil(len(todo) / (8 * max(1, nw)))))
     rec = Recorder(runs)
     bar = Bar(len(todo), progress)
@@ -501,9 +507,7 @@ def _quant(v) -> dict:
 
 
 def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None) -> dict:
-    from .model import load_model
-    gm = _model(p.data["scenario"]["robot"]) if p.data["scenario"]["robot"] in _CACHE else \
-        load_model(p.data["scenario"]["robot"])
+    gm = _model(p.data["scenario"]["robot"])
     prim = list(range(int(gm.tasks[0]["dim"])))
     summ = {"identity": p.identity(), "samples": p.samples, "rows": len(rows), "schemes": {}}
     if not rows:
