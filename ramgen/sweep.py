@@ -267,8 +267,8 @@ class Plan:
                 "backend": self.backend, "overrides": self.overrides}
 
     def identity(self) -> dict:
-        return {"scenario_sha256": hashlib.sha256(self.text.encode()).hexdigest(), "scenario": self.source,
-                "seed": self.seed, "schemes": list(self.schemes), "backend": self.backend,
+        """What makes rows comparable: the files' text (not their path), seed, schemes..."""
+        return {"scenario_sha256": hashlib.sha256(self.text.encode()).hexdigest(), "seed": self.seed, "schemes": list(self.schemes), "backend": self.backend,
                 "overrides": self.overrides}
 
 
