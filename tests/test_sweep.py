@@ -114,7 +114,7 @@ def test_torn_last_line_is_dropped_and_rerun(scen, tmp_path):
 def test_worker_killed_mid_sweep_is_rescheduled(scen, tmp_path):
     """Exactly N rows, each (index, scheme) once, the metrics of a serial run."""
     from distributed import Client, LocalCluster
-    N, ovr = 12, {**OVR, "duration": 2.0}
+    N, ovr = 40, {**OVR, "duration": 3.0}
     p = sweep.plan(scen, N, 5, ("ram", "ch"), "c", ovr)
     sweep.run_sweep(p, tmp_path / "serial", workers=0, progress=False)
     serial = strip(sweep.read_rows(tmp_path / "serial" / "runs.jsonl"))
@@ -145,7 +145,8 @@ def test_worker_killed_mid_sweep_is_rescheduled(scen, tmp_path):
 
 def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     out = tmp_path / "o"
-    args = ["sweep", scen, "--samples", 40, "--seed", 2, "--workers", 2, "--batch", 1, "--duration", 2.0,
+    N = 200
+    args = ["sweep", scen, "--samples", N, "--seed", 2, "--workers", 2, "--batch", 1, "--duration", 2.0,
             "--schemes", "ram", "--out", out, "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "ramgen", *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -157,18 +158,18 @@ def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     before = len(sweep.read_rows(runs))
-    assert 4 <= before < 40, "interrupted after the sweep had finished"
+    assert 4 <= before < N, "interrupted after the sweep had finished"
     p = ramgen(*args)
     assert p.returncode == 0, p.stderr
-    assert f"computed {40 - before} runs; 40 rows" in p.stdout
+    assert f"computed {N - before} runs; {N} rows" in p.stdout
     rows = sweep.read_rows(runs)
-    assert sorted(r["index"] for r in rows) == list(range(40))
+    assert sorted(r["index"] for r in rows) == list(range(N))
     ref = tmp_path / "ref"
-    sweep.run_sweep(sweep.plan(scen, 40, 2, ("ram",), "c", {**OVR, "duration": 2.0}), ref, workers=0,
+    sweep.run_sweep(sweep.plan(scen, N, 2, ("ram",), "c", {**OVR, "duration": 2.0}), ref, workers=0,
                     progress=False)
     assert strip(rows) == strip(sweep.read_rows(ref / "runs.jsonl"))
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["rows"] == 40 and summary["schemes"]["ram"]["runs"] == 40
+    assert summary["rows"] == N and summary["schemes"]["ram"]["runs"] == N
     for f in ("sweep_errors.png", "sweep_success.png", "sweep_grid.png", "runs.csv"):
         assert (out / f).stat().st_size > 0
 
