@@ -227,3 +227,36 @@ def test_sweep_file_replaces_the_scenarios_table(tmp_path):
     p = ramgen("sweep", scen, "--sweep", bad, "--samples", 2, "--workers", 0, "--out", tmp_path / "out")
     assert p.returncode == 2 and "bad.toml: gains" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_summary_counts_quantiles_and_pairs(scen, tmp_path):
+    """summary.json from hand-made rows: success (not diverged, RMS bound), Wilson, quantiles, pairs."""
+    p = sweep.plan(scen, 6, 0, ("ram", "ch"), "c", OVR, check_samples=False)
+    rng = np.random.default_rng(1)
+    rows = []
+    for i in range(6):
+        for s in ("ram", "ch"):
+            e = rng.uniform(1e-3, 9e-3, 3)
+            div = s == "ch" and i % 3 == 0
+            rows.append({"index": i, "scheme": s, "params": sweep.sample(p.entries, 0, i),
+                         "task_errors": {w: {"rms": e.tolist(), "max": (2 * e).tolist()}
+                                         for w in ("[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]")},
+                         "max_abs_tau": [1.0, 2.0, 3.0], "sum_abs_dtau": [1.0, 1.0, 1.0], "diverged": div,
+                         "diverged_at_s": 5.0 + i if div else None, "divergence_reason": "", "wall_time_s": 0.0,
+                         "run_time_s": 0.0})
+    out = tmp_path / "o"
+    out.mkdir()
+    summ = sweep.summarize(p, rows, out, max_rms=8e-3)
+    prim = {(r["index"], r["scheme"]): math.hypot(*r["task_errors"]["[1,10]"]["rms"][:2]) for r in rows}
+    for s in ("ram", "ch"):
+        mine = [r for r in rows if r["scheme"] == s]
+        ok = [not r["diverged"] and prim[r["index"], s] <= 8e-3 for r in mine]
+        v = summ["schemes"][s]
+        assert v["successes"] == sum(ok) and v["runs"] == 6 and v["wilson_95"] == sweep.wilson(sum(ok), 6)
+        fin = [prim[r["index"], s] for r in mine if not r["diverged"]]
+        assert v["primary_rms_m"]["q50"] == float(np.quantile(fin, 0.5))
+        assert v["diverged"] == sum(r["diverged"] for r in mine)
+    better = sum(prim[i, "ram"] < (math.inf if i % 3 == 0 else prim[i, "ch"]) for i in range(6))
+    assert summ["paired"]["ram_better"] == better and summ["paired"]["pairs"] == 6
+    assert json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(summ))
+    assert (out / "sweep_paired.png").stat().st_size > 0
