@@ -11,7 +11,9 @@ The scenario's ``[sweep]`` table maps field paths of the scenario file to distri
 
 A path is dotted table names with optional list indices (``disturbance.amplitude[0]``);
 the value replaces that field of the file before it is validated like any scenario, so
-every field a scenario has can be swept (``plant.tool.inertia`` for the true tool).
+every field a scenario has can be swept (``plant.tool.inertia`` for the true tool).  With
+``scale = true`` the value multiplies the file's (a number, or every entry of a list):
+``"estimates.theta_k[3]" = { dist = "uniform", low = 0.5, high = 1.5, scale = true }``.
 ``grid`` entries form a Cartesian product (the first entry varies slowest) and run i
 takes cell i mod (number of cells); the other entries are drawn from a generator seeded
 by ``SeedSequence(seed, spawn_key=(i, 0))``, and the run's sensing noise from
@@ -56,6 +58,7 @@ class Entry:
     path: str
     dist: str
     args: dict
+    scale: bool = False    # the sample multiplies the file's value (a number or a list of numbers)
 
 
 def _parse_path(src, path):
@@ -120,8 +123,11 @@ def parse_sweep(src: str, table) -> list[Entry]:
             raise ScenarioError(src, f"{where}.dist", f"unknown distribution {dist!r} (known: {', '.join(DISTRIBUTIONS)})")
         need = DISTRIBUTIONS[dist]
         for k in spec:
-            if k != "dist" and k not in need:
-                raise ScenarioError(src, f"{where}.{k}", f"unknown field for {dist} (allowed: {', '.join(need)})")
+            if k not in ("dist", "scale") and k not in need:
+                raise ScenarioError(src, f"{where}.{k}", f"unknown field for {dist} (allowed: {', '.join(need)}, scale)")
+        scale = spec.get("scale", False)
+        if not isinstance(scale, bool):
+            raise ScenarioError(src, f"{where}.scale", f"must be true or false, got {scale!r}")
         for k in need:
             if k not in spec:
                 raise ScenarioError(src, f"{where}.{k}", "missing")
@@ -140,7 +146,7 @@ def parse_sweep(src: str, table) -> list[Entry]:
                 raise ScenarioError(src, f"{where}.high", f"must exceed low ({args['low']!r}), got {args['high']!r}")
             if dist == "log-uniform" and not args["low"] > 0:
                 raise ScenarioError(src, f"{where}.low", f"must be > 0 for log-uniform, got {args['low']!r}")
-        out.append(Entry(path, dist, args))
+        out.append(Entry(path, dist, args, scale))
     return out
 
 
@@ -179,11 +185,35 @@ def sample(entries: list[Entry], seed: int, index: int) -> dict:
     return out
 
 
-def apply(data: dict, params: dict, src: str) -> dict:
+def get_path(data: dict, parts: list, src: str, path: str):
+    cur = data
+    for k in parts:
+        ok = (0 <= k < len(cur)) if isinstance(k, int) and isinstance(cur, list) else \
+            (isinstance(k, str) and isinstance(cur, dict) and k in cur)
+        if not ok:
+            raise ScenarioError(src, f"sweep.{path!r}", "scale = true needs the field in the file")
+        cur = cur[k]
+    return cur
+
+
+def _scaled(cur, v, src, path):
+    num = (int, float)
+    if isinstance(cur, num) and not isinstance(cur, bool):
+        return cur * v
+    if isinstance(cur, list) and cur and all(isinstance(x, num) and not isinstance(x, bool) for x in cur):
+        return [x * v for x in cur]
+    raise ScenarioError(src, f"sweep.{path!r}", f"scale = true needs a number or a list of numbers, got {cur!r}")
+
+
+def apply(data: dict, params: dict, src: str, scaled: frozenset = frozenset()) -> dict:
+    """The scenario data with the run's values; paths in ``scaled`` multiply the file's value."""
     d = copy.deepcopy(data)
     d.pop("sweep", None)
     for path, v in params.items():
-        set_path(d, _parse_path(src, path), v, src, path)
+        parts = _parse_path(src, path)
+        if path in scaled:
+            v = _scaled(get_path(d, parts, src, path), v, src, path)
+        set_path(d, parts, v, src, path)
     return d
 
 
@@ -201,7 +231,7 @@ def _model(robot):
 
 def build(job: dict, params: dict, scheme: str):
     """The Scenario of one run (validated like any scenario file)."""
-    data = apply(job["data"], params, job["source"])
+    data = apply(job["data"], params, job["source"], frozenset(e.path for e in job["entries"] if e.scale))
     robot = data.get("scenario", {}).get("robot") if isinstance(data.get("scenario"), dict) else None
     gm = None
     if isinstance(robot, str) and re.fullmatch(r"[a-z][a-z0-9_]*", robot):

@@ -260,3 +260,22 @@ def test_summary_counts_quantiles_and_pairs(scen, tmp_path):
     assert summ["paired"]["ram_better"] == better and summ["paired"]["pairs"] == 6
     assert json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(summ))
     assert (out / "sweep_paired.png").stat().st_size > 0
+
+
+def test_scale_multiplies_the_files_value(tmp_path):
+    scen = tmp_path / "s.toml"
+    scen.write_text(BASE + '[sweep]\n"estimates.theta_k[3]" = { dist = "uniform", low = 0.5, high = 1.5, scale = true }\n'
+                    '"disturbance.amplitude" = { dist = "choice", values = [0.0, 2.0], scale = true }\n')
+    p = sweep.plan(scen, 8, 4, ("ram",), "c", OVR)
+    base = sweep.build(p.job(), {}, "ram")
+    for i in range(8):
+        prm = sweep.sample(p.entries, 4, i)
+        sc = sweep.build(p.job(), prm, "ram")
+        assert sc.estimates["theta_k"][3] == base.estimates["theta_k"][3] * prm["estimates.theta_k[3]"]
+        np.testing.assert_array_equal(sc.disturbance["amplitude"],
+                                      base.disturbance["amplitude"] * prm["disturbance.amplitude"])
+        np.testing.assert_array_equal(np.delete(sc.estimates["theta_k"], 3), np.delete(base.estimates["theta_k"], 3))
+    bad = tmp_path / "b.toml"
+    bad.write_text(BASE + '[sweep]\n"sensing.vision_noise" = { dist = "uniform", low = 0.5, high = 1.5, scale = true }\n')
+    with pytest.raises(ScenarioError, match="needs the field in the file"):
+        sweep.plan(bad, 2, 0, ("ram",), "c", OVR)
