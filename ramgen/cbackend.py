@@ -81,8 +81,10 @@ def _ptr(a: np.ndarray | None):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
-def simulate_c(sc: Scenario, progress=False):
-    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result."""
+def simulate_c(sc: Scenario, progress=False, states: bool = True):
+    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result.
+    ``states=False`` records only [tau, diagnostics, x] per period (what the metrics of a
+    sweep read): q, qd and the controller state come back as arrays of width 0."""
     gm, opts = sc.model, sc.options
     cvars = gm.manifest.get("c_controllers", {})
     if opts.tag not in cvars:
@@ -98,7 +100,7 @@ def simulate_c(sc: Scenario, progress=False):
     nz, ny = 2 * n + SL.size + se.state_size(n, m), n + DL.size + m
     t, xd, xv, xa = drive_inputs(sc)
     W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
-    Z = np.full((K, nz), np.nan)
+    Z = np.full((K, nz), np.nan) if states else None
     Y = np.full((K, ny), np.nan)
     st0 = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
@@ -121,6 +123,8 @@ def simulate_c(sc: Scenario, progress=False):
     diverged = reason.value != 0
     when = float(t[done - 1]) if diverged else None
     why = {0: "", 1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}[reason.value]
+    if Z is None:
+        Z = np.empty((K, 0))
     if diverged:
         Z[done:] = np.nan
         Y[done:] = np.nan

@@ -263,7 +263,7 @@ def run_one(job: dict, index: int, scheme: str) -> dict:
     params = sample(job["entries"], job["seed"], index)
     sc = build(job, params, scheme)
     t0 = time.perf_counter()
-    r = simulate_c(sc) if job["backend"] == "c" else simulate(sc, progress=False)
+    r = simulate_c(sc, states=False) if job["backend"] == "c" else simulate(sc, progress=False)
     row = {"index": index, "scheme": scheme, "params": params, **run_metrics(r)}
     row["run_time_s"] = time.perf_counter() - t0
     return row

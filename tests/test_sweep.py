@@ -84,8 +84,9 @@ def test_a_run_is_the_scenario_with_its_fields_replaced(scen):
     # the metrics a row keeps are those of metrics.json
     r = simulate_c(sc)
     row, full = sweep.run_metrics(r), compute_metrics(r)
+    lean = sweep.run_metrics(simulate_c(sc, states=False))   # what a sweep runs: no state rows
     for k in ("task_errors", "max_abs_tau", "sum_abs_dtau", "diverged", "diverged_at_s"):
-        assert row[k] == full[k], k
+        assert row[k] == full[k] == lean[k], k
 
 
 def test_wilson_interval_matches_scipy():
