@@ -9,6 +9,11 @@ Throughput = N / wall time of run_sweep (cluster start-up excluded, timed on its
 and N / (wall time + start-up) beside it.  The two configurations alternate in rounds
 (1, 2, 2, 1, ...) so that a busy spell of the shared machine hits both; the ratio is of
 the summed times.  Targets (issue 9): 2 workers >= 1.7x one worker and >= 20 runs/s.
+
+Beside it, the machine's own parallel capacity at the time: the same C runs in 1 and in
+2 plain processes (multiprocessing, no Dask, no files), interleaved with the sweeps.  A
+2-process ratio well below 2 means the cores were not free (a shared machine), which
+bounds the sweep's ratio too.
 """
 from __future__ import annotations
 
@@ -63,13 +68,34 @@ def one(path: Path, tmp: Path, n: int, workers: int, tag: str) -> dict:
             "median_c_loop_s": c[len(c) // 2]}
 
 
+def _plain(n: int) -> float:
+    """Wall time of n C runs of the paper scenario in this process (library loaded first)."""
+    from ramgen.cbackend import simulate_c
+    from ramgen.scenario import load_scenario
+    sc = load_scenario(ROOT / "scenarios/paper.toml")
+    simulate_c(sc, states=False)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        simulate_c(sc, states=False)
+    return time.perf_counter() - t0
+
+
+def plain(n: int, procs: int) -> float:
+    """Runs per second of ``procs`` processes doing n runs each."""
+    import multiprocessing as mp
+    with mp.get_context("spawn").Pool(procs) as pool:
+        walls = pool.map(_plain, [n] * procs)
+    return procs * n / max(walls)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs per configuration and round (default 1000)")
     ap.add_argument("--rounds", type=int, default=1, help="rounds of (1 worker, 2 workers) (default 1)")
+    ap.add_argument("--plain", type=int, default=100, help="runs per process of the plain calibration (default 100)")
     ap.add_argument("--json", type=Path, default=None, help="also write the measurements here")
     a = ap.parse_args(argv)
-    res = []
+    res, cal = [], {}
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         path = scenario_file(tmp)
@@ -77,6 +103,8 @@ def main(argv=None) -> int:
             for w in ((1, 2) if rnd % 2 == 0 else (2, 1)):
                 print(f"[sweep bench] round {rnd + 1}: {a.runs} runs, {w} worker(s) ...", file=sys.stderr)
                 res.append(one(path, tmp, a.runs, w, f"r{rnd}w{w}"))
+                print(f"[sweep bench] round {rnd + 1}: plain, {w} process(es) ...", file=sys.stderr)
+                cal.setdefault(w, []).append(plain(a.plain, w))
     tot = {w: (sum(r["runs"] for r in res if r["workers"] == w), sum(r["wall_s"] for r in res if r["workers"] == w),
                sum(r["startup_s"] for r in res if r["workers"] == w)) for w in (1, 2)}
     thr = {w: n / t for w, (n, t, _) in tot.items()}
@@ -93,9 +121,13 @@ def main(argv=None) -> int:
           f"incl. start-up {ratio_all:.2f}x")
     print(f"2 workers: {thr[2]:.1f} runs/s (target >= 20: {'met' if thr[2] >= 20 else 'NOT met'}); "
           f"incl. start-up {thr_all[2]:.1f} runs/s; cores here: {os.cpu_count()}")
+    pr = {w: sum(v) / len(v) for w, v in cal.items()}
+    print(f"plain processes (no Dask): 1: {pr[1]:.1f} runs/s, 2: {pr[2]:.1f} runs/s, ratio {pr[2] / pr[1]:.2f}x "
+          "(the machine's parallel capacity at the time)")
     if a.json:
         a.json.write_text(json.dumps({"runs": res, "ratio": ratio, "ratio_incl_start": ratio_all,
-                                      "throughput": thr, "throughput_incl_start": thr_all}, indent=2) + "\n")
+                                      "throughput": thr, "throughput_incl_start": thr_all,
+                                      "plain_runs_per_s": pr}, indent=2) + "\n")
     return 0
 
 
