@@ -39,4 +39,5 @@ $(VENV)/.bench: $(VENV)/.installed
 
 bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py
+	$(PY) benchmarks/robustness.py --draws 200
 	$(PY) benchmarks/sweep_bench.py

@@ -21,9 +21,8 @@ import numpy as np
 from derive.robot import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
-from .physical import plant_vector
 from .scenario import Scenario
-from .simulate import assemble, drive_inputs, gains_vector, initial_state, sensing_inputs
+from .simulate import assemble, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _LIBS: dict = {}

@@ -100,15 +100,16 @@ def parse_tool(src: str, gm, table) -> dict:
     return out
 
 
-def plant_vector(sc) -> np.ndarray:
-    """The plant parameter vector of a scenario: ramgen.plant.plant_params with the true
-    theta_d / theta_kb of [plant.tool] when given."""
-    from .plant import plant_layout, plant_params
+def apply_tool(sc, pp: np.ndarray) -> np.ndarray:
+    """The plant parameter vector ``pp`` with the tool of [plant.tool]: theta_kb of that
+    tool, and theta_d moved by the tool's change (on top of any other true theta_d)."""
+    if not sc.tool:
+        return pp
+    from .plant import plant_layout
     gm = sc.model
-    pp = plant_params(gm, sc.disturbance, sc.h)
-    if sc.tool:
-        d = derived(gm, {**physical_values(gm), **sc.tool})
-        L = plant_layout(gm)
-        pp[L.slice("theta_d")] = d["theta_d"]
-        pp[L.slice("theta_kb")] = d["theta_kb"]
+    d = derived(gm, {**physical_values(gm), **sc.tool})
+    L = plant_layout(gm)
+    pp = np.array(pp, dtype=float)
+    pp[L.slice("theta_d")] = pp[L.slice("theta_d")] + (d["theta_d"] - gm.theta_d)
+    pp[L.slice("theta_kb")] = d["theta_kb"]
     return pp

@@ -12,12 +12,12 @@ import pytest
 
 from ramgen.cbackend import library, simulate_c
 from ramgen.model import load_model
-from ramgen.physical import derived, evaluate, physical_values, plant_vector
+from ramgen.physical import derived, evaluate, physical_values
 from ramgen.plant import plant_layout, plant_params
 from ramgen.scenario import ScenarioError, load_scenario, scenario_from_dict
 from ramgen.sensing import Sensing
 from ramgen.laws import diag_layout, state_layout
-from ramgen.simulate import drive_inputs, gains_vector, initial_state, simulate
+from ramgen.simulate import drive_inputs, gains_vector, initial_state, plant_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios/paper.toml"
