@@ -26,6 +26,7 @@ from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout
 from ramgen.model import GeneratedModel
 from ramgen.paths import SCENARIOS
 from ramgen.plant import build_plant_substep, plant_layout
+from ramgen.sensing import MAX_LATENCY
 
 
 def _rel(path: Path) -> str:
@@ -51,6 +52,18 @@ def _check_finite(model: Model, robot_file: Path):
 def _params(ps) -> list[dict]:
     return [{"name": p.name, "formula": str(p.formula), "value": float(p.value),
              "value_str": f"{p.value:.10g}", "value_c": _fmt(p.value)} for p in ps]
+
+
+def physical_values(robot) -> dict:
+    """Symbol -> value of the robot file's physical parameters (the names the parameter
+    formulas use), so the runtime can evaluate them for another tool without the generator."""
+    vals = {}
+    for i, lk in enumerate(robot.links, start=1):
+        vals.update({f"m{i}": lk.mass, f"I{i}": lk.inertia, f"l{i}": lk.length, f"lc{i}": lk.com})
+    if robot.tool is not None:
+        t = robot.tool
+        vals.update(me=t.mass, Ie=t.inertia, le=t.length, lce=t.com, de=t.deflection)
+    return vals
 
 
 def build_context(model: Model, robot_file: Path, gen_hash: str):
@@ -81,6 +94,7 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
         "theta_k": _params(model.theta_k),
         "kin_base": _params(model.kin_base),
         "theta_k_monomials": model.theta_k_monomials,
+        "physical_values": physical_values(model.robot),
         "equivalent_link": {k: {"formula": str(p.formula), "value": p.value}
                             for k, p in model.equivalent.items()},
         "coupling": [{"name": c.name, "pairs": [list(p) for p in c.pairs]} for c in model.coupling],
@@ -270,7 +284,7 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
     sctx = dict(common, robot=prefix, guard=f"{prefix.upper()}_SIM_H", n=gm.n, m=gm.m, inputs_size=IL.size,
                 theta_kb_offset=PL.offsets["theta_kb"], variants=sim_variants,
                 diag_tau_offset=diag_layout(gm).offsets["tau"],
-                nz_doc="2 N + state size + M")
+                nz_doc="2 N + state size + M", max_latency=MAX_LATENCY)
     title = "closed-loop simulation drivers"
     render(env, dest, sctx, [("sim.h.jinja", f"{prefix}_sim.h", title), ("sim.c.jinja", f"{prefix}_sim.c", title)])
     return out

@@ -22,7 +22,7 @@ from .errors import DescriptionError
 from .laws import diag_layout, state_layout
 from .model import GeneratedModel
 from .scenario import Scenario
-from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector
+from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 C_CHUNK = 20000   # periods per call into the C loop
@@ -75,32 +75,43 @@ def library(gm: GeneratedModel, cc: str | None = None) -> ctypes.CDLL:
     return lib
 
 
-def _ptr(a: np.ndarray):
+def _ptr(a: np.ndarray | None):
+    if a is None:
+        return None
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
-def simulate_c(sc: Scenario, progress=False, save_every: int = 1):
+def simulate_c(sc: Scenario, progress=False, save_every: int = 1, states: bool = True):
     """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result.
 
     The C loop runs chunk by chunk (each a multiple of the vision period, one period
-    longer than the chunk to read the state it ends in), so memory stays bounded."""
+    longer than the chunk to read the state it ends in: q, qd, the controller state and the
+    sensing state), so memory stays bounded.  ``states=False`` records only
+    [tau, diagnostics, x] per period (what the metrics of a sweep read): q, qd and the
+    controller state come back as arrays of width 0."""
     gm, opts = sc.model, sc.options
     cvars = gm.manifest.get("c_controllers", {})
     if opts.tag not in cvars:
         raise DescriptionError(sc.source, "--backend",
                                f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
     lib = library(gm)
-    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate")
+    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate_sensed")
     fn.restype = ctypes.c_long
     n, m = gm.n, gm.m
     SL, DL = state_layout(gm, opts), diag_layout(gm)
     K = sc.steps
-    nz, ny = 2 * n + SL.size + m, n + DL.size + m
+    se = sc.sensing
+    nz, ny = 2 * n + SL.size + se.state_size(n, m), n + DL.size + m
     chunk = max(1, C_CHUNK // sc.vision_every) * sc.vision_every
-    rec = Recorder(sc, nz, ny, save_every)
+    rec = Recorder(sc, nz if states else 0, ny, save_every)
     st = np.ascontiguousarray(initial_state(sc))
     g = np.ascontiguousarray(gains_vector(sc))
     pp = np.ascontiguousarray(plant_vector(sc))
+    noise, s_sense = sensing_inputs(sc)
+    noise = None if noise is None else np.ascontiguousarray(noise)
+    res = np.ascontiguousarray(se.resolution()) if se.quantized else None
+    s_sense = np.ascontiguousarray(s_sense)
+    vel_a = se.filter_coefficient(sc.h) if se.filtered else -1.0
     q, qd = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
     reason = ctypes.c_int(0)
     bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (C)", progress)
@@ -111,24 +122,28 @@ def simulate_c(sc: Scenario, progress=False, save_every: int = 1):
         run = c + 1 if k + c < K else c   # the extra period's Z row is the next chunk's start
         t, xd, xv, xa = drive_inputs(sc, k, run)
         W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
-        Z = np.full((run, nz), np.nan)
+        Z = np.full((run, nz), np.nan) if states or run > c else None
         Y = np.full((run, ny), np.nan)
+        w_noise = None if noise is None else np.ascontiguousarray(noise[k:k + run])
         done = fn(ctypes.c_long(run), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
-                  ctypes.c_double(sc.tau_max), _ptr(st), _ptr(g), _ptr(pp), _ptr(q), _ptr(qd), _ptr(W),
-                  _ptr(Z), _ptr(Y), ctypes.byref(reason))
+                  ctypes.c_int(se.vision_latency), ctypes.c_double(sc.tau_max), _ptr(st), _ptr(g), _ptr(pp),
+                  _ptr(q), _ptr(qd), _ptr(W), _ptr(w_noise), _ptr(res), ctypes.c_double(vel_a),
+                  ctypes.c_double(sc.h), _ptr(s_sense), _ptr(Z), _ptr(Y), ctypes.byref(reason))
         if done < 0:
             raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")
+        rows = lambda j: Z[:j] if states else np.empty((j, 0))  # noqa: E731
         if reason.value != 0 and done <= c:
             diverged, when = True, float(t[done - 1])
             why = {1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}.get(reason.value, "error")
-            rec.add(k, Z[:done], Y[:done])
+            rec.add(k, rows(done), Y[:done])
             break
-        rec.add(k, Z[:c], Y[:c])
+        rec.add(k, rows(c), Y[:c])
         if run > c:
             zn = Z[c]
             q = np.ascontiguousarray(zn[:n])
             qd = np.ascontiguousarray(zn[n:2 * n])
             st = np.ascontiguousarray(zn[2 * n:2 * n + SL.size])
+            s_sense = np.ascontiguousarray(zn[2 * n + SL.size:])
         k += c
         bar.update(k)
     bar.close()

@@ -92,6 +92,8 @@ def _parser() -> argparse.ArgumentParser:
                        description="derive robots' models and C controllers (SymPy -> CasADi -> C99)")
     p.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
     p.add_argument("--out", type=Path, required=True, help="output folder (one subfolder per robot)")
+    from .sweep import add_parser
+    add_parser(sub, _finite_positive)
     return ap
 
 
@@ -255,22 +257,26 @@ def main(argv=None) -> int:
     from .errors import DescriptionError
 
     from .cbackend import CBackendError
+    from .sweep import SweepError
     ap = _parser()
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate, compare or generate")
+            raise UsageError("ramgen: choose a command: simulate, compare, sweep or generate")
         if args.command == "generate":
             return cmd_generate(args)
-        set_generated(args.generated)
+        set_generated(getattr(args, "generated", None))
         if getattr(args, "scheme", None) not in (None, "ram", "ch"):
             raise UsageError(f"ramgen simulate: --scheme: unknown scheme {args.scheme!r} (known: ram, ch)")
         if args.law not in (None, "paper", "default"):
             raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")
         if args.backend not in ("casadi", "c"):
             raise UsageError(f"ramgen: --backend: unknown backend {args.backend!r} (known: casadi, c)")
+        if args.command == "sweep":
+            from .sweep import cmd_sweep
+            return cmd_sweep(args)
         return cmd_simulate(args) if args.command == "simulate" else cmd_compare(args)
-    except (UsageError, DescriptionError) as exc:
+    except (UsageError, DescriptionError, SweepError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CBackendError as exc:

@@ -83,14 +83,31 @@ def identifiable_sums(gm) -> list[tuple[int, ...]]:
     return groups
 
 
+def run_metrics(r: Result) -> dict:
+    """The tracking, torque and divergence metrics of a run: what every run reports
+    (metrics.json, and each row of a sweep, whose runs record no state rows)."""
+    sc = r.scenario
+    errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
+    if sc.duration > WINDOWS[0][1]:   # a longer run also gets its whole length
+        errors["run"] = window_stats(r, 0.0, sc.duration)
+    tau = r.tau[np.isfinite(r.tau).all(axis=1)]
+    if "max_abs_tau" in r.meta:   # every period, also where only every K-th one is stored
+        max_tau, dtau = r.meta["max_abs_tau"], r.meta["sum_abs_dtau"]
+    else:
+        max_tau = np.max(np.abs(tau), axis=0).tolist() if len(tau) else [None] * r.tau.shape[1]
+        dtau = np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist()
+    return {"task_errors": errors, "max_abs_tau": max_tau, "sum_abs_dtau": dtau,
+            "diverged": bool(r.diverged), "diverged_at_s": r.diverged_at,
+            "divergence_reason": r.divergence_reason, "wall_time_s": r.wall_time}
+
+
 def compute_metrics(r: Result) -> dict:
     sc, gm = r.scenario, r.scenario.model
     eps = float(sc.gains["eps"][0, 0])
     rows = task_rows(gm)
     row_names = [nm for nm, _ in rows]
-    errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
-    if sc.duration > WINDOWS[0][1]:   # a longer run also gets its whole length
-        errors["run"] = window_stats(r, 0.0, sc.duration)
+    core = run_metrics(r)
+    errors, max_tau, dtau = core["task_errors"], core["max_abs_tau"], core["sum_abs_dtau"]
     mu = r.diag["mu"][:, 0]
     okmu = np.isfinite(mu)
     mu_stats = {
@@ -101,11 +118,6 @@ def compute_metrics(r: Result) -> dict:
     }
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
     every = int(r.meta.get("save_every", 1))
-    if "max_abs_tau" in r.meta:   # every period, also where only every K-th one is stored
-        max_tau, dtau = r.meta["max_abs_tau"], r.meta["sum_abs_dtau"]
-    else:
-        max_tau = np.max(np.abs(tau), axis=0).tolist()
-        dtau = np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist()
     th_d = r.state["theta_d"]
     th_k = r.state["theta_k"]
     last = np.where(np.isfinite(th_d).all(axis=1))[0][-1]

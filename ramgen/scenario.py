@@ -16,7 +16,9 @@ import numpy as np
 from .errors import DescriptionError as ScenarioError
 from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
 from .model import GeneratedModel, ModelNotFound, load_model
+from .physical import parse_tool
 from .plant import NO_LIMIT
+from .sensing import Sensing, parse_sensing
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
 
@@ -41,6 +43,8 @@ class Scenario:
     tau_limit: np.ndarray | None = None      # actuator limits per joint [N m]; None: none
     plant_theta_d: np.ndarray | None = None  # the plant's true theta_d; None: the robot file's
     resolution_given: bool = True            # False: the resolution follows the law (its own)
+    sensing: Sensing = field(default_factory=Sensing)
+    tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -195,6 +199,8 @@ NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, esti
 
 
 def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
+    """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
+    loading generated/<robot> again (sweeps build many scenarios of one robot)."""
     head = _table(src, data, "scenario")
     _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
     robot = _get(src, head, "scenario", "robot")
@@ -226,11 +232,16 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
 
     plant = _table(src, data, "plant")
-    _keys(src, "plant", plant, ("substep", "vision_every"))
+    _keys(src, "plant", plant, ("substep", "vision_every", "tool"))
     substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
     ve = _get(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
+    sensing, ve_s = parse_sensing(src, _table(src, data, "sensing", required=False), n, m)
+    if ve_s is not None:
+        if "vision_every" in plant:
+            raise ScenarioError(src, "sensing.vision_every", "give one of plant.vision_every or sensing.vision_every")
+        ve = ve_s
 
     dist = _table(src, data, "disturbance", required=False)
     _keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
@@ -322,12 +333,13 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                      else _vec(src, "limits.torque", v, n, positive=True))
     for key in data:
         if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
-                       "estimates", "limits"):
+                       "estimates", "limits", "sensing", "sweep"):
             raise ScenarioError(src, key, "unknown section")
     sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
-                  resolution_given=res is not None)
+                  resolution_given=res is not None, sensing=sensing,
+                  tool=parse_tool(src, gm, plant.get("tool", {})))
     _check_gain_set(sc)
     return sc
 
