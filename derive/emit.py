@@ -141,7 +141,7 @@ def kernel_scalars(code: str) -> int:
 
 def kernel_copy(f: ca.Function, name: str) -> ca.Function:
     """The same SX graph under another name (the C kernel beside the typed wrapper)."""
-    ins = f.sx_in()
+    ins = f.mx_in() if f.is_a("MXFunction") else f.sx_in()
     return ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out())
 
 

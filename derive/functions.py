@@ -99,8 +99,14 @@ class ModelSX:
 
 
 def model_functions(model: Model, msx: ModelSX | None = None, suffix: str = "") -> list[FunctionSpec]:
-    msx = msx or ModelSX(model)
+    if msx is None:
+        if getattr(model.robot, "spatial", False):
+            from .spatial import SpatialSX
+            msx = SpatialSX(model)
+        else:
+            msx = ModelSX(model)
     S = msx.S
+    S_ybar = getattr(msx, "S_ybar", S)  # a spatial model evaluates Ybar as an MX graph
     n, m = model.n, model.m
     pd, pk, pb = len(model.theta_d), len(model.theta_k), len(model.kin_base)
     name = model.robot.name
@@ -117,14 +123,20 @@ def model_functions(model: Model, msx: ModelSX | None = None, suffix: str = "") 
         "tau": ("tau", n, 1, "joint torques [Nm]"),
     }
     dM_all = ca.horzcat(*msx.dM)
-    Minv_rhs = ca.solve(msx.M, S["tau"] - ca.mtimes(msx.C, S["qd"]) - msx.g)
+    nle = getattr(msx, "nle", None)  # a spatial model has the recursion's own C qd + g
+    if nle is None:
+        nle = ca.mtimes(msx.C, S["qd"]) + msx.g
+        Minv_rhs = ca.solve(msx.M, S["tau"] - ca.mtimes(msx.C, S["qd"]) - msx.g)
+    else:
+        Minv_rhs = ca.solve(msx.M, S["tau"] - nle)
+    options = getattr(msx, "function_options", {})
     table = [
         ("M", "inertia matrix M(q)", ["q", "theta_d"], [("M", msx.M, "inertia matrix [kg m^2]")]),
         ("C", "Coriolis/centripetal matrix C(q, qd), Christoffel form", ["q", "qd", "theta_d"],
          [("C", msx.C, "Christoffel-form C [kg m^2/s]")]),
         ("g", "gravity torque vector g(q)", ["q", "theta_d"], [("g", msx.g, "gravity torques [Nm]")]),
         ("nle", "nonlinear effects C(q, qd) qd + g(q)", ["q", "qd", "theta_d"],
-         [("nle", ca.mtimes(msx.C, S["qd"]) + msx.g, "C qd + g [Nm]")]),
+         [("nle", nle, "C qd + g [Nm]")]),
         ("fd", "forward dynamics qdd = M^-1 (tau - C qd - g)", ["q", "qd", "tau", "theta_d"],
          [("qdd", Minv_rhs, "joint accelerations [rad/s^2]")]),
         ("Yd", "regressor: Yd theta_d = M qdd + C qd + g", ["q", "qd", "qdd"],
@@ -140,14 +152,15 @@ def model_functions(model: Model, msx: ModelSX | None = None, suffix: str = "") 
         ("J", "task Jacobians J(q, theta_k), stacked", ["q", "theta_k"], [("J", msx.J, "m x n")]),
         ("Yk", "kinematic regressor: Yk theta_k = J qd", ["q", "qd"], [("Yk", msx.Yk, "m x p_k")]),
         ("Ybar", "coupling regressor: Ybar theta_dk = M G Yk theta_k", ["q", "qd", "G"],
-         [("Ybar", msx.ybar(S["q"], S["qd"], S["G"]), "n x p_dk")]),
+         [("Ybar", msx.ybar(S_ybar["q"], S_ybar["qd"], S_ybar["G"]), "n x p_dk")]),
         ("theta_dk", "coupling parameters theta_dk(theta_d, theta_k)", ["theta_d", "theta_k"],
          [("theta_dk", msx.theta_dk(S["theta_d"], S["theta_k"]), "p_dk")]),
     ]
     specs = []
     for quantity, doc, ins, outs in table:
-        f = ca.Function(f"{name}_{quantity}{suffix}", [S[k] for k in ins], [ca.densify(o[1]) for o in outs],
-                        ins, [o[0] for o in outs])
+        syms = S_ybar if quantity == "Ybar" else S
+        f = ca.Function(f"{name}_{quantity}{suffix}", [syms[k] for k in ins], [ca.densify(o[1]) for o in outs],
+                        ins, [o[0] for o in outs], {} if quantity == "Ybar" else options)
         inputs = tuple(I[k] for k in ins)
         outputs = tuple((o[0], f.size1_out(i), f.size2_out(i), o[2]) for i, o in enumerate(outs))
         specs.append(FunctionSpec(quantity, doc, inputs, outputs, f))

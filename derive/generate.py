@@ -17,6 +17,7 @@ from . import emit
 from .functions import model_functions
 from .model import Model, derive_model
 from .robot import DescriptionError, load_robot
+from .spatial import derive_spatial
 from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
                          input_layout, state_layout)
 from ramgen.model import GeneratedModel
@@ -235,7 +236,7 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
                                f"duplicate robot name {sorted(dup)[0]!r}")
     models = []
     for robot, path in zip(robots, robot_files):
-        model = derive_model(robot)
+        model = derive_spatial(robot) if getattr(robot, "spatial", False) else derive_model(robot)
         _check_finite(model, Path(path))
         models.append(model)
     gen_hash = emit.generator_hash()

@@ -165,17 +165,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     tasks = []
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk = _table(src, where, tk)
-        _unknown_keys(src, where, tk, ("name", "kind", "from", "to"))
-        tname = tk.get("name")
-        if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
-            raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
-        if tname in (t.name for t in tasks):
-            raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
-        kind = tk.get("kind")
-        if kind not in TASK_KINDS:
-            raise DescriptionError(src, f"{where}.kind",
-                                   f"unknown task {kind!r} (known: {', '.join(TASK_KINDS)})")
+        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "from", "to"), TASK_KINDS)
         if kind == "squared_distance":
             a, b = tk.get("from"), tk.get("to")
             for key, v in (("from", a), ("to", b)):
@@ -199,6 +189,21 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
                  links=tuple(links), tool=tool, tasks=tuple(tasks), source_hash=source_hash)
 
 
+def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):
+    """A task table's common fields, checked: (table, name, kind)."""
+    tk = _table(src, where, tk)
+    _unknown_keys(src, where, tk, allowed)
+    tname = tk.get("name")
+    if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
+        raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
+    if tname in (t.name for t in tasks):
+        raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
+    kind = tk.get("kind")
+    if kind not in kinds:
+        raise DescriptionError(src, f"{where}.kind", f"unknown task {kind!r} (known: {', '.join(kinds)})")
+    return tk, tname, kind
+
+
 def _task_dim(t: Task) -> int:
     return 2 if t.kind == "tip_position" else 1
 
@@ -220,4 +225,8 @@ def load_robot(path: str | Path) -> Robot:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise DescriptionError(src, "<toml>", f"not valid TOML ({exc})") from None
+    head = data.get("robot")
+    if isinstance(head, dict) and "urdf" in head:  # a spatial arm described by a URDF
+        from .urdf import robot_from_urdf_dict
+        return robot_from_urdf_dict(data, path, src, hashlib.sha256(raw).hexdigest())
     return robot_from_dict(data, src, hashlib.sha256(raw).hexdigest())

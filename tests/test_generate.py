@@ -25,7 +25,7 @@ from derive.robot import DescriptionError, load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
-ROBOT_FILES = [ROOT / "robots" / f"{n}.toml" for n in ("paper_arm", "planar2", "planar4")]
+ROBOT_FILES = [ROOT / "robots" / f"{n}.toml" for n in ("paper_arm", "planar2", "planar4", "panda")]
 PAPER = (ROOT / "robots" / "paper_arm.toml").read_text()
 TIMEOUT = 240
 
@@ -93,22 +93,22 @@ def test_regenerate_is_byte_identical(regenerated):
     out, proc = regenerated["fresh"]
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
-    assert proc.stdout.splitlines() == [f"generated {out / n}" for n in ("paper_arm", "planar2", "planar4")]
+    assert proc.stdout.splitlines() == [f"generated {out / n}" for n in ("paper_arm", "planar2", "planar4", "panda")]
     assert_same_tree(out, GENERATED)
 
 
 def test_regenerate_over_existing_output(regenerated):
     out, proc = regenerated["inplace"]
     assert proc.returncode == 0, proc.stderr
-    for name in ("paper_arm", "planar2", "planar4"):
+    for name in ("panda", "paper_arm", "planar2", "planar4"):
         assert_same_tree(out / name, GENERATED / name)
     assert (out / "unrelated" / "keep.txt").read_text() == "keep me\n"
-    assert sorted(p.name for p in out.iterdir()) == ["paper_arm", "planar2", "planar4", "unrelated"]
+    assert sorted(p.name for p in out.iterdir()) == ["panda", "paper_arm", "planar2", "planar4", "unrelated"]
 
 
 def test_manifest_lists_its_folder(regenerated):
     out, _ = regenerated["fresh"]
-    for name in ("paper_arm", "planar2", "planar4"):
+    for name in ("panda", "paper_arm", "planar2", "planar4"):
         manifest = json.loads((out / name / "manifest.json").read_text())
         listed = set(manifest["files"])
         present = {p.name for p in (out / name).iterdir()}
@@ -258,7 +258,10 @@ def test_load_robot_rejects(tmp_path, text, field):
 def test_load_robot_accepts_examples(path):
     robot = load_robot(path)
     assert robot.name == path.stem
-    assert robot.source_hash == hashlib.sha256(path.read_bytes()).hexdigest()
+    want = hashlib.sha256(path.read_bytes()).hexdigest()
+    if getattr(robot, "spatial", False):  # the hash covers the robot file and its URDF
+        want = hashlib.sha256(want.encode() + (path.parent / robot.urdf).read_bytes()).hexdigest()
+    assert robot.source_hash == want
 
 
 def test_mutations_are_single_edits():

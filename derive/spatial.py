@@ -1,0 +1,368 @@
+"""The model of a spatial arm (URDF robot): base parameters, recursive dynamics, tasks.
+
+``derive_spatial(robot)`` returns a :class:`SpatialModel` with the same fields the
+emitter reads from a planar :class:`derive.model.Model` (named theta_d, theta_k, the
+base kinematic parameters, the tasks, the coupling structure) and, instead of SymPy
+matrices, the quantities as CasADi SX graphs of the recursions in
+``derive/recursion.py``:
+
+* theta_d: base parameters of the joint-torque regressor (gravity included when it is
+  non-zero), found by exact row reduction (``derive/baseparams.py``), each a named
+  linear combination of the standard parameters ``m<j>, mx<j>, ..., Izz<j>`` of body j
+  (link j with everything rigidly fixed behind it, and the tool on the tip link).  The
+  dynamics run on ``theta_std = E theta_d`` (theta_d at the pivot positions, zeros
+  elsewhere), which is exact because ``Y_std E = Y_b``.
+* M = d tau / d qdd, g = tau(q, 0, 0), C qd + g = tau(q, qd, 0) (RNEA); C(q, qd) in
+  Christoffel form as (1/2) d(C(q, qd) qd)/d qd (the Christoffel velocity terms are a
+  symmetric bilinear form in qd); Y_d, Y_a (M qd) by the regressor recursion; Y_dr =
+  Y(q, 0, qddr) + (1/2) (d Y(q, qd, 0)/d qd) qdr, i.e. M qddr + C(q, qd) qdr + g;
+  Y_b = -dT/dq + g (since Mdot - C = C^T and C^T qd = dT/dq for the Christoffel C);
+  dM/dtheta_d slices.
+* Tasks: ``position`` of a frame or the tool tip (row selection) and ``axis`` (the tool
+  axis, two rows), linear in the kinematic parameters theta_kb: joint-origin
+  translations along the task's path, the task frame's offset, the tool tip t, the tool
+  axis a.  theta_k is their identifiable reduction (the same exact row reduction on the
+  kinematic regressor), so Y_k theta_k = J qd.
+* Ybar_dr is evaluated from the dM slices, G and Y_k (an MX Function: one n x n times
+  n x p_k product per slice), never expanded; its columns are the (theta_d, theta_k)
+  pairs whose columns differ, merged exactly as in the planar model.
+"""
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from fractions import Fraction
+
+import casadi as ca
+import sympy as sp
+
+from . import recursion as rc
+from .baseparams import Reduction, rational_state, reduce_columns
+from .functions import ModelSX, build_symbols
+from .kinematics import Param
+from .model import CouplingEntry, Model
+from .robot import DescriptionError
+from .urdf import STD_NAMES, SpatialRobot
+
+DYN_SEED = 20261213
+KIN_SEED = 20261214
+COUPLING_SEED = 20261215
+COUPLING_SAMPLES = 3
+
+
+@dataclass(frozen=True)
+class SpatialTaskModel:
+    name: str
+    kind: str
+    dim: int
+
+
+@dataclass
+class SpatialModel:
+    robot: SpatialRobot
+    theta_d: list
+    theta_k: list
+    kin_base: list
+    theta_std: list
+    dyn_reduction: Reduction
+    kin_reduction: Reduction
+    std_columns: list          # (body, parameter index) of each standard parameter
+    tasks: list
+    theta_k_monomials: list
+    coupling: list
+    equivalent: dict
+    kin_terms: list            # per kin_base entry: (kind, body, frame rotation or None, component)
+
+    n = Model.n
+    m = Model.m
+
+
+def _std_symbols(n: int) -> list:
+    return [sp.Symbol(f"{STD_NAMES[c]}{j + 1}", real=True) for j in range(n) for c in range(10)]
+
+
+def _combination(row, syms) -> sp.Expr:
+    return sp.Add(*[sp.Rational(c.numerator, c.denominator) * s for c, s in zip(row, syms) if c])
+
+
+def dynamic_reduction(robot: SpatialRobot) -> tuple[Reduction, list]:
+    chain = rc.Chain(robot.joints, exact=True)
+    n = robot.n
+    cols = [(j, c) for j in range(n) for c in range(10)]
+    grav = list(robot.gravity_exact) if any(robot.gravity_exact) else None
+
+    def rows(rng):
+        cs, q, qd, qdd = rational_state(rng, n, chain.kinds)
+        Y = rc.regressor_columns(chain, rc.kinematics(chain, cs, q, qd, qdd, grav), cols)
+        return [[Y[c][i] for c in range(len(cols))] for i in range(n)]
+
+    return reduce_columns(rows, len(cols), DYN_SEED), cols
+
+
+# ------------------------------------------------------------------ kinematic parameters
+
+def _kin_layout(robot: SpatialRobot):
+    """theta_kb entries: (name, value, kind, body, rotation, component).
+
+    kind "origin": translation of joint j's origin (in body j-1); "offset": a task frame's
+    translation in its body; "tool_tip": t (tip link frame); "tool_axis": a."""
+    bodies_used, frames = 0, []
+    for t in robot.tasks:
+        fr = robot.frame(robot.tip if t.frame == "tool" else t.frame)
+        bodies_used = max(bodies_used, fr.body)
+        if fr.name not in frames:
+            frames.append(fr.name)
+    for j in robot.joints[:bodies_used]:
+        if j.kind != "revolute":
+            raise DescriptionError(robot.name, "tasks", f"prismatic joint {j.name!r} on a task's path: "
+                                   "tasks are supported through revolute joints only")
+    out = []
+    for j in range(bodies_used):
+        for c in range(3):
+            out.append((f"o{j + 1}{'xyz'[c]}", robot.joints[j].translation[c], "origin", j, None, c))
+    for name in frames:
+        fr = robot.frame(name)
+        tag = name.replace("-", "_")
+        for c in range(3):
+            out.append((f"{tag}_{'xyz'[c]}", fr.translation[c], "offset", fr.body, None, c))
+    if robot.tool is not None and any(t.frame == "tool" for t in robot.tasks):
+        fr = robot.frame(robot.tip)
+        for c in range(3):
+            out.append((f"t{'xyz'[c]}", robot.tool.tip[c], "tool_tip", fr.body, fr.rotation, c))
+        if any(t.kind == "axis" for t in robot.tasks):
+            for c in range(3):
+                out.append((f"a{'xyz'[c]}", robot.tool.axis[c], "tool_axis", fr.body, fr.rotation, c))
+    return out
+
+
+def _task_uses(robot, task, entry) -> bool:
+    _, _, kind, body, _, _ = entry
+    fr = robot.frame(robot.tip if task.frame == "tool" else task.frame)
+    if task.kind == "axis":
+        return kind == "tool_axis"
+    if kind == "origin":
+        return body < fr.body
+    if kind == "offset":
+        return entry[0].startswith(fr.name.replace("-", "_") + "_")
+    return kind == "tool_tip" and task.frame == "tool"
+
+
+def _unit(c):
+    return [1 if k == c else 0 for k in range(3)]
+
+
+def kinematic_columns(robot: SpatialRobot, layout, R0, w):
+    """Task values and velocities per theta_kb entry: (X, Xdot), each a list (over
+    stacked task rows) of lists (over entries).  R0[b]: base rotation of body b; w[b]:
+    its angular velocity in body coordinates (b = 0 is the base, w = 0)."""
+    X, V = [], []
+    for task in robot.tasks:
+        xs, vs = [], []
+        for entry in layout:
+            _, _, kind, body, rot, c = entry
+            if not _task_uses(robot, task, entry):
+                xs.append([0, 0, 0])
+                vs.append([0, 0, 0])
+                continue
+            e = _unit(c)
+            if rot is not None:  # tool vectors live in the tip link frame
+                e = [rot[r][c] for r in range(3)]
+            xs.append(rc.matvec(R0[body], e))
+            vs.append(rc.matvec(R0[body], rc.cross(w[body], e)))
+        for r in task.rows:
+            X.append([x[r] for x in xs])
+            V.append([v[r] for v in vs])
+    return X, V
+
+
+def _kin_state(robot, chain, cs, q, qd):
+    poses = rc.poses(chain, cs, q)
+    vel = rc.velocities(chain, cs, q, qd)
+    R0 = [P[0] for P in poses]
+    w = [[0, 0, 0]] + [v[2] for v in vel]
+    return R0, w
+
+
+def kinematic_reduction(robot: SpatialRobot, layout) -> Reduction:
+    chain = rc.Chain(robot.joints, exact=True)
+
+    def rows(rng):
+        cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
+        R0, w = _kin_state(robot, chain, cs, q, qd)
+        return kinematic_columns(robot, layout, R0, w)[1]
+
+    return reduce_columns(rows, len(layout), KIN_SEED)
+
+
+def _float_layout(layout):
+    return [(a, b, c, d, None if g is None else [[rc.const(x, False) for x in row] for row in g], f)
+            for (a, b, c, d, g, f) in layout]
+
+
+# ------------------------------------------------------------------ coupling structure
+
+def _exact_mass_matrix(chain, cs, q, columns):
+    """dM/dtheta_d,i at one exact configuration: per base column i, an n x n matrix."""
+    n = chain.n
+    out = [[[0] * n for _ in range(n)] for _ in columns]
+    zero = [0] * n
+    for k in range(n):
+        e = [1 if i == k else 0 for i in range(n)]
+        Y = rc.regressor_columns(chain, rc.kinematics(chain, cs, q, zero, e, None), columns)
+        for i, col in enumerate(Y):
+            for r in range(n):
+                out[i][r][k] = col[r]
+    return out
+
+
+def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_red, theta_k) -> list[CouplingEntry]:
+    """Columns (i, j) of Ybar_dr are dM_i G Yk e_j; two columns agree for every G iff
+    kron(dM_i, Yk e_j) agree as functions.  Compared exactly at rational states (a column
+    is zero iff its slice is zero there); equal columns are merged."""
+    chain = rc.Chain(robot.joints, exact=True)
+    rng = random.Random(COUPLING_SEED)
+    samples = []
+    for _ in range(COUPLING_SAMPLES):
+        cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
+        dM = _exact_mass_matrix(chain, cs, q, dyn_cols)
+        R0, w = _kin_state(robot, chain, cs, q, qd)
+        V = kinematic_columns(robot, kin_layout, R0, w)[1]
+        Yk = [[row[p] for p in kin_red.pivots] for row in V]
+        samples.append((dM, Yk))
+    n = robot.n
+    in_M = [i for i in range(len(theta_d))
+            if any(dM[i][r][c] for dM, _ in samples for r in range(n) for c in range(n))]
+    groups, order = {}, []
+    for i in in_M:
+        for j in range(len(theta_k)):
+            key = tuple(dM[i][r][c] * Yk[row][j] for dM, Yk in samples for r in range(n) for c in range(n)
+                        for row in range(len(Yk)))
+            if key in groups:
+                groups[key].append((i, j))
+            else:
+                groups[key] = [(i, j)]
+                order.append(key)
+    out = []
+    for key in order:
+        pairs = tuple(groups[key])
+        out.append(CouplingEntry(" + ".join(f"{theta_d[i].name}*{theta_k[j].name}" for i, j in pairs), pairs))
+    return out
+
+
+# ------------------------------------------------------------------ the model
+
+def derive_spatial(robot: SpatialRobot) -> SpatialModel:
+    n = robot.n
+    red, cols = dynamic_reduction(robot)
+    std_syms = _std_symbols(n)
+    std_vals = [p for body in robot.bodies for p in body]
+    theta_std = [Param(str(s), s, s, float(v)) for s, v in zip(std_syms, std_vals)]
+    theta_d = []
+    for k, row in enumerate(red.rows):
+        val = sum((c * v for c, v in zip(row, std_vals) if c), Fraction(0))
+        theta_d.append(Param(f"theta_d{k + 1}", sp.Symbol(f"theta_d{k + 1}", real=True),
+                             _combination(row, std_syms), float(val)))
+
+    layout = _kin_layout(robot)
+    kin_red = kinematic_reduction(robot, layout)
+    kb_syms = [sp.Symbol(e[0], real=True) for e in layout]
+    kin_base = [Param(e[0], s, s, float(e[1])) for e, s in zip(layout, kb_syms)]
+    theta_k = []
+    for k, row in enumerate(kin_red.rows):
+        val = sum((c * e[1] for c, e in zip(row, layout) if c), Fraction(0))
+        theta_k.append(Param(f"theta_k{k + 1}", sp.Symbol(f"theta_k{k + 1}", real=True),
+                             _combination(row, kb_syms), float(val)))
+    dyn_cols = [cols[p] for p in red.pivots]
+    coupling = coupling_structure(robot, dyn_cols, theta_d, layout, kin_red, theta_k)
+    tasks = [SpatialTaskModel(t.name, t.kind, t.dim) for t in robot.tasks]
+    return SpatialModel(robot=robot, theta_d=theta_d, theta_k=theta_k, kin_base=kin_base,
+                        theta_std=theta_std, dyn_reduction=red, kin_reduction=kin_red, std_columns=cols,
+                        tasks=tasks, theta_k_monomials=[str(p.formula) for p in theta_k],
+                        coupling=coupling, equivalent={}, kin_terms=layout)
+
+
+class SpatialSX:
+    """The spatial model's quantities as SX graphs (the interface of
+    :class:`derive.functions.ModelSX`)."""
+
+    def __init__(self, model: SpatialModel):
+        self.model = model
+        robot = model.robot
+        n = self.n = model.n
+        S = self.S = build_symbols(model)
+        chain = self.chain = rc.Chain(robot.joints, exact=False)
+        q, qd = S["q"], S["qd"]
+        self.cs = [(ca.cos(q[i]), ca.sin(q[i])) for i in range(n)]
+        qv = [q[i] for i in range(n)]
+        grav = [rc.const(g, False) for g in robot.gravity_exact] if any(robot.gravity_exact) else None
+        self.grav = grav
+        dyn_cols = [model.std_columns[p] for p in model.dyn_reduction.pivots]
+        th = S["theta_d"]
+        params = [[0] * 10 for _ in range(n)]
+        for k, (j, c) in enumerate(dyn_cols):
+            params[j][c] = th[k]
+        zero = [0] * n
+
+        def vec(v):
+            return ca.vertcat(*[ca.SX(x) if isinstance(x, (int, float)) else x for x in v])
+
+        def kin(v, a, g):
+            return rc.kinematics(chain, self.cs, qv, v, a, g)
+
+        def regressor(v, a, g):
+            cols = rc.regressor_columns(chain, kin(v, a, g), dyn_cols)
+            return ca.horzcat(*[vec(c) for c in cols])
+
+        acc = ca.SX.sym("a", n)
+        lst = lambda x: [x[i] for i in range(x.numel())]  # noqa: E731
+        tau_a = vec(rc.rnea(chain, kin(zero, lst(acc), None), params))
+        self.M = ca.jacobian(tau_a, acc)
+        self.g = vec(rc.rnea(chain, kin(zero, zero, grav), params)) if grav else ca.SX.zeros(n, 1)
+        h = vec(rc.rnea(chain, kin(lst(qd), zero, None), params))
+        self.nle = vec(rc.rnea(chain, kin(lst(qd), zero, grav), params))
+        self.function_options = {"cse": True}
+        self.C = 0.5 * ca.jacobian(h, qd)
+        self.Yd = regressor(lst(qd), lst(S["qdd"]), grav)
+        self.Ya = regressor(zero, lst(qd), None)
+        Yg = regressor(zero, zero, grav) if grav else ca.SX.zeros(n, len(dyn_cols))
+        Yv = regressor(lst(qd), zero, None)
+        p = len(dyn_cols)
+        dYv = ca.reshape(ca.jtimes(ca.vec(Yv), qd, S["qdr"]), n, p)
+        self.Ydr = regressor(zero, lst(S["qddr"]), grav) + 0.5 * dYv
+        vel = rc.velocities(chain, self.cs, qv, lst(qd))
+        e = ca.vertcat(*[x if not isinstance(x, (int, float)) else ca.SX(x)
+                         for x in rc.energy_columns(chain, vel, dyn_cols)])
+        self.Yb = -ca.jacobian(e, q).T + Yg
+        dMv = ca.jacobian(ca.vec(self.M), th)
+        self.dM = [ca.reshape(dMv[:, i], n, n) for i in range(p)]
+        # tasks
+        layout = _float_layout(model.kin_terms)
+        poses = rc.poses(chain, self.cs, qv)
+        R0 = [P[0] for P in poses]
+        w = [[0, 0, 0]] + [v[2] for v in vel]
+        X, V = kinematic_columns(robot, layout, R0, w)
+        Xm = ca.vertcat(*[ca.horzcat(*[ca.SX(x) if isinstance(x, (int, float)) else x for x in row])
+                          for row in X])
+        Vm = ca.vertcat(*[ca.horzcat(*[ca.SX(x) if isinstance(x, (int, float)) else x for x in row])
+                          for row in V])
+        self.x = ca.mtimes(Xm, S["theta_kb"])
+        self.Yk = Vm[:, list(model.kin_reduction.pivots)]
+        self.J = ca.jacobian(ca.mtimes(self.Yk, S["theta_k"]), qd)
+        self.S_ybar = {"q": ca.MX.sym("q", n), "qd": ca.MX.sym("qd", n), "G": ca.MX.sym("G", n, model.m)}
+
+    def ybar(self, q, qd, G):
+        """Ybar_dr(q, qd, G) as an MX graph: P_i = dM_i (G Y_k) per slice, then the
+        coupling columns picked from the P_i."""
+        model, n, S = self.model, self.n, self.S
+        dM_f = ca.Function(f"{model.robot.name}_dM_slices", [S["q"]], [ca.densify(ca.horzcat(*self.dM))])
+        Yk_f = ca.Function(f"{model.robot.name}_Yk_eval", [S["q"], S["qd"]], [ca.densify(self.Yk)])
+        dM = dM_f(q)
+        W = ca.mtimes(G, Yk_f(q, qd))
+        pk = len(model.theta_k)
+        slices = sorted({i for e in model.coupling for i, _ in e.pairs})
+        pos = {i: k for k, i in enumerate(slices)}
+        P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
+        pick = [pos[e.pairs[0][0]] * pk + e.pairs[0][1] for e in model.coupling]
+        return P[:, pick]
+
+    theta_dk = ModelSX.theta_dk
