@@ -82,6 +82,12 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
         "coupling": [{"name": c.name, "pairs": [list(p) for p in c.pairs]} for c in model.coupling],
         "functions": records,
     }
+    if getattr(model.robot, "spatial", False):
+        ctx["urdf"] = {"file": model.robot.urdf, "sha256": model.robot.urdf_hash,
+                       "base": model.robot.frames[0].name, "tip": model.robot.tip,
+                       "joints": [j.name for j in model.robot.joints],
+                       "locked": [list(x) for x in model.robot.locked],
+                       "standard_parameters": [p.name for p in model.theta_std]}
     return ctx, specs, kernels
 
 

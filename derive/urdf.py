@@ -110,7 +110,8 @@ class SpatialRobot:
     tool: SpatialTool | None
     tasks: tuple[SpatialTask, ...]
     locked: tuple[tuple[str, float], ...]
-    source_hash: str = field(default="", compare=False)
+    source_hash: str = field(default="", compare=False)   # of the robot file
+    urdf_hash: str = field(default="", compare=False)     # of the URDF it names
     spatial: bool = True
 
     @property
@@ -541,11 +542,4 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
                         joints=tuple(jout), bodies=tuple(bodies), frames=tuple(frames_out),
                         tip=head["tip"], tool=tool, tasks=tuple(tasks),
                         locked=tuple(sorted(locked.items())),
-                        source_hash=_hash(source_hash, upath))
-
-
-def _hash(toml_hash: str, urdf: Path) -> str:
-    """The description's hash covers the TOML file and the URDF it names."""
-    h = hashlib.sha256(toml_hash.encode())
-    h.update(urdf.read_bytes())
-    return h.hexdigest()
+                        source_hash=source_hash, urdf_hash=hashlib.sha256(upath.read_bytes()).hexdigest())

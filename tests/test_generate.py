@@ -258,10 +258,9 @@ def test_load_robot_rejects(tmp_path, text, field):
 def test_load_robot_accepts_examples(path):
     robot = load_robot(path)
     assert robot.name == path.stem
-    want = hashlib.sha256(path.read_bytes()).hexdigest()
-    if getattr(robot, "spatial", False):  # the hash covers the robot file and its URDF
-        want = hashlib.sha256(want.encode() + (path.parent / robot.urdf).read_bytes()).hexdigest()
-    assert robot.source_hash == want
+    assert robot.source_hash == hashlib.sha256(path.read_bytes()).hexdigest()
+    if getattr(robot, "spatial", False):
+        assert robot.urdf_hash == hashlib.sha256((path.parent / robot.urdf).read_bytes()).hexdigest()
 
 
 def test_mutations_are_single_edits():

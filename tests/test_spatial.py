@@ -269,3 +269,56 @@ def test_generation_is_deterministic(robot):
     assert [(p.name, str(p.formula), p.value) for p in a.theta_d] == \
         [(p.name, str(p.formula), p.value) for p in b.theta_d]
     assert [c.pairs for c in a.coupling] == [c.pairs for c in b.coupling]
+
+
+# ----------------------------------------------------------------------------- bad input
+
+URDF_TEXT = (ROOT / "robots" / "panda" / "panda.urdf").read_text()
+TOML_TEXT = PANDA.read_text()
+
+URDF_MUTATIONS = [  # (old, new, element named in the message)
+    ("</robot>", "", "<xml>"),
+    ('<joint name="panda_joint1" type="revolute">', '<joint name="panda_joint1" type="floating">',
+     "joint[panda_joint1]@type"),
+    ('<mass value="4.970684" />', '<mass value="-4.970684" />', "link[panda_link1]/inertial"),
+    ('ixx="0.70337"', 'ixx="-0.70337"', "link[panda_link1]/inertial"),
+    ('izz="0.009117"', 'izz="1.5"', "link[panda_link1]/inertial"),
+    ('<child link="panda_link4" />', '<child link="panda_link44" />', "joint[panda_joint4]/child"),
+]
+TOML_MUTATIONS = [
+    ('tip = "panda_hand"', 'tip = "panda_link9"', "robot.tip"),
+    ('base = "panda_link0"', 'base = "panda_leftfinger"', "robot.tip"),
+    ("panda_finger_joint1 = 0.02\n", "", "robot.lock"),
+    ("mass = 0.8 ", "mass = -0.8 ", "tool.mass"),
+    ("inertia = [0.004, 0.004, 0.0008,", "inertia = [0.004, 0.004, 0.01,", "tool.inertia"),
+    ('kind = "axis"', 'kind = "orientation"', "tasks[1].kind"),
+]
+
+
+def _run_bad(tmp_path, urdf_text, toml_text):
+    import subprocess
+    import sys
+    (tmp_path / "panda").mkdir()
+    (tmp_path / "panda" / "panda.urdf").write_text(urdf_text)
+    (tmp_path / "panda.toml").write_text(toml_text)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "derive", "--out", str(out), str(tmp_path / "panda.toml")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    return proc, out
+
+
+@pytest.mark.parametrize("old,new,where", URDF_MUTATIONS + TOML_MUTATIONS,
+                         ids=[m[2] + ":" + m[1][:12] for m in URDF_MUTATIONS + TOML_MUTATIONS])
+def test_bad_description_is_one_line_exit_2(tmp_path, old, new, where):
+    in_urdf = (old, new, where) in URDF_MUTATIONS
+    text = URDF_TEXT if in_urdf else TOML_TEXT
+    assert text.count(old) == 1
+    mutated = text.replace(old, new)
+    proc, out = _run_bad(tmp_path, mutated if in_urdf else URDF_TEXT, TOML_TEXT if in_urdf else mutated)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    named = "panda.urdf" if in_urdf else "panda.toml"
+    assert named in lines[0] and where in lines[0], lines[0]
+    assert not out.exists()

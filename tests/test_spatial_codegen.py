@@ -1,0 +1,46 @@
+"""The generated C of the spatial arm (generated/panda/) under the same checks as the planar
+robots' (tests/test_codegen.py): strict compilation under gcc and clang, C == CasADi on
+1000 random inputs per function, NaN/Inf status, provenance, no timestamps, ASan/UBSan."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+
+from ramgen.model import load_model
+from test_codegen import (c_lib, cmodel, sanitizer_ok, test_c_matches_casadi,  # noqa: F401
+                          test_every_manifest_function_is_exported,
+                          test_header_is_self_contained_and_guarded, test_header_prototypes_match_manifest,
+                          test_no_timestamp, test_nonfinite_input_rejected, test_provenance_block,
+                          test_sanitizers, test_true_parameter_arrays)
+
+
+@pytest.fixture(scope="session")
+def robot_name():
+    return "panda"
+
+
+@pytest.fixture(scope="session")
+def gmodel(robot_name):
+    return load_model(robot_name)
+
+
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+def test_model_and_plant_compile_strict(robot_name, compiler, tmp_path):
+    """The Panda has no controllers yet (see the manifest): its model and plant sources."""
+    from test_codegen import GENERATED
+    cc = shutil.which(compiler)
+    if cc is None:
+        pytest.skip(f"{compiler} not installed")
+    sources = sorted((GENERATED / robot_name).glob("*.c"))
+    assert [s.name for s in sources] == ["panda_model.c", "panda_plant.c"]
+    for src in sources:
+        p = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c", str(src),
+                            "-o", str(tmp_path / (src.stem + ".o"))], capture_output=True, text=True)
+        assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)
+
+
+def test_manifest_says_why_there_are_no_controllers(gmodel):
+    assert "subtask of dimension 2" in gmodel.manifest["controllers_unsupported"]
+    assert gmodel.manifest["controllers"] == {}
