@@ -54,6 +54,7 @@ import casadi  # noqa: E402
 from derive.robot import load_robot  # noqa: E402
 from ramgen.cbackend import library, simulate_c  # noqa: E402
 from ramgen.laws import LawOptions, input_layout, state_layout  # noqa: E402
+from ramgen.model import load_model  # noqa: E402
 from ramgen.scenario import load_scenario  # noqa: E402
 from ramgen.simulate import controller_function, gains_vector, simulate  # noqa: E402
 
@@ -388,6 +389,15 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
 
     # C against C++ in one compiled loop
     tab.note("2b. C and C++ in one compiled loop (model_bench.cpp): generated C vs Pinocchio C++")
+    cpp_compare(tab, tmp, gm, model, q, qd, qdd, th, reps, ROBOT)
+
+
+def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, robot: str):
+    """Generated M, nle, Y_dr (C) against Pinocchio's crba, rnea, regressor (C++), one loop."""
+    import pinocchio as pin
+    import pin_arm
+    keys = ["gen_M", "pin_crba", "gen_nle", "pin_rnea", "gen_Ydr", "pin_regressor"]
+    pd = len(th)
     # the wheel's install prefix (.../site-packages/cmeel.prefix): the first folder above the
     # Python package that holds include/pinocchio
     prefix = next((d for d in Path(pin.__file__).resolve().parents if (d / "include" / "pinocchio").is_dir()),
@@ -406,11 +416,13 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
     if why is None:
         log(f"section 2: compiling model_bench.cpp against {prefix} (Eigen: {eigen}) ...")
         t0 = time.perf_counter()
-        obj = tmp / "model.o"
-        p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{ROBOT}_model.c"])
+        obj = tmp / f"{robot}_model.o"
+        p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{robot}_model.c"])
         if p.returncode == 0:
             exe = tmp / "model_bench"
-            p = run_cmd([CXX, *CXXFLAGS, *PIN_DEFINES, "-I", prefix / "include", "-I", eigen, "-I", gm.folder,
+            which = [f"-DBENCH_ROBOT={robot}", f"-DBENCH_ROBOT_UPPER={robot.upper()}",
+                     f'-DBENCH_HEADER="{robot}_model.h"']
+            p = run_cmd([CXX, *CXXFLAGS, *PIN_DEFINES, *which, "-I", prefix / "include", "-I", eigen, "-I", gm.folder,
                          "-o", exe, HERE / "model_bench.cpp", obj, f"-L{prefix / 'lib'}",
                          f"-Wl,-rpath,{prefix / 'lib'}", "-lpinocchio_default", "-lm"])
         if p.returncode != 0:
@@ -437,9 +449,9 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
         elif w[0].startswith("err_"):
             errs[w[0][4:]] = float(w[1])
     nrow = f"{reps['cpp_rounds']} x {reps['cpp_calls']}"
-    pairs = (("gen_M", "pin_crba", f"generated C  {ROBOT}_M", "pinocchio::crba (wheel's .so)", "crba (C++)"),
-             ("gen_nle", "pin_rnea", f"generated C  {ROBOT}_nle", "pinocchio::rnea(q, qd, 0)", "rnea (C++)"),
-             ("gen_Ydr", "pin_regressor", f"generated C  {ROBOT}_Ydr",
+    pairs = (("gen_M", "pin_crba", f"generated C  {robot}_M", "pinocchio::crba (wheel's .so)", "crba (C++)"),
+             ("gen_nle", "pin_rnea", f"generated C  {robot}_nle", "pinocchio::rnea(q, qd, 0)", "rnea (C++)"),
+             ("gen_Ydr", "pin_regressor", f"generated C  {robot}_Ydr",
               "pinocchio::computeJointTorqueRegressor", "regressor (C++)"))
     for g_, p_, gname, pname, vs in pairs:
         base = np.median(T[p_])
@@ -448,6 +460,46 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
     tab.note(f"max |generated - Pinocchio| in C++: M {errs.get('M', np.nan):.1e}, nle {errs.get('nle', np.nan):.1e}, "
              f"Y_dr theta_d vs Y_pin pi {errs.get('Y', np.nan):.1e}; C {' '.join(CFLAGS)}, C++ "
              f"{' '.join(CXXFLAGS)} (Pinocchio's algorithms run the wheel's precompiled code); Eigen {eigen}")
+
+
+def section_spatial(tab: Table, tmp: Path, reps: dict):
+    """The Panda (robots/panda.toml): generation cost, C size and compile time, and its
+    model functions in C against Pinocchio C++ built from the same URDF."""
+    import resource
+    tab.title("4. spatial arm: robots/panda.toml (7 DOF, URDF), generation and model functions")
+    out = tmp / "gen"
+    t0 = time.perf_counter()
+    p = run_cmd([sys.executable, "-m", "derive", "--out", out, ROOT / "robots" / "panda.toml"],
+                env=dict(os.environ, PYTHONHASHSEED="0"))
+    gen_s = time.perf_counter() - t0
+    rss_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
+    if p.returncode != 0:
+        tab.note(f"SKIPPED: generation failed: {p.stderr.strip()[:160]}")
+        return
+    folder = out / "panda"
+    size = sum(f.stat().st_size for f in folder.glob("*.c"))
+    t0 = time.perf_counter()
+    p = run_cmd([CC, "-O2", "-std=c99", "-c", "-o", tmp / "pm.o", folder / "panda_model.c"])
+    cc_s = time.perf_counter() - t0
+    gm = load_model("panda", out)
+    tab.note(f"theta_d {len(gm.theta_d)}, theta_k {len(gm.theta_k)}, theta_dk {len(gm.manifest['coupling'])}; "
+             "ops " + ", ".join(f"{r['quantity']} {r['ops']['total']}" for r in gm.manifest["functions"]
+                                if r["quantity"] in ("M", "nle", "C", "Ydr", "Yd")))
+    tab.target("Panda generation (wall; peak RSS of the largest child so far)", f"{gen_s:.1f} s ({rss_gb:.2f} GB)",
+               "<= 120 s, <= 4 GB", gen_s <= 120 and rss_gb <= 4)
+    tab.target("Panda generated C (model + plant)", f"{size / 1e6:.2f} MB", "<= 3 MB", size <= 3e6)
+    tab.target("gcc -O2 of panda_model.c", f"{cc_s:.1f} s", "<= 30 s", cc_s <= 30 and p.returncode == 0)
+    try:
+        import pin_arm
+    except ImportError as e:
+        tab.note(f"SKIPPED: Pinocchio's Python bindings cannot be imported ({e})")
+        return
+    robot = load_robot(ROOT / "robots" / "panda.toml")
+    model = pin_arm.urdf_model(robot, ROOT / "robots")[0]
+    rng = np.random.default_rng(1)
+    q, qd, qdd = (rng.uniform(-1, 1, gm.n) for _ in range(3))
+    tab.note("4b. C and C++ in one compiled loop (model_bench.cpp): generated C vs Pinocchio C++, Panda")
+    cpp_compare(tab, tmp, gm, model, q, qd, qdd, np.ascontiguousarray(gm.theta_d), reps, "panda")
 
 
 # ----------------------------------------------------------------------------- section 3
@@ -524,6 +576,7 @@ def main(argv=None) -> int:
         section_step(tab, tmp, gm, rec, reps, results)
         section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
         section_sim(tab, sc, reps, results)
+        section_spatial(tab, tmp, reps)
 
     c_us = results["step_c"] * 1e6
     speed = results["step_numpy"] / results["step_c"]

@@ -42,7 +42,19 @@ typename DataTpl<Scalar, Options, JointCollectionTpl>::MatrixXs &computeJointTor
     const Eigen::MatrixBase<TangentVectorType2> &a);
 }  // namespace pinocchio
 
-#include "paper_arm_model.h"
+// The robot: -DBENCH_ROBOT=<prefix> -DBENCH_ROBOT_UPPER=<PREFIX> -DBENCH_HEADER='"<prefix>_model.h"'
+// (the paper's arm by default).
+#ifndef BENCH_ROBOT
+#define BENCH_ROBOT paper_arm
+#define BENCH_ROBOT_UPPER PAPER_ARM
+#define BENCH_HEADER "paper_arm_model.h"
+#endif
+#define BENCH_CAT_(a, b) a##b
+#define BENCH_CAT(a, b) BENCH_CAT_(a, b)
+#define GEN(name) BENCH_CAT(BENCH_ROBOT, name)
+#define GEN_N BENCH_CAT(BENCH_ROBOT_UPPER, _N)
+#define GEN_N_THETA_D BENCH_CAT(BENCH_ROBOT_UPPER, _N_THETA_D)
+#include BENCH_HEADER
 
 namespace pin = pinocchio;
 
@@ -60,8 +72,8 @@ int main(int argc, char **argv) {
   std::ifstream f(argv[1]);
   int nj = 0;
   f >> nj;
-  if (!f || nj != PAPER_ARM_N) {
-    std::fprintf(stderr, "%s: expected %d joints\n", argv[1], PAPER_ARM_N);
+  if (!f || nj != GEN_N) {
+    std::fprintf(stderr, "%s: expected %d joints\n", argv[1], GEN_N);
     return 2;
   }
   pin::Model model;
@@ -91,7 +103,7 @@ int main(int argc, char **argv) {
   f >> pd;
   std::vector<double> theta_d(pd);
   for (int a = 0; a < pd; ++a) f >> theta_d[a];
-  if (!f || pd != PAPER_ARM_N_THETA_D) {
+  if (!f || pd != GEN_N_THETA_D) {
     std::fprintf(stderr, "%s: malformed\n", argv[1]);
     return 2;
   }
@@ -101,7 +113,7 @@ int main(int argc, char **argv) {
   // would instantiate the algorithm here, compiled with this file's flags)
   const Eigen::Ref<const Eigen::VectorXd> qref(q);
 
-  const int N = PAPER_ARM_N, P = PAPER_ARM_N_THETA_D;
+  const int N = GEN_N, P = GEN_N_THETA_D;
   double M[N * N], nle[N], Ydr[N * P];
   const double *qp = q.data(), *qdp = qd.data(), *qddp = qdd.data(), *th = theta_d.data();
   volatile double sink = 0.0;
@@ -109,11 +121,11 @@ int main(int argc, char **argv) {
   const char *names[6] = {"gen_M", "pin_crba", "gen_nle", "pin_rnea", "gen_Ydr", "pin_regressor"};
   auto run = [&](int which) {
     switch (which) {
-      case 0: for (long k = 0; k < calls; ++k) paper_arm_M(qp, th, M); sink = sink + M[0]; break;
+      case 0: for (long k = 0; k < calls; ++k) GEN(_M)(qp, th, M); sink = sink + M[0]; break;
       case 1: for (long k = 0; k < calls; ++k) pin::crba(model, data, qref); sink = sink + data.M(0, 0); break;
-      case 2: for (long k = 0; k < calls; ++k) paper_arm_nle(qp, qdp, th, nle); sink = sink + nle[0]; break;
+      case 2: for (long k = 0; k < calls; ++k) GEN(_nle)(qp, qdp, th, nle); sink = sink + nle[0]; break;
       case 3: for (long k = 0; k < calls; ++k) pin::rnea(model, data, q, qd, zero); sink = sink + data.tau(0); break;
-      case 4: for (long k = 0; k < calls; ++k) paper_arm_Ydr(qp, qdp, qdp, qddp, Ydr); sink = sink + Ydr[0]; break;
+      case 4: for (long k = 0; k < calls; ++k) GEN(_Ydr)(qp, qdp, qdp, qddp, Ydr); sink = sink + Ydr[0]; break;
       default:
         for (long k = 0; k < calls; ++k) pin::computeJointTorqueRegressor(model, data, q, qd, qdd);
         sink = sink + data.jointTorqueRegressor(0, 0);
@@ -131,9 +143,9 @@ int main(int argc, char **argv) {
   }
 
   // agreement of the pairs (absolute; the values are O(1))
-  paper_arm_M(qp, th, M);
-  paper_arm_nle(qp, qdp, th, nle);
-  paper_arm_Ydr(qp, qdp, qdp, qddp, Ydr);
+  GEN(_M)(qp, th, M);
+  GEN(_nle)(qp, qdp, th, nle);
+  GEN(_Ydr)(qp, qdp, qdp, qddp, Ydr);
   Eigen::MatrixXd Mp = pin::crba(model, data, qref);
   Mp.triangularView<Eigen::StrictlyLower>() = Mp.transpose().triangularView<Eigen::StrictlyLower>();
   Eigen::VectorXd rn = pin::rnea(model, data, q, qd, zero);

@@ -56,3 +56,31 @@ def model_text(model: pin.Model) -> str:
         out.append(" ".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in vals))
     out.append(" ".join(repr(float(v)) for v in model.gravity.linear))
     return "\n".join(out)
+
+
+def urdf_model(robot, robots_dir):
+    """A URDF robot (derive.urdf.SpatialRobot) built by Pinocchio from the same URDF: locked
+    joints held at their values (buildReducedModel), the tool appended as a body on the tip
+    link's joint, its tip as a frame.  Returns (model, data, tool-tip frame id)."""
+    from pathlib import Path
+    full = pin.buildModelFromUrdf(str(Path(robots_dir) / robot.urdf))
+    q0 = pin.neutral(full)
+    lock = []
+    for name, v in robot.locked:
+        jid = full.getJointId(name)
+        lock.append(jid)
+        q0[full.joints[jid].idx_q] = v
+    model = pin.buildReducedModel(full, lock, q0)
+    hand = model.frames[model.getFrameId(robot.tip)]
+    fid = None
+    if robot.tool is not None:
+        tool = robot.tool
+        Ic = np.array([[float(x) for x in row] for row in tool.inertia])
+        model.appendBodyToJoint(hand.parentJoint,
+                                pin.Inertia(float(tool.mass), np.array([float(x) for x in tool.com]), Ic),
+                                hand.placement)
+        tip = hand.placement * pin.SE3(np.eye(3), np.array([float(x) for x in tool.tip]))
+        fid = model.addFrame(pin.Frame("tool_tip", hand.parentJoint, hand.parentFrame, tip,
+                                       pin.FrameType.OP_FRAME))
+    model.gravity.linear = np.array(robot.gravity)
+    return model, model.createData(), fid

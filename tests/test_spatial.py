@@ -11,6 +11,7 @@ of Pinocchio's ``computeJointTorqueRegressor`` stacked over random states.
 from __future__ import annotations
 
 import math
+import sys
 import sysconfig
 from pathlib import Path
 
@@ -23,6 +24,9 @@ from derive.baseparams import RowReducer
 from derive.robot import load_robot
 from derive.spatial import derive_spatial, dynamic_reduction
 from ramgen.model import load_model
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+import pin_arm as pin_arm_module  # noqa: E402  (the same construction the benchmark uses)
 
 ROOT = Path(__file__).resolve().parent.parent
 PANDA = ROOT / "robots" / "panda.toml"
@@ -49,24 +53,10 @@ def gm():
 
 def pinocchio_arm(robot, gravity=True):
     """(model, data, tool-tip frame id) of the robot built by Pinocchio from its URDF."""
-    full = pin.buildModelFromUrdf(str(PANDA.parent / robot.urdf))
-    q0 = pin.neutral(full)
-    lock = []
-    for name, v in robot.locked:
-        jid = full.getJointId(name)
-        lock.append(jid)
-        q0[full.joints[jid].idx_q] = v
-    model = pin.buildReducedModel(full, lock, q0)
-    hand = model.frames[model.getFrameId(robot.tip)]
-    tool = robot.tool
-    Ic = np.array([[float(x) for x in row] for row in tool.inertia])
-    model.appendBodyToJoint(hand.parentJoint,
-                            pin.Inertia(float(tool.mass), np.array([float(x) for x in tool.com]), Ic),
-                            hand.placement)
-    tip = hand.placement * pin.SE3(np.eye(3), np.array([float(x) for x in tool.tip]))
-    fid = model.addFrame(pin.Frame("tool_tip", hand.parentJoint, hand.parentFrame, tip, pin.FrameType.OP_FRAME))
-    model.gravity.linear = np.array(robot.gravity) if gravity else np.zeros(3)
-    return model, model.createData(), fid
+    model, data, fid = pin_arm_module.urdf_model(robot, PANDA.parent)
+    if not gravity:
+        model.gravity.linear = np.zeros(3)
+    return model, data, fid
 
 
 @pytest.fixture(scope="module")
