@@ -18,6 +18,7 @@ link) are known constants, as Appendix 2 assumes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from fractions import Fraction
 
 import sympy as sp
 
@@ -115,6 +116,79 @@ def _kinetic_terms(n: int):
     return cross
 
 
+def _circle(offset) -> tuple:
+    from .urdf import unit_circle
+    return unit_circle(Fraction(repr(float(offset))))
+
+
+def appendix2_columns(robot: Robot, cross, offsets, grav_offsets, cs, qd, qdd) -> list:
+    """The Appendix-2 regressor at one exact state, row by row (the Lagrange operator of
+    each energy term, evaluated in exact rationals: cos/sin of the absolute angles by
+    angle addition from the joints' rational points of the unit circle)."""
+    n = robot.n
+    C, S, c, s = [], [], Fraction(1), Fraction(0)
+    for ci, si in cs:
+        c, s = c * ci - s * si, s * ci + c * si
+        C.append(c)
+        S.append(s)
+    Om, Omd, acc, accd = [], [], Fraction(0), Fraction(0)
+    for v, a in zip(qd, qdd):
+        acc, accd = acc + v, accd + a
+        Om.append(acc)
+        Omd.append(accd)
+
+    def le(k, a):
+        return 1 if k <= a else 0
+
+    def angle(b, a, off):
+        """cos, sin of phi_b + off - phi_a (a = None: phi_b + off)."""
+        co, so = _circle(off) if off != 0 else (Fraction(1), Fraction(0))
+        cb, sb = C[b], S[b]
+        if a is not None:
+            cb, sb = cb * C[a] + sb * S[a], sb * C[a] - cb * S[a]
+        return cb * co - sb * so, sb * co + cb * so
+
+    cols = []
+    for i in range(n):  # 1/2 (theta_i - theta_i+1) Omega_i^2
+        cols.append([le(k, i) * Omd[i] - (le(k, i - 1) * Omd[i - 1] if i > 0 else 0) for k in range(n)])
+    for key, a, b, (what, j) in cross:  # theta Omega_a Omega_b cos(phi_b + off - phi_a)
+        cp, sp_ = angle(b, a, offsets[j] if what == "com" else 0)
+        u, w, ud, wd = Om[a], Om[b], Omd[a], Omd[b]
+        cols.append([(le(k, a) * wd + le(k, b) * ud) * cp - (le(k, a) * w + le(k, b) * u) * sp_ * (w - u)
+                     + u * w * sp_ * (le(k, b) - le(k, a)) for k in range(n)])
+    gx, gy = (Fraction(repr(float(g))) for g in robot.gravity)
+    for idx, off in grav_offsets:  # -theta (gx cos + gy sin)(phi_idx + off)
+        cp, sp_ = angle(idx, None, off)
+        cols.append([(gx * sp_ - gy * cp) * le(k, idx) for k in range(n)])
+    return [[col[k] for col in cols] for k in range(n)]
+
+
+def gravity_spec(robot: Robot, offsets) -> list:
+    """The gravity terms' angles as (joint index, offset): phi_i for i < n, then phi_j + d_j."""
+    if not any(v != 0.0 for v in robot.gravity):
+        return []
+    return [(i, sp.Integer(0)) for i in range(robot.n - 1)] + [(j, offsets[j]) for j in range(robot.n)]
+
+
+def base_parameter_reduction(robot: Robot):
+    """The exact reduction of a planar chain's Appendix-2 regressor (without deriving M)."""
+    phys = physical_symbols(robot)
+    offsets = [b.offset for b in bodies(robot, phys)]
+    return minimal_reduction(robot, _kinetic_terms(robot.n), offsets, gravity_spec(robot, offsets))
+
+
+def minimal_reduction(robot: Robot, cross, offsets, grav_spec):
+    """Exact reduction of the Appendix-2 regressor to its independent columns."""
+    from .baseparams import rational_state, reduce_columns
+    width = robot.n + len(cross) + len(grav_spec)
+
+    def rows(rng):
+        cs, _, qd, qdd = rational_state(rng, robot.n, ["revolute"] * robot.n)
+        return appendix2_columns(robot, cross, offsets, grav_spec, cs, qd, qdd)
+
+    return reduce_columns(rows, width, 20261216)
+
+
 def derive_dynamics(robot: Robot, phys: dict, q, qd) -> Dynamics:
     n = robot.n
     B = bodies(robot, phys)
@@ -140,19 +214,28 @@ def derive_dynamics(robot: Robot, phys: dict, q, qd) -> Dynamics:
             params.append(B[j].mass * l[i] * l[k])
     gravity = sp.Matrix([sp.Float(robot.gravity[0], 17), sp.Float(robot.gravity[1], 17)])
     has_gravity = any(v != 0.0 for v in robot.gravity)
-    grav_terms = []
+    grav_spec = gravity_spec(robot, offsets)   # (joint index, offset) of each gravity term
+    grav_terms = [phi[i] + off for i, off in grav_spec]
     if has_gravity:
         for i in range(n - 1):
-            heavier = sum((B[k].mass for k in range(i + 1, n)), sp.Integer(0))
-            grav_terms.append((phi[i]))
-            params.append(heavier * l[i])
+            params.append(sum((B[k].mass for k in range(i + 1, n)), sp.Integer(0)) * l[i])
         for j in range(n):
-            grav_terms.append((phi[j] + offsets[j]))
             params.append(B[j].mass * B[j].com)
 
     theta = [sp.Symbol(f"theta_d{p + 1}", real=True) for p in range(len(params))]
-    theta_d = [Param(f"theta_d{p + 1}", s, f, float(f.subs(vals).evalf(30)))
-               for p, (s, f) in enumerate(zip(theta, params))]
+    if robot.parameters == "minimal":
+        # keep the independent Appendix-2 columns (exact reduction); the others are folded
+        # into them: theta_b = R theta, and the dependent entries are set to 0 (exact,
+        # since R has the identity at the pivots)
+        red = minimal_reduction(robot, cross, offsets, grav_spec)
+        pivots = set(red.pivots)
+        params = [sp.Add(*[sp.Rational(c.numerator, c.denominator) * f for c, f in zip(row, params) if c])
+                  for row in red.rows]
+        names = {p: k for k, p in enumerate(red.pivots)}
+        theta = [sp.Symbol(f"theta_d{names[p] + 1}", real=True) if p in pivots else sp.Integer(0)
+                 for p in range(len(theta))]
+    theta_d = [Param(f"theta_d{k + 1}", sp.Symbol(f"theta_d{k + 1}", real=True), f,
+                   float(f.subs(vals).evalf(30))) for k, f in enumerate(params)]
 
     # Kinetic energy in theta_d.
     T = sp.Integer(0)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 TASK_KINDS = ("tip_position", "squared_distance")
+PARAMETER_SETS = ("minimal", "appendix2")
 
 
 class DescriptionError(ValueError):
@@ -58,6 +59,7 @@ class Robot:
     links: tuple[Link, ...]
     tool: Tool | None
     tasks: tuple[Task, ...]
+    parameters: str = "minimal"   # theta_d: "minimal" (base parameters) or "appendix2"
     source_hash: str = field(default="", compare=False)
 
     @property
@@ -102,7 +104,11 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if "robot" not in data:
         raise DescriptionError(src, "robot", "missing")
     head = _table(src, "robot", data["robot"])
-    _unknown_keys(src, "robot", head, ("name", "description", "gravity"))
+    _unknown_keys(src, "robot", head, ("name", "description", "gravity", "parameters"))
+    parameters = head.get("parameters", "minimal")
+    if parameters not in PARAMETER_SETS:
+        raise DescriptionError(src, "robot.parameters", f"must be one of {', '.join(PARAMETER_SETS)}, "
+                               f"got {parameters!r}")
     name = head.get("name")
     if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
         raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
@@ -186,7 +192,8 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if sum(_task_dim(t) for t in tasks) > n:
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {n} joints")
     return Robot(name=name, description=desc, gravity=(float(grav[0]), float(grav[1])),
-                 links=tuple(links), tool=tool, tasks=tuple(tasks), source_hash=source_hash)
+                 links=tuple(links), tool=tool, tasks=tuple(tasks), parameters=parameters,
+                 source_hash=source_hash)
 
 
 def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):
