@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass
+from fractions import Fraction
 
 import sympy as sp
 
 from .dynamics import derive_dynamics, equivalent_link, physical_symbols
 from .kinematics import Param, TaskModel, derive_tasks, kinematic_base
+from .baseparams import rational_state
 from .robot import Robot
+from .urdf import unit_circle
 
 
 @dataclass(frozen=True)
@@ -69,50 +72,95 @@ class Model:
         return sp.Matrix.vstack(*[t.J for t in self.tasks])
 
 
-def _coupling_structure(n, dM, Yk, theta_d, theta_k) -> list[CouplingEntry]:
+class ExactEvaluator:
+    """Exact rational value of SymPy expressions at one state: joint angles enter through
+    cos/sin only, at rational points of the unit circle (``cs``: q_i -> (cos, sin)); any
+    other symbol takes its value from ``values``; Floats are read as exact decimals.
+    Angle sums are expanded by angle addition, constants by ``derive.urdf.unit_circle``
+    (exact for multiples of pi/2).  Memoized over shared subtrees."""
+
+    def __init__(self, cs: dict, values: dict):
+        self.cs, self.values, self.memo = cs, values, {}
+
+    def trig(self, arg):
+        c, s = Fraction(1), Fraction(0)
+        const = sp.Integer(0)
+        for term in sp.Add.make_args(sp.expand(arg)):
+            coeff, rest = term.as_coeff_Mul()
+            if rest in self.cs and coeff.is_Integer:
+                ci, si = self.cs[rest]
+                if coeff < 0:
+                    si = -si
+                for _ in range(abs(int(coeff))):
+                    c, s = c * ci - s * si, s * ci + c * si
+            else:
+                const += term
+        if const != 0:
+            if not const.is_number:
+                raise TypeError(f"cannot evaluate the angle {arg} exactly")
+            co, so = unit_circle(Fraction(repr(float(const))))
+            c, s = c * co - s * so, s * co + c * so
+        return c, s
+
+    def __call__(self, e):
+        if e in self.memo:
+            return self.memo[e]
+        if e.is_Symbol:
+            out = self.values[e]
+        elif e.is_Rational:
+            out = Fraction(int(e.p), int(e.q))
+        elif e.is_Float:
+            out = Fraction(repr(float(e)))
+        elif isinstance(e, sp.Add):
+            out = sum((self(a) for a in e.args), Fraction(0))
+        elif isinstance(e, sp.Mul):
+            out = Fraction(1)
+            for a in e.args:
+                out *= self(a)
+        elif isinstance(e, sp.Pow) and e.exp.is_Integer:
+            out = self(e.base) ** int(e.exp)
+        elif isinstance(e, (sp.cos, sp.sin)):
+            c, s_ = self.trig(e.args[0])
+            out = c if isinstance(e, sp.cos) else s_
+        else:
+            raise TypeError(f"cannot evaluate {type(e).__name__} exactly: {e}")
+        self.memo[e] = out
+        return out
+
+
+COUPLING_SAMPLES = 3
+
+
+def _coupling_structure(q, dM, Yk, theta_d, theta_k) -> list[CouplingEntry]:
     """Columns (i, j) of Ybar_dr are dM/dtheta_d,i G Yk e_j for any G (n x m).
 
     A column is identically zero iff dM_i = 0 or Yk e_j = 0; two columns are identical for
-    every G iff kron(dM_i, (Yk e_j)^T) agree as functions.  Candidates are grouped by a
-    numeric fingerprint at random states and each merge is then confirmed symbolically.
+    every G iff kron(dM_i, (Yk e_j)^T) agree as functions.  They are compared exactly, by
+    their rational values at COUPLING_SAMPLES states of a fixed-seed generator (angles at
+    rational points of the unit circle, velocities rational): equal functions give equal
+    values, and different ones differ at random rational points.
     """
     cols = []
-    for i in range(len(theta_d)):
-        if dM[i].is_zero_matrix:
-            continue
-        for j in range(len(theta_k)):
-            y = Yk[:, j]
-            if y.is_zero_matrix:
-                continue
-            cols.append((i, j))
-    syms = sorted(set().union(*[dM[i].free_symbols for i in range(len(dM))], Yk.free_symbols),
-                  key=lambda s: s.name)
+    used_i = [i for i in range(len(theta_d)) if not dM[i].is_zero_matrix]
+    used_j = [j for j in range(len(theta_k)) if not Yk[:, j].is_zero_matrix]
+    cols = [(i, j) for i in used_i for j in used_j]
+    others = sorted(set().union(*[dM[i].free_symbols for i in used_i], Yk.free_symbols) - set(q),
+                    key=lambda s: s.name)
     rng = random.Random(20240)
-    points = [{s: sp.Float(rng.uniform(-2.0, 2.0), 30) for s in syms} for _ in range(3)]
-
-    def kron(i, j):
-        return [sp.expand(a * b) for a in dM[i] for b in Yk[:, j]]
-
-    def fingerprint(i, j):
-        k = kron(i, j)
-        return tuple(round(float(e.subs(p).evalf(25)), 11) for p in points for e in k)
-
+    values = []
+    for _ in range(COUPLING_SAMPLES):
+        cs, _, vel, _ = rational_state(rng, len(q), ["revolute"] * len(q))
+        ev = ExactEvaluator(dict(zip(q, cs)), {s: Fraction(rng.randint(-9, 9), rng.randint(1, 7)) for s in others})
+        values.append(({i: [ev(e) for e in dM[i]] for i in used_i},
+                       {j: [ev(e) for e in Yk[:, j]] for j in used_j}))
     groups: dict = {}
-    order = []
-    for c in cols:
-        fp = fingerprint(*c)
-        for key, members in groups.items():
-            if key == fp and all(sp.expand(a - b) == 0 for a, b in zip(kron(*members[0]), kron(*c))):
-                members.append(c)
-                break
-        else:
-            groups[fp] = [c]
-            order.append(fp)
+    for i, j in cols:
+        key = tuple(a * b for dv, yv in values for a in dv[i] for b in yv[j])
+        groups.setdefault(key, []).append((i, j))
     out = []
-    for fp in order:
-        pairs = tuple(groups[fp])
+    for pairs in groups.values():  # in order of first appearance
         name = " + ".join(f"{theta_d[i].name}*{theta_k[j].name}" for i, j in pairs)
-        out.append(CouplingEntry(name, pairs))
+        out.append(CouplingEntry(name, tuple(pairs)))
     return out
 
 
@@ -140,7 +188,7 @@ def derive_model(robot: Robot) -> Model:
     base = kinematic_base(robot, phys)
     theta_k, tasks, monos = derive_tasks(robot, q, qd, base)
     Yk = sp.Matrix.vstack(*[t.Yk for t in tasks])
-    coupling = _coupling_structure(n, dM, Yk, dyn.theta_d, theta_k)
+    coupling = _coupling_structure(q, dM, Yk, dyn.theta_d, theta_k)
     return Model(robot=robot, q=q, qd=qd, qdd=qdd, qdr=qdr, qddr=qddr,
                  theta_d=dyn.theta_d, theta_k=theta_k, kin_base=base,
                  equivalent=equivalent_link(robot, phys), M=M, C=C, g=g, Yd=Yd, Ya=Ya, Yb=Yb,
