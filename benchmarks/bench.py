@@ -392,8 +392,9 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
     cpp_compare(tab, tmp, gm, model, q, qd, qdd, th, reps, ROBOT)
 
 
-def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, robot: str):
-    """Generated M, nle, Y_dr (C) against Pinocchio's crba, rnea, regressor (C++), one loop."""
+def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, robot: str, rows: bool = True):
+    """Generated M, nle, Y_dr (C) against Pinocchio's crba, rnea, regressor (C++), one loop;
+    returns the median seconds per call by key (None when it cannot be built)."""
     import pinocchio as pin
     import pin_arm
     keys = ["gen_M", "pin_crba", "gen_nle", "pin_rnea", "gen_Ydr", "pin_regressor"]
@@ -419,7 +420,7 @@ def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, ro
         obj = tmp / f"{robot}_model.o"
         p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{robot}_model.c"])
         if p.returncode == 0:
-            exe = tmp / "model_bench"
+            exe = tmp / f"model_bench_{robot}"
             which = [f"-DBENCH_ROBOT={robot}", f"-DBENCH_ROBOT_UPPER={robot.upper()}",
                      f'-DBENCH_HEADER="{robot}_model.h"']
             p = run_cmd([CXX, *CXXFLAGS, *PIN_DEFINES, *which, "-I", prefix / "include", "-I", eigen, "-I", gm.folder,
@@ -432,14 +433,14 @@ def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, ro
             log(f"section 2: built in {time.perf_counter() - t0:.1f} s; running")
     if why is not None:
         tab.note(f"SKIPPED: {why}")
-        return
-    dfile = tmp / "model_data.txt"
+        return None
+    dfile = tmp / f"{robot}_model_data.txt"
     dfile.write_text(pin_arm.model_text(model) + "\n" + " ".join(repr(float(v)) for v in (*q, *qd, *qdd))
                      + f"\n{pd} " + " ".join(repr(float(v)) for v in th) + "\n")
     p = run_cmd([exe, dfile, reps["cpp_rounds"], reps["cpp_calls"]])
     if p.returncode != 0:
         tab.note(f"SKIPPED: model_bench failed: {p.stderr.strip()[:160]}")
-        return
+        return None
     T = {k: [] for k in keys}
     errs = {}
     for ln in p.stdout.splitlines():
@@ -454,12 +455,106 @@ def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, ro
              ("gen_Ydr", "pin_regressor", f"generated C  {robot}_Ydr",
               "pinocchio::computeJointTorqueRegressor", "regressor (C++)"))
     for g_, p_, gname, pname, vs in pairs:
-        base = np.median(T[p_])
-        tab.row(gname, T[g_], base, vs, nrow)
-        tab.row(pname, T[p_], base, vs, nrow)
-    tab.note(f"max |generated - Pinocchio| in C++: M {errs.get('M', np.nan):.1e}, nle {errs.get('nle', np.nan):.1e}, "
-             f"Y_dr theta_d vs Y_pin pi {errs.get('Y', np.nan):.1e}; C {' '.join(CFLAGS)}, C++ "
-             f"{' '.join(CXXFLAGS)} (Pinocchio's algorithms run the wheel's precompiled code); Eigen {eigen}")
+        if rows:
+            base = np.median(T[p_])
+            tab.row(gname, T[g_], base, vs, nrow)
+            tab.row(pname, T[p_], base, vs, nrow)
+    if rows:
+        tab.note(f"max |generated - Pinocchio| in C++: M {errs.get('M', np.nan):.1e}, "
+                 f"nle {errs.get('nle', np.nan):.1e}, Y_dr theta_d vs Y_pin pi {errs.get('Y', np.nan):.1e}; "
+                 f"C {' '.join(CFLAGS)}, C++ {' '.join(CXXFLAGS)} (Pinocchio's algorithms run the wheel's "
+                 f"precompiled code); Eigen {eigen}")
+    return {k: float(np.median(v)) for k, v in T.items()}
+
+
+def chain_toml(n: int) -> str:
+    """robots/planar4.toml's pattern extended to n links: bent tool, in-plane gravity, tip
+    position with a squared-distance subtask (joint n-1 -> tip) from n = 3 on."""
+    links = "".join(f"[[links]]\nmass = {4.0 - 3.0 * i / n:.3f}\ninertia = {0.10 / (i + 1):.4f}\n"
+                    f"length = {0.40 - 0.2 * i / n:.3f}\ncom = {0.20 - 0.1 * i / n:.3f}\n\n" for i in range(n))
+    return (f'[robot]\nname = "chain{n}"\ndescription = "{n}-link planar chain (scaling benchmark)"\n'
+            f"gravity = [1.5, -9.0]\n\n{links}"
+            "[tool]\nmass = 0.5\ninertia = 0.004\nlength = 0.15\ncom = 0.06\ndeflection_deg = -20.0\n\n"
+            '[[tasks]]\nname = "x1"\nkind = "tip_position"\n\n'
+            + (f'[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint{n - 1}"\nto = "tip"\n'
+               if n >= 3 else ""))
+
+
+def measured_child(cmd, env=None):
+    """Run cmd under os.wait4: (returncode, stderr, wall s, peak RSS GB)."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    err = p.stderr.read().decode()
+    _, status, ru = os.wait4(p.pid, 0)
+    p.returncode = os.waitstatus_to_exitcode(status)
+    return p.returncode, err, time.perf_counter() - t0, ru.ru_maxrss / 1e6
+
+
+def section_scaling(tab: Table, tmp: Path, reps: dict, max_n: int = 9):
+    """Planar chains n = 2..max_n and the Panda: parameter sizes, op counts, C size,
+    generation and compile cost, model functions in C vs Pinocchio (C++ and Python)."""
+    import pinocchio as pin
+    import pin_arm
+    tab.title("5. scaling: planar chains (planar4's pattern, n links) and the Panda")
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    lines = []
+    head = ("robot", "th_d", "th_k", "th_dk", "ops M/nle/Ydr", "RAM ops", "model C", "RAM C", "gen s", "RSS GB",
+            "cc model s", "cc RAM s", "M/crba C:C++ ns", "nle/rnea ns", "Ydr/regr ns", "pin py crba/rnea/regr us")
+    robots = [(f"chain{n}", n) for n in range(2, max_n + 1)] + [("panda", None)]
+    for name, n in robots:
+        log(f"section 5: {name}")
+        if n is None:
+            src = ROOT / "robots" / "panda.toml"
+        else:
+            src = tmp / f"{name}.toml"
+            src.write_text(chain_toml(n))
+        out = tmp / "scaling"
+        rc, err, gen_s, rss = measured_child([sys.executable, "-m", "derive", "--out", out, src], env=env)
+        if rc != 0:
+            lines.append(f"{name}: generation failed: {err.strip()[:120]}")
+            continue
+        gm = load_model(name, out)
+        mf = gm.manifest
+        ops = {r["quantity"]: r["ops"]["total"] for r in mf["functions"]}
+        ram_ops = mf["controllers"].get("ram_default", {}).get("ops", {}).get("total")
+        model_c = gm.folder / f"{name}_model.c"
+        ram_c = gm.folder / f"{name}_ram.c"
+        t0 = time.perf_counter()
+        run_cmd([CC, *CFLAGS, "-c", "-o", tmp / "m.o", model_c])
+        cc_model = time.perf_counter() - t0
+        cc_ram = None
+        if ram_c.exists() and ram_c.stat().st_size <= 4e6:  # larger ones take minutes and GBs
+            t0 = time.perf_counter()
+            run_cmd([CC, *CFLAGS, "-c", "-o", tmp / "r.o", ram_c])
+            cc_ram = time.perf_counter() - t0
+        if n is None:
+            robot = load_robot(src)
+            model = pin_arm.urdf_model(robot, ROOT / "robots")[0]
+        else:
+            model = pin_arm.build_pinocchio_model(load_robot(src))
+        data = model.createData()
+        rng = np.random.default_rng(3)
+        q, qd, qdd = (np.ascontiguousarray(rng.uniform(-1, 1, gm.n)) for _ in range(3))
+        T = cpp_compare(tab, tmp, gm, model, q, qd, qdd, np.ascontiguousarray(gm.theta_d), reps, name, rows=False)
+        py = [np.median([timed_batch(f, 2000) for _ in range(5)]) * 1e6 for f in
+              (lambda: pin.crba(model, data, q), lambda: pin.rnea(model, data, q, qd, qdd),
+               lambda: pin.computeJointTorqueRegressor(model, data, q, qd, qdd))]
+
+        def ns(a, b):
+            return "-" if T is None else f"{T[a] * 1e9:.0f}:{T[b] * 1e9:.0f}"
+        row = (name, len(gm.theta_d), len(gm.theta_k), len(mf["coupling"]),
+               f"{ops['M']}/{ops['nle']}/{ops['Ydr']}", "-" if ram_ops is None else ram_ops,
+               f"{model_c.stat().st_size / 1e6:.2f} MB", f"{ram_c.stat().st_size / 1e6:.2f} MB" if ram_c.exists() else "-",
+               f"{gen_s:.1f}", f"{rss:.2f}", f"{cc_model:.1f}", "-" if cc_ram is None else f"{cc_ram:.1f}",
+               ns("gen_M", "pin_crba"), ns("gen_nle", "pin_rnea"), ns("gen_Ydr", "pin_regressor"),
+               "/".join(f"{v:.2f}" for v in py))
+        lines.append(" | ".join(str(c) for c in row))
+        shutil.rmtree(out, ignore_errors=True)
+    tab.note(" | ".join(head))
+    for ln in lines:
+        tab.note(ln)
+    tab.note("C:C++ = generated C / Pinocchio C++ in one compiled loop (model_bench.cpp); RAM C compiled "
+             "only up to 4 MB; the Panda has no controllers yet (manifest: controllers_unsupported)")
 
 
 def section_spatial(tab: Table, tmp: Path, reps: dict):
@@ -577,6 +672,7 @@ def main(argv=None) -> int:
         section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
         section_sim(tab, sc, reps, results)
         section_spatial(tab, tmp, reps)
+        section_scaling(tab, tmp, reps, max_n=5 if args.quick else 9)
 
     c_us = results["step_c"] * 1e6
     speed = results["step_numpy"] / results["step_c"]
