@@ -72,6 +72,7 @@ class SpatialModel:
     coupling: list
     equivalent: dict
     kin_terms: list            # per kin_base entry: (kind, body, frame rotation or None, component)
+    kin_columns: list          # columns of the kinematic regressor before reduction
 
     n = Model.n
     m = Model.m
@@ -101,6 +102,10 @@ def dynamic_reduction(robot: SpatialRobot) -> tuple[Reduction, list]:
 
 # ------------------------------------------------------------------ kinematic parameters
 
+def _task_frames(task) -> list:
+    return [task.frame_from, task.frame] if task.kind == "squared_distance" else [task.frame]
+
+
 def _kin_layout(robot: SpatialRobot):
     """theta_kb entries: (name, value, kind, body, rotation, component).
 
@@ -108,10 +113,11 @@ def _kin_layout(robot: SpatialRobot):
     translation in its body; "tool_tip": t (tip link frame); "tool_axis": a."""
     bodies_used, frames = 0, []
     for t in robot.tasks:
-        fr = robot.frame(robot.tip if t.frame == "tool" else t.frame)
-        bodies_used = max(bodies_used, fr.body)
-        if fr.name not in frames:
-            frames.append(fr.name)
+        for name in _task_frames(t):
+            fr = robot.frame(robot.tip if name == "tool" else name)
+            bodies_used = max(bodies_used, fr.body)
+            if fr.name not in frames:
+                frames.append(fr.name)
     for j in robot.joints[:bodies_used]:
         if j.kind != "revolute":
             raise DescriptionError(robot.name, "tasks", f"prismatic joint {j.name!r} on a task's path: "
@@ -125,7 +131,8 @@ def _kin_layout(robot: SpatialRobot):
         tag = name.replace("-", "_")
         for c in range(3):
             out.append((f"{tag}_{'xyz'[c]}", fr.translation[c], "offset", fr.body, None, c))
-    if robot.tool is not None and any(t.frame == "tool" for t in robot.tasks):
+    frames_used = [f for t in robot.tasks for f in _task_frames(t)]
+    if robot.tool is not None and "tool" in frames_used:
         fr = robot.frame(robot.tip)
         for c in range(3):
             out.append((f"t{'xyz'[c]}", robot.tool.tip[c], "tool_tip", fr.body, fr.rotation, c))
@@ -135,44 +142,92 @@ def _kin_layout(robot: SpatialRobot):
     return out
 
 
-def _task_uses(robot, task, entry) -> bool:
-    _, _, kind, body, _, _ = entry
-    fr = robot.frame(robot.tip if task.frame == "tool" else task.frame)
-    if task.kind == "axis":
-        return kind == "tool_axis"
+def _frame_uses(robot, frame: str, entry) -> bool:
+    """Whether the position of a frame (or the tool tip) depends on a theta_kb entry."""
+    name, _, kind, body, _, _ = entry
+    fr = robot.frame(robot.tip if frame == "tool" else frame)
     if kind == "origin":
         return body < fr.body
     if kind == "offset":
-        return entry[0].startswith(fr.name.replace("-", "_") + "_")
-    return kind == "tool_tip" and task.frame == "tool"
+        return name.startswith(fr.name.replace("-", "_") + "_")
+    return kind == "tool_tip" and frame == "tool"
 
 
 def _unit(c):
     return [1 if k == c else 0 for k in range(3)]
 
 
-def kinematic_columns(robot: SpatialRobot, layout, R0, w):
-    """Task values and velocities per theta_kb entry: (X, Xdot), each a list (over
-    stacked task rows) of lists (over entries).  R0[b]: base rotation of body b; w[b]:
-    its angular velocity in body coordinates (b = 0 is the base, w = 0)."""
-    X, V = [], []
+def _entry_vector(entry, R0, w):
+    """(value, velocity) of one theta_kb entry's unit vector in the base frame."""
+    _, _, kind, body, rot, c = entry
+    e = _unit(c) if rot is None else [rot[r][c] for r in range(3)]  # tool vectors: tip link frame
+    return rc.matvec(R0[body], e), rc.matvec(R0[body], rc.cross(w[body], e))
+
+
+def _linear_columns(uses, layout, R0, w):
+    xs, vs = [], []
+    for entry in layout:
+        if uses(entry):
+            x, v = _entry_vector(entry, R0, w)
+        else:
+            x, v = [0, 0, 0], [0, 0, 0]
+        xs.append(x)
+        vs.append(v)
+    return xs, vs
+
+
+def task_columns(robot: SpatialRobot, task, layout, R0, w):
+    """A task's value and velocity as columns over theta_kb: a list of 3-vectors each
+    (position: of the frame; axis: of the tool axis; squared_distance: of the difference
+    to - from, whose squared norm the task is)."""
+    if task.kind == "axis":
+        return _linear_columns(lambda e: e[2] == "tool_axis", layout, R0, w)
+    xb, vb = _linear_columns(lambda e: _frame_uses(robot, task.frame, e), layout, R0, w)
+    if task.kind == "position":
+        return xb, vb
+    xa, va = _linear_columns(lambda e: _frame_uses(robot, task.frame_from, e), layout, R0, w)
+    return ([rc.vadd(b, rc.vscale(-1, a)) for a, b in zip(xa, xb)],
+            [rc.vadd(b, rc.vscale(-1, a)) for a, b in zip(va, vb)])
+
+
+def kin_columns(robot: SpatialRobot, layout) -> list:
+    """The kinematic regressor's columns: ("lin", r) for theta_kb,r (position and axis
+    tasks), then ("quad", r, s), r <= s, for the products theta_kb,r theta_kb,s that a
+    squared distance's velocity 2 (D theta)^T (Ddot theta) can contain."""
+    cols = [("lin", r) for r in range(len(layout))]
+    for t in robot.tasks:
+        if t.kind != "squared_distance":
+            continue
+        used = [r for r, e in enumerate(layout)
+                if _frame_uses(robot, t.frame, e) != _frame_uses(robot, t.frame_from, e)]
+        for a, r in enumerate(used):
+            for s_ in used[a:]:
+                if ("quad", r, s_) not in cols:
+                    cols.append(("quad", r, s_))
+    return cols
+
+
+def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w):
+    """Rows of the kinematic regressor over ``cols`` (xdot = rows . columns' values)."""
+    index = {c: k for k, c in enumerate(cols)}
+    V = []
     for task in robot.tasks:
-        xs, vs = [], []
-        for entry in layout:
-            _, _, kind, body, rot, c = entry
-            if not _task_uses(robot, task, entry):
-                xs.append([0, 0, 0])
-                vs.append([0, 0, 0])
-                continue
-            e = _unit(c)
-            if rot is not None:  # tool vectors live in the tip link frame
-                e = [rot[r][c] for r in range(3)]
-            xs.append(rc.matvec(R0[body], e))
-            vs.append(rc.matvec(R0[body], rc.cross(w[body], e)))
-        for r in task.rows:
-            X.append([x[r] for x in xs])
-            V.append([v[r] for v in vs])
-    return X, V
+        xs, vs = task_columns(robot, task, layout, R0, w)
+        if task.kind != "squared_distance":
+            for r in task.rows:
+                row = [0] * len(cols)
+                for e, v in enumerate(vs):
+                    row[index[("lin", e)]] = v[r]
+                V.append(row)
+            continue
+        row = [0] * len(cols)   # 2 sum_{r,s} theta_r theta_s D_r . Ddot_s
+        for r in range(len(layout)):
+            for s_ in range(len(layout)):
+                key = ("quad", min(r, s_), max(r, s_))
+                if key in index:
+                    row[index[key]] = rc.add(row[index[key]], rc.mul(2, rc.dot(xs[r], vs[s_])))
+        V.append(row)
+    return V
 
 
 def _kin_state(robot, chain, cs, q, qd):
@@ -183,15 +238,15 @@ def _kin_state(robot, chain, cs, q, qd):
     return R0, w
 
 
-def kinematic_reduction(robot: SpatialRobot, layout) -> Reduction:
+def kinematic_reduction(robot: SpatialRobot, layout, cols) -> Reduction:
     chain = rc.Chain(robot.joints, exact=True)
 
     def rows(rng):
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        return kinematic_columns(robot, layout, R0, w)[1]
+        return kinematic_rows(robot, layout, cols, R0, w)
 
-    return reduce_columns(rows, len(layout), KIN_SEED)
+    return reduce_columns(rows, len(cols), KIN_SEED)
 
 
 def _float_layout(layout):
@@ -215,7 +270,7 @@ def _exact_mass_matrix(chain, cs, q, columns):
     return out
 
 
-def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_red, theta_k) -> list[CouplingEntry]:
+def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_cols, kin_red, theta_k) -> list[CouplingEntry]:
     """Columns (i, j) of Ybar_dr are dM_i G Yk e_j; two columns agree for every G iff
     kron(dM_i, Yk e_j) agree as functions.  Compared exactly at rational states (a column
     is zero iff its slice is zero there); equal columns are merged."""
@@ -226,7 +281,7 @@ def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_red, theta_k) -
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         dM = _exact_mass_matrix(chain, cs, q, dyn_cols)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        V = kinematic_columns(robot, kin_layout, R0, w)[1]
+        V = kinematic_rows(robot, kin_layout, kin_cols, R0, w)
         Yk = [[row[p] for p in kin_red.pivots] for row in V]
         samples.append((dM, Yk))
     n = robot.n
@@ -264,21 +319,29 @@ def derive_spatial(robot: SpatialRobot) -> SpatialModel:
                              _combination(row, std_syms), float(val)))
 
     layout = _kin_layout(robot)
-    kin_red = kinematic_reduction(robot, layout)
+    kcols = kin_columns(robot, layout)
+    kin_red = kinematic_reduction(robot, layout, kcols)
     kb_syms = [sp.Symbol(e[0], real=True) for e in layout]
     kin_base = [Param(e[0], s, s, float(e[1])) for e, s in zip(layout, kb_syms)]
+
+    def column_value(c):
+        return layout[c[1]][1] if c[0] == "lin" else layout[c[1]][1] * layout[c[2]][1]
+
+    def column_symbol(c):
+        return kb_syms[c[1]] if c[0] == "lin" else kb_syms[c[1]] * kb_syms[c[2]]
+
     theta_k = []
     for k, row in enumerate(kin_red.rows):
-        val = sum((c * e[1] for c, e in zip(row, layout) if c), Fraction(0))
+        val = sum((x * column_value(c) for x, c in zip(row, kcols) if x), Fraction(0))
         theta_k.append(Param(f"theta_k{k + 1}", sp.Symbol(f"theta_k{k + 1}", real=True),
-                             _combination(row, kb_syms), float(val)))
+                             _combination(row, [column_symbol(c) for c in kcols]), float(val)))
     dyn_cols = [cols[p] for p in red.pivots]
-    coupling = coupling_structure(robot, dyn_cols, theta_d, layout, kin_red, theta_k)
+    coupling = coupling_structure(robot, dyn_cols, theta_d, layout, kcols, kin_red, theta_k)
     tasks = [SpatialTaskModel(t.name, t.kind, t.dim) for t in robot.tasks]
     return SpatialModel(robot=robot, theta_d=theta_d, theta_k=theta_k, kin_base=kin_base,
                         theta_std=theta_std, dyn_reduction=red, kin_reduction=kin_red, std_columns=cols,
                         tasks=tasks, theta_k_monomials=[str(p.formula) for p in theta_k],
-                        coupling=coupling, equivalent={}, kin_terms=layout)
+                        coupling=coupling, equivalent={}, kin_terms=layout, kin_columns=kcols)
 
 
 class SpatialSX:
@@ -336,16 +399,23 @@ class SpatialSX:
         dMv = ca.jacobian(ca.vec(self.M), th)
         self.dM = [ca.reshape(dMv[:, i], n, n) for i in range(p)]
         # tasks
+
+        def sx(x):
+            return ca.SX(x) if isinstance(x, (int, float)) else x
         layout = _float_layout(model.kin_terms)
         poses = rc.poses(chain, self.cs, qv)
         R0 = [P[0] for P in poses]
         w = [[0, 0, 0]] + [v[2] for v in vel]
-        X, V = kinematic_columns(robot, layout, R0, w)
-        Xm = ca.vertcat(*[ca.horzcat(*[ca.SX(x) if isinstance(x, (int, float)) else x for x in row])
-                          for row in X])
-        Vm = ca.vertcat(*[ca.horzcat(*[ca.SX(x) if isinstance(x, (int, float)) else x for x in row])
-                          for row in V])
-        self.x = ca.mtimes(Xm, S["theta_kb"])
+        thkb = S["theta_kb"]
+        xs_rows = []
+        for task in robot.tasks:
+            xs, _ = task_columns(robot, task, layout, R0, w)
+            D = ca.vertcat(*[ca.horzcat(*[sx(v[r]) for v in xs]) for r in range(3)])
+            p = ca.mtimes(D, thkb)
+            xs_rows += [ca.sumsqr(p)] if task.kind == "squared_distance" else [p[r] for r in task.rows]
+        self.x = ca.vertcat(*xs_rows)
+        V = kinematic_rows(robot, layout, model.kin_columns, R0, w)
+        Vm = ca.vertcat(*[ca.horzcat(*[sx(x) for x in row]) for row in V])
         self.Yk = Vm[:, list(model.kin_reduction.pivots)]
         self.J = ca.jacobian(ca.mtimes(self.Yk, S["theta_k"]), qd)
         self.S_ybar = {"q": ca.MX.sym("q", n), "qd": ca.MX.sym("qd", n), "G": ca.MX.sym("G", n, model.m)}

@@ -33,7 +33,7 @@ import mpmath
 
 from .robot import DescriptionError, _unknown_keys as _unknown, task_header
 
-SPATIAL_TASK_KINDS = ("position", "axis")
+SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance")
 AXIS_ROWS = {"x": 0, "y": 1, "z": 2}
 
 # Standard inertial parameters of one body, in Pinocchio's order: mass, first moments
@@ -78,21 +78,17 @@ class SpatialTool:
 @dataclass(frozen=True)
 class SpatialTask:
     name: str
-    kind: str                 # "position" | "axis"
-    frame: str                # a frame name, or "tool"
-    rows: tuple[int, ...]
+    kind: str                 # "position" | "axis" | "squared_distance"
+    frame: str                # a frame name, or "tool" (squared_distance: the "to" frame)
+    rows: tuple[int, ...]     # rows of the 3-vector (squared_distance: (0,), one row)
+    frame_from: str = ""      # squared_distance: the "from" frame
 
     @property
     def dim(self) -> int:
         return len(self.rows)
 
-    # the planar task record's fields, for the manifest
     @property
-    def frame_from(self) -> str:
-        return ""
-
-    @property
-    def frame_to(self) -> str:
+    def frame_to(self) -> str:  # the planar task record's field, for the manifest
         return self.frame
 
 
@@ -514,14 +510,37 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
                                                                tip_frame.rotation, tip_frame.translation))
 
     frame_names = [f.name for f in frames_out] + (["tool"] if tool else [])
+
+    def robot_frame_body(name):
+        return next(f.body for f in frames_out if f.name == (head["tip"] if name == "tool" else name))
     raw_tasks = data.get("tasks")
     if not isinstance(raw_tasks, list) or not raw_tasks:
         raise DescriptionError(src, "tasks", "must be a non-empty array of tables")
     tasks = []
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "frame", "rows"),
+        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "frame", "rows", "from", "to"),
                                       SPATIAL_TASK_KINDS)
+        if kind == "squared_distance":
+            ends = []
+            for key in ("from", "to"):
+                f = tk.get(key)
+                if f not in frame_names:
+                    raise DescriptionError(src, f"{where}.{key}", f"unknown frame {f!r} (known: "
+                                           f"{', '.join(frame_names)})")
+                ends.append(f)
+            for key in ("frame", "rows"):
+                if key in tk:
+                    raise DescriptionError(src, f"{where}.{key}", "not used by squared_distance (from, to)")
+            body = [robot_frame_body(f) for f in ends]
+            if body[0] == body[1]:
+                raise DescriptionError(src, f"{where}.to", f"{ends[0]} and {ends[1]} are on one rigid body: "
+                                       "the distance is constant, not a task")
+            tasks.append(SpatialTask(tname, kind, ends[1], (0,), ends[0]))
+            continue
+        for key in ("from", "to"):
+            if key in tk:
+                raise DescriptionError(src, f"{where}.{key}", f"not used by {kind} (frame, rows)")
         frame = tk.get("frame", "tool" if tool else head["tip"])
         if frame not in frame_names:
             raise DescriptionError(src, f"{where}.frame", f"unknown frame {frame!r} (known: "

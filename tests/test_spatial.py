@@ -312,3 +312,65 @@ def test_bad_description_is_one_line_exit_2(tmp_path, old, new, where):
     named = "panda.urdf" if in_urdf else "panda.toml"
     assert named in lines[0] and where in lines[0], lines[0]
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- squared distance
+
+SQDIST_TASKS = '''
+[[tasks]]
+name = "x1"
+kind = "position"
+frame = "tool"
+rows = ["x", "z"]
+
+[[tasks]]
+name = "x2"
+kind = "squared_distance"
+from = "panda_link2"
+to = "panda_link6"
+
+[[tasks]]
+name = "x3"
+kind = "squared_distance"
+from = "panda_link3"
+to = "tool"
+'''
+
+
+@pytest.fixture(scope="module")
+def sqdist(tmp_path_factory):
+    """A Panda variant with a row selection and two squared-distance tasks, derived in
+    memory (model functions only)."""
+    from derive.functions import model_functions
+    d = tmp_path_factory.mktemp("sqdist")
+    text = TOML_TEXT[:TOML_TEXT.index("# Tasks in priority order")] + SQDIST_TASKS
+    (d / "panda.toml").write_text(text.replace('urdf = "panda/panda.urdf"',
+                                               f'urdf = "{ROOT / "robots" / "panda" / "panda.urdf"}"'))
+    robot = load_robot(d / "panda.toml")
+    model = derive_spatial(robot)
+    fns = {s.quantity: s.function for s in model_functions(model)}
+    return robot, model, fns
+
+
+def test_squared_distance_tasks(sqdist, pin_arm):
+    robot, model, f = sqdist
+    pm, data, fid = pin_arm
+    tk = np.array([p.value for p in model.theta_k])
+    tkb = np.array([p.value for p in model.kin_base])
+    ids = [pm.getFrameId(n) for n in ("panda_link2", "panda_link6", "panda_link3")]
+    h = 1e-6
+    for q, qd, _, _ in states(50):
+        pin.forwardKinematics(pm, data, q)
+        pin.updateFramePlacements(pm, data)
+        p2, p6, p3 = (data.oMf[i].translation for i in ids)
+        tip = data.oMf[fid].translation
+        want = np.array([tip[0], tip[2], np.sum((p6 - p2) ** 2), np.sum((tip - p3) ** 2)])
+        x = np.asarray(f["x"](q, tkb)).ravel()
+        assert rel_err(x, want) < REL_TOL
+        J = np.asarray(f["J"](q, tk))
+        assert rel_err(np.asarray(f["Yk"](q, qd)) @ tk, J @ qd) < REL_TOL
+        fd = np.column_stack([(np.asarray(f["x"](q + h * e, tkb)) - np.asarray(f["x"](q - h * e, tkb))).ravel()
+                              / (2 * h) for e in np.eye(7)])
+        assert np.abs(J - fd).max() < 1e-8
+    Y = np.vstack([np.asarray(f["Yk"](q, qd)) for q, qd, _, _ in states(40)])
+    assert np.linalg.matrix_rank(Y) == len(model.theta_k)
