@@ -109,3 +109,24 @@ def test_unknown_parameter_set_is_refused():
     bad["robot"]["parameters"] = "lagrangian"
     with pytest.raises(DescriptionError, match="robot.parameters"):
         robot_from_dict(bad, "x.toml")
+
+
+def test_exact_evaluator_matches_floats():
+    """Exact values of trigonometric polynomials at rational points of the unit circle."""
+    import math
+    from fractions import Fraction
+
+    import sympy as sp
+
+    from derive.model import ExactEvaluator
+    q1, q2, v = sp.symbols("q1 q2 v", real=True)
+    t1, t2 = Fraction(1, 3), Fraction(-2, 7)
+    cs = {q1: ((1 - t1 ** 2) / (1 + t1 ** 2), 2 * t1 / (1 + t1 ** 2)),
+          q2: ((1 - t2 ** 2) / (1 + t2 ** 2), 2 * t2 / (1 + t2 ** 2))}
+    a1, a2 = 4 * math.atan(float(t1)) / 2, 4 * math.atan(float(t2)) / 2  # q = 2 atan t
+    expr = (sp.cos(2 * q1 - q2 + sp.pi / 2) * v ** 2 + sp.Float(0.25) * sp.sin(q1 + q2)
+            - sp.Rational(3, 5) * sp.cos(q2 + sp.Float(0.5)))
+    got = ExactEvaluator(cs, {v: Fraction(3, 2)})(expr)
+    assert isinstance(got, Fraction)
+    want = (math.cos(2 * a1 - a2 + math.pi / 2) * 2.25 + 0.25 * math.sin(a1 + a2) - 0.6 * math.cos(a2 + 0.5))
+    assert abs(float(got) - want) < 1e-14
