@@ -481,13 +481,23 @@ def chain_toml(n: int) -> str:
 
 
 def measured_child(cmd, env=None):
-    """Run cmd under os.wait4: (returncode, stderr, wall s, peak RSS GB)."""
+    """Run cmd: (returncode, stderr, wall s, peak RSS GB).  The peak comes from
+    /usr/bin/time (the child's own high-water mark); without it, from os.wait4, which on
+    Linux also counts the resident set the child inherited from this process at fork."""
+    timer = shutil.which("time") or ("/usr/bin/time" if Path("/usr/bin/time").exists() else None)
+    full = ([timer, "-f", "maxrss_kb %M"] if timer else []) + [str(c) for c in cmd]
     t0 = time.perf_counter()
-    p = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    p = subprocess.Popen(full, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     err = p.stderr.read().decode()
     _, status, ru = os.wait4(p.pid, 0)
     p.returncode = os.waitstatus_to_exitcode(status)
-    return p.returncode, err, time.perf_counter() - t0, ru.ru_maxrss / 1e6
+    wall = time.perf_counter() - t0
+    rss = ru.ru_maxrss / 1e6
+    tail = err.strip().splitlines()[-1:] if timer else []
+    if tail and tail[0].startswith("maxrss_kb "):
+        rss = int(tail[0].split()[1]) / 1e6
+        err = "\n".join(ln for ln in err.strip().splitlines()[:-1] if not ln.startswith("Command exited"))
+    return p.returncode, err, wall, rss
 
 
 def section_scaling(tab: Table, tmp: Path, reps: dict, max_n: int = 9):
