@@ -109,12 +109,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if parameters not in PARAMETER_SETS:
         raise DescriptionError(src, "robot.parameters", f"must be one of {', '.join(PARAMETER_SETS)}, "
                                f"got {parameters!r}")
-    name = head.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
-        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
-    desc = head.get("description", "")
-    if not isinstance(desc, str) or not desc.isprintable():
-        raise DescriptionError(src, "robot.description", "must be a one-line string")
+    name, desc = name_and_description(src, head)
     grav = head.get("gravity", [0.0, 0.0])
     if (not isinstance(grav, list) or len(grav) != 2
             or any(isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g)
@@ -194,6 +189,17 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     return Robot(name=name, description=desc, gravity=(float(grav[0]), float(grav[1])),
                  links=tuple(links), tool=tool, tasks=tuple(tasks), parameters=parameters,
                  source_hash=source_hash)
+
+
+def name_and_description(src: str, head: dict) -> tuple[str, str]:
+    """The [robot] table's name (a C identifier) and one-line description, checked."""
+    name = head.get("name")
+    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
+        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
+    desc = head.get("description", "")
+    if not isinstance(desc, str) or not desc.isprintable():
+        raise DescriptionError(src, "robot.description", "must be a one-line string")
+    return name, desc
 
 
 def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import mpmath
 
-from .robot import DescriptionError, _unknown_keys as _unknown, task_header
+from .robot import DescriptionError, _unknown_keys as _unknown, name_and_description, task_header
 
 SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance")
 AXIS_ROWS = {"x": 0, "y": 1, "z": 2}
@@ -393,12 +392,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     if not isinstance(head, dict):
         raise DescriptionError(src, "robot", "must be a table")
     _unknown(src, "robot", head, ("name", "description", "urdf", "base", "tip", "gravity", "lock"))
-    name = head.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
-        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
-    desc = head.get("description", "")
-    if not isinstance(desc, str) or not desc.isprintable():
-        raise DescriptionError(src, "robot.description", "must be a one-line string")
+    name, desc = name_and_description(src, head)
     urdf = head.get("urdf")
     if not isinstance(urdf, str):
         raise DescriptionError(src, "robot.urdf", "must be a path (relative to the robot file)")
