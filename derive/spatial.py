@@ -41,7 +41,6 @@ from .baseparams import Reduction, rational_state, reduce_columns
 from .functions import ModelSX, build_symbols
 from .kinematics import Param
 from .model import CouplingEntry, Model
-from .robot import DescriptionError
 from .urdf import STD_NAMES, SpatialRobot
 
 DYN_SEED = 20261213
@@ -118,10 +117,7 @@ def _kin_layout(robot: SpatialRobot):
             bodies_used = max(bodies_used, fr.body)
             if fr.name not in frames:
                 frames.append(fr.name)
-    for j in robot.joints[:bodies_used]:
-        if j.kind != "revolute":
-            raise DescriptionError(robot.name, "tasks", f"prismatic joint {j.name!r} on a task's path: "
-                                   "tasks are supported through revolute joints only")
+    assert all(j.kind == "revolute" for j in robot.joints[:bodies_used])  # checked on load
     out = []
     for j in range(bodies_used):
         for c in range(3):

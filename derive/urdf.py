@@ -548,6 +548,12 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         if kind == "axis" and len(rows) != 2:
             raise DescriptionError(src, f"{where}.rows", "a pointing task takes two rows of the axis")
         tasks.append(SpatialTask(tname, kind, frame, tuple(sorted(AXIS_ROWS[r] for r in rows))))
+    for i, t in enumerate(tasks):
+        ends = [t.frame_from, t.frame] if t.kind == "squared_distance" else [t.frame]
+        for j in jout[:max(robot_frame_body(f) for f in ends)]:
+            if j.kind != "revolute":
+                raise DescriptionError(src, f"tasks[{i}]", f"prismatic joint {j.name!r} on the task's path: "
+                                       "tasks are supported through revolute joints only")
     if sum(t.dim for t in tasks) > len(moving):
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {len(moving)} joints")
     return SpatialRobot(name=name, description=desc, urdf=urdf,
