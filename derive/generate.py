@@ -21,6 +21,7 @@ from . import emit
 from .functions import model_functions
 from .model import Model, derive_model
 from .robot import DescriptionError, load_robot
+from .spatial import derive_spatial
 from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
                          input_layout, state_layout)
 from ramgen.model import GeneratedModel
@@ -58,6 +59,8 @@ def physical_values(robot) -> dict:
     """Symbol -> value of the robot file's physical parameters (the names the parameter
     formulas use), so the runtime can evaluate them for another tool without the generator."""
     vals = {}
+    if getattr(robot, "spatial", False):   # URDF robots: their parameters are the URDF's
+        return vals
     for i, lk in enumerate(robot.links, start=1):
         vals.update({f"m{i}": lk.mass, f"I{i}": lk.inertia, f"l{i}": lk.length, f"lc{i}": lk.com})
     if robot.tool is not None:
@@ -100,6 +103,12 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
         "coupling": [{"name": c.name, "pairs": [list(p) for p in c.pairs]} for c in model.coupling],
         "functions": records,
     }
+    if getattr(model.robot, "spatial", False):
+        ctx["urdf"] = {"file": model.robot.urdf, "sha256": model.robot.urdf_hash,
+                       "base": model.robot.frames[0].name, "tip": model.robot.tip,
+                       "joints": [j.name for j in model.robot.joints],
+                       "locked": [list(x) for x in model.robot.locked],
+                       "standard_parameters": [p.name for p in model.theta_std]}
     return ctx, specs, kernels
 
 
@@ -326,7 +335,7 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
                                f"duplicate robot name {sorted(dup)[0]!r}")
     models = []
     for robot, path in zip(robots, robot_files):
-        model = derive_model(robot)
+        model = derive_spatial(robot) if getattr(robot, "spatial", False) else derive_model(robot)
         _check_finite(model, Path(path))
         models.append(model)
     gen_hash = emit.generator_hash()

@@ -16,6 +16,7 @@ from pathlib import Path
 from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
 
 TASK_KINDS = ("tip_position", "squared_distance")
+PARAMETER_SETS = ("minimal", "appendix2")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class Robot:
     links: tuple[Link, ...]
     tool: Tool | None
     tasks: tuple[Task, ...]
+    parameters: str = "minimal"   # theta_d: "minimal" (base parameters) or "appendix2"
     source_hash: str = field(default="", compare=False)
 
     @property
@@ -95,13 +97,12 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if "robot" not in data:
         raise DescriptionError(src, "robot", "missing")
     head = _table(src, "robot", data["robot"])
-    _unknown_keys(src, "robot", head, ("name", "description", "gravity"))
-    name = head.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
-        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
-    desc = head.get("description", "")
-    if not isinstance(desc, str) or not desc.isprintable():
-        raise DescriptionError(src, "robot.description", "must be a one-line string")
+    _unknown_keys(src, "robot", head, ("name", "description", "gravity", "parameters"))
+    parameters = head.get("parameters", "minimal")
+    if parameters not in PARAMETER_SETS:
+        raise DescriptionError(src, "robot.parameters", f"must be one of {', '.join(PARAMETER_SETS)}, "
+                               f"got {parameters!r}")
+    name, desc = name_and_description(src, head)
     grav = head.get("gravity", [0.0, 0.0])
     if (not isinstance(grav, list) or len(grav) != 2
             or any(isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g)
@@ -158,17 +159,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     tasks = []
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk = _table(src, where, tk)
-        _unknown_keys(src, where, tk, ("name", "kind", "from", "to"))
-        tname = tk.get("name")
-        if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
-            raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
-        if tname in (t.name for t in tasks):
-            raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
-        kind = tk.get("kind")
-        if kind not in TASK_KINDS:
-            raise DescriptionError(src, f"{where}.kind",
-                                   f"unknown task {kind!r} (known: {', '.join(TASK_KINDS)})")
+        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "from", "to"), TASK_KINDS)
         if kind == "squared_distance":
             a, b = tk.get("from"), tk.get("to")
             for key, v in (("from", a), ("to", b)):
@@ -194,7 +185,34 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
         if twin is not None:
             raise DescriptionError(src, f"tasks[{i}]", f"duplicates task {twin.name!r} (same kind and frames)")
     return Robot(name=name, description=desc, gravity=(float(grav[0]), float(grav[1])),
-                 links=tuple(links), tool=tool, tasks=tuple(tasks), source_hash=source_hash)
+                 links=tuple(links), tool=tool, tasks=tuple(tasks), parameters=parameters,
+                 source_hash=source_hash)
+
+
+def name_and_description(src: str, head: dict) -> tuple[str, str]:
+    """The [robot] table's name (a C identifier) and one-line description, checked."""
+    name = head.get("name")
+    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
+        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
+    desc = head.get("description", "")
+    if not isinstance(desc, str) or not desc.isprintable():
+        raise DescriptionError(src, "robot.description", "must be a one-line string")
+    return name, desc
+
+
+def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):
+    """A task table's common fields, checked: (table, name, kind)."""
+    tk = _table(src, where, tk)
+    _unknown_keys(src, where, tk, allowed)
+    tname = tk.get("name")
+    if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
+        raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
+    if tname in (t.name for t in tasks):
+        raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
+    kind = tk.get("kind")
+    if kind not in kinds:
+        raise DescriptionError(src, f"{where}.kind", f"unknown task {kind!r} (known: {', '.join(kinds)})")
+    return tk, tname, kind
 
 
 def _task_dim(t: Task) -> int:
@@ -218,4 +236,8 @@ def load_robot(path: str | Path) -> Robot:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise DescriptionError(src, "<toml>", f"not valid TOML ({exc})") from None
+    head = data.get("robot")
+    if isinstance(head, dict) and "urdf" in head:  # a spatial arm described by a URDF
+        from .urdf import robot_from_urdf_dict
+        return robot_from_urdf_dict(data, path, src, hashlib.sha256(raw).hexdigest())
     return robot_from_dict(data, src, hashlib.sha256(raw).hexdigest())

@@ -144,6 +144,13 @@ def test_worker_killed_mid_sweep_is_rescheduled(scen, tmp_path):
     assert strip(rows) == serial
 
 
+def _interruptible():
+    """The child starts as from a shell: SIGINT unblocked and at its default disposition
+    (a signal mask or SIG_IGN left by an earlier test's libraries would be inherited)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     out = tmp_path / "o"
     # enough runs that the interrupt lands mid-sweep even when a loaded machine delivers the
@@ -152,7 +159,7 @@ def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     args = ["sweep", scen, "--samples", N, "--seed", 2, "--workers", 2, "--batch", 1, "--duration", 2.0,
             "--schemes", "ram", "--out", out, "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "ramgen", *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible)
     runs = out / "runs.jsonl"
     t0 = time.time()
     while time.time() - t0 < 120 and not (runs.exists() and len(runs.read_bytes().splitlines()) >= 4):
