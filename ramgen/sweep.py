@@ -455,15 +455,19 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
     rec = Recorder(runs)
     bar = Bar(len(todo), progress)
     computed = 0
+
+    def take(rows):
+        nonlocal computed
+        rec.write(rows)
+        computed += len(rows)
+        bar.add(len(rows))
+        if on_rows:
+            on_rows(rows)
+
     try:
         if client is None:
             for b in batches(todo, size):
-                rows = run_batch(job, b)
-                rec.write(rows)
-                computed += len(rows)
-                bar.add(len(rows))
-                if on_rows:
-                    on_rows(rows)
+                take(run_batch(job, b))
         else:
             from distributed import as_completed
             if p.backend == "c":
@@ -475,11 +479,7 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
                     rows = fut.result()
                     rows = [r for r in rows if (r["index"], r["scheme"]) not in have]
                     have.update((r["index"], r["scheme"]) for r in rows)
-                    rec.write(rows)
-                    computed += len(rows)
-                    bar.add(len(rows))
-                    if on_rows:
-                        on_rows(rows)
+                    take(rows)
             finally:
                 for f in futs:
                     if not f.done():

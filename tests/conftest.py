@@ -1,4 +1,4 @@
-"""Shared fixtures: the generated models of the three example robots."""
+"""Shared fixtures: the generated models of the example robots, the paper's arm and scenario."""
 from pathlib import Path
 
 import numpy as np
@@ -6,6 +6,7 @@ import pytest
 
 from ramgen.derive.robot import load_robot
 from ramgen.model import load_model
+from ramgen.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = {"paper_arm": ROOT / "robots/paper_arm.toml",
@@ -33,3 +34,15 @@ def robot(robot_name):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)
+
+
+@pytest.fixture(scope="module")
+def gm():
+    """The paper's arm (a module may define its own ``gm``)."""
+    return load_model("paper_arm")
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    """scenarios/paper.toml, loaded (a module may define its own ``scenario``)."""
+    return load_scenario(ROOT / "scenarios" / "paper.toml")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,22 +18,9 @@ import pytest
 
 from ramgen.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
                          reference_rate, saturation_scale, state_layout)
-from ramgen.model import load_model
-from ramgen.scenario import load_scenario
 from ramgen.simulate import gains_vector, simulate
 
-ROOT = Path(__file__).resolve().parent.parent
 DRAWS = 400
-
-
-@pytest.fixture(scope="module")
-def gm():
-    return load_model("paper_arm")
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(ROOT / "scenarios" / "paper.toml")
 
 
 def resolution_function(gm, opts=LawOptions("ram", "default", "bounded")):

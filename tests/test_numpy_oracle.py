@@ -14,8 +14,6 @@ import numpy as np
 import pytest
 
 from ramgen.laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
-from ramgen.model import load_model
-from ramgen.scenario import load_scenario
 from ramgen.simulate import gains_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,16 +27,6 @@ VARIANTS = [("ram", "default", "bounded"), ("ram", "default", "gaussian"), ("ram
 DRAWS = 240
 TOL = 1e-9
 TAU_LIMIT = 4.0   # N m: the actuator limit of every other draw, low enough to clip often
-
-
-@pytest.fixture(scope="module")
-def gm():
-    return load_model("paper_arm")
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(ROOT / "scenarios" / "paper.toml")
 
 
 def _rel(a, b):
