@@ -314,17 +314,17 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     Bd = J1d @ J1.T + J1 @ J1d.T
     J1pd = J1d.T @ Bi - J1p @ Bd @ Bi
     N1d = -(J1pd @ J1 + J1p @ J1d)
+    v_raw = NA @ (xr[M1:] - K @ xr[:M1])            # the lower level's contribution
+    out["lower_norm"] = math.sqrt(float(v_raw @ v_raw))
     if opts.resolution == "bounded" and opts.scheme == "ram":
         # qdr = J1^+ xdot_1r + N1 v_f: the lower level enters through the filter state only
-        v = NA @ (xr[M1:] - K @ xr[:M1])
-        v = v * _sat_scale(float(v @ v), g["v_max"])
+        v = v_raw * _sat_scale(float(v_raw @ v_raw), g["v_max"])
         v_rate = (v - v_f) / g["T_v"]
         qdr = J1p @ xr[:M1] + N1 @ v_f
         Jc = clamp_jacobian((xd - x)[:M1], g["e_max"])
         G = np.hstack([-alpha * J1p @ Jc, np.zeros((N_JOINTS, len(xr) - M1))])
         qddr0 = J1pd @ xr[:M1] + J1p @ (xd_ddot[:M1] + alpha * Jc @ xd_dot[:M1]) + N1d @ v_f + N1 @ v_rate
-        out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, v_target=v, v_rate=v_rate,
-                   lower_norm=math.sqrt(float((NA @ (xr[M1:] - K @ xr[:M1])) @ (NA @ (xr[M1:] - K @ xr[:M1])))))
+        out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, v_target=v, v_rate=v_rate)
         return out
     qdr = H @ xr
     G = -alpha * H
@@ -339,8 +339,7 @@ def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: La
     NAd = N1d @ Astar + N1 @ Astard
     Hd = np.hstack([J1pd - NAd @ K - NA @ Kd, NAd])
     qddr0 = Hd @ xr + H @ (xd_ddot + alpha * xd_dot)
-    v = NA @ (xr[M1:] - K @ xr[:M1])
-    out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate, lower_norm=math.sqrt(float(v @ v)))
+    out.update(qdr=qdr, G=G, qddr0=qddr0, theta_k_rate=rate)
     return out
 
 

@@ -6,8 +6,8 @@ The paper's scenario (paper_arm, 10 s, 1 kHz, C backend) is run for draws of
   times U(0.6, 1.4) per entry; the whole disturbance of eq. 69 (friction and periodic
   torque) times U(0.5, 3);
 * ``wide`` class: s ~ U(0.1, 2), theta_k(0) x U(0.5, 1.5), disturbance x U(0, 4), and the tool's
-  mass in the plant x U(0.5, 2).  The plant's true theta_d is re-derived from the robot file
-  with the scaled tool (derive/, SymPy: a benchmark may use the generator).  The generated
+  mass in the plant x U(0.5, 2).  The plant's true theta_d is the manifest's parameter
+  formulas evaluated with the scaled tool mass (ramgen.physical).  The generated
   plant keeps the nominal equivalent-link angle delta_3e (a known constant of Appendix 2's
   model), so a draw's plant is the arm with the scaled tool mass whose combined COM keeps its
   nominal direction; the controller's model class is unchanged.
@@ -53,22 +53,13 @@ def draws(kind: str, n: int, seed: int = SEED) -> list[dict]:
                  tool=rng.uniform(*c["tool"])) for _ in range(n)]
 
 
-class ToolTheta:
-    """The true theta_d of the paper's arm with its tool's mass scaled (derived once per mass)."""
-
-    def __init__(self, robot_file: Path):
-        from ramgen.derive.robot import load_robot
-        self.robot = load_robot(robot_file)
-
-    def __call__(self, scale: float) -> np.ndarray:
-        import sympy as sp
-
-        from ramgen.derive.dynamics import derive_dynamics, physical_symbols
-        tool = dataclasses.replace(self.robot.tool, mass=self.robot.tool.mass * scale)
-        robot = dataclasses.replace(self.robot, tool=tool)
-        n = robot.n
-        q, qd = sp.symbols(f"q1:{n + 1}"), sp.symbols(f"qd1:{n + 1}")
-        return np.array([p.value for p in derive_dynamics(robot, physical_symbols(robot), q, qd).theta_d])
+def tool_theta(gm, scale: float) -> np.ndarray:
+    """The true theta_d of the arm with its tool's mass scaled: the manifest's parameter
+    formulas evaluated at the robot file's physical values (ramgen.physical, no SymPy)."""
+    from ramgen.physical import derived, physical_values
+    vals = physical_values(gm)
+    vals["me"] *= scale
+    return derived(gm, vals)["theta_d"]
 
 
 def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None):
@@ -150,13 +141,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "robustness")
     args = ap.parse_args(argv)
     base = load_scenario(ROOT / "scenarios" / "paper.toml")
-    tool_theta = ToolTheta(ROOT / "robots" / "paper_arm.toml")
     results, summary = {}, {}
     t0 = time.perf_counter()
     for kind in args.classes.split(","):
         by = {"ram": [], "ch": [], "ram_limits": []}
         for i, d in enumerate(draws(kind, args.draws)):
-            theta_plant = None if d["tool"] == 1.0 else tool_theta(d["tool"])
+            theta_plant = None if d["tool"] == 1.0 else tool_theta(base.model, d["tool"])
             for key, scheme, lim in (("ram", "ram", None), ("ch", "ch", None), ("ram_limits", "ram", LIMITS)):
                 row = run_metrics(simulate_c(scenario_for(base, d, scheme, theta_plant, lim)))
                 row.update(index=i, s=d["s"], tk=d["tk"].tolist(), dist=d["dist"], tool=d["tool"])

@@ -168,6 +168,13 @@ def _split_tasks(gm: GeneratedModel):
     return m1, m2
 
 
+def lower_filtered(gm: GeneratedModel, opts: LawOptions) -> bool:
+    """Whether the step has the bounded resolution's lower level: a subtask, whose gain is
+    bounded (b_max), velocity saturated (v_max) and contribution filtered (state v_f, T_v).
+    (C-H's resolution is always its own DLS, so "bounded" implies RAM.)"""
+    return bool(_split_tasks(gm)[1]) and opts.resolution == "bounded"
+
+
 def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     n, m = gm.n, gm.m
     m1, m2 = _split_tasks(gm)
@@ -203,7 +210,7 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     if opts.law == "default":
         B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
                        "theta_dk(theta_d, theta_k) (default law)"))
-    if m2 and opts.resolution == "bounded":
+    if lower_filtered(gm, opts):
         B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
               Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
               Block("T_v", 1, 1, "time constant of the lower level's contribution filter [s]")]
@@ -234,7 +241,7 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("shape", n, 1, "transition-shaping offset [N m]"),
           Block("regime", 1, 1, "1 while the largest lambda_G exceeds Delta, else 0"),
           Block("started", 1, 1, "0 before the first step, then 1")]
-    if _split_tasks(gm)[1] and opts.resolution == "bounded":
+    if lower_filtered(gm, opts):
         B.append(Block("v_f", n, 1, "filtered lower-level joint-velocity contribution [rad/s]"))
     return Layout(f"{gm.name}_{opts.tag}_state", B)
 
@@ -304,8 +311,7 @@ class _Resolution:
 
     @property
     def filtered(self) -> bool:
-        """The bounded resolution filters the lower level's contribution (a state v_f)."""
-        return bool(self.m2) and self.opts.resolution == "bounded" and self.opts.scheme == "ram"
+        return lower_filtered(self.gm, self.opts)
 
     def __call__(self, q, theta_k, x, xd, xd_dot, v_f=None):
         """qdr and its diagnostics; with the bounded resolution qdr = q1 + N1 v_f (v_f the
@@ -537,10 +543,12 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
             v_f_new = info["v_target"] - ca.exp(-h / g["T_v"]) * (info["v_target"] - v_f) if res.filtered else v_f
         P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law)
         P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law)
+        th_d_new, th_k_new = th_d + h * th_d_rate, th_k + h * th_k_rate
+        if opts.law == "default":
+            th_dk_new = consistent_coupling(gm, th_dk_new, th_d_new, th_k_new, g["rho_dk"])
         state_new = SL.pack_sx({
-            "theta_d": th_d + h * th_d_rate, "theta_k": th_k + h * th_k_rate,
-            "theta_dk": (consistent_coupling(gm, th_dk_new, th_d + h * th_d_rate, th_k + h * th_k_rate,
-                                             g["rho_dk"]) if opts.law == "default" else th_dk_new), "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
+            "theta_d": th_d_new, "theta_k": th_k_new,
+            "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
             "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new})
 
