@@ -116,6 +116,8 @@ import casadi as ca
 
 from .layout import Block, Layout
 from .model import GeneratedModel
+from .priority import MAX_LEVEL_ROWS, Config, damping_floor_sq, resolve, saturation_scale
+from .priority import sym_inv as _sym_inv
 
 SCHEMES = ("ram", "ch")
 LAWS = ("paper", "default")
@@ -157,35 +159,52 @@ def controller_support(gm: GeneratedModel) -> str | None:
     return None
 
 
-def _split_tasks(gm: GeneratedModel):
-    tasks = gm.tasks
-    if len(tasks) not in (1, 2):
-        raise ValueError(f"{gm.name}: the controllers take one or two prioritized tasks, got {len(tasks)}")
-    m1 = tasks[0]["dim"]
-    m2 = gm.m - m1
-    if m2 > 1:
-        raise ValueError(f"{gm.name}: a subtask of dimension {m2} is not supported (1 at most)")
-    return m1, m2
+def _split_tasks(gm: GeneratedModel) -> list[int]:
+    """Rows per priority level: each task of the robot file one level, in priority order."""
+    rows = [int(t["dim"]) for t in gm.tasks]
+    if not rows:
+        raise ValueError(f"{gm.name}: the controllers need at least one task")
+    big = next((i for i, r in enumerate(rows) if r > MAX_LEVEL_ROWS), None)
+    if big is not None:
+        raise ValueError(f"{gm.name}: task {gm.tasks[big]['name']!r} has {rows[big]} rows "
+                         f"(a priority level takes {MAX_LEVEL_ROWS} at most)")
+    if sum(rows) > gm.n:
+        raise ValueError(f"{gm.name}: the task stack has {sum(rows)} rows, more than the {gm.n} joints")
+    return rows
+
+
+def levels(gm: GeneratedModel) -> int:
+    """Number of priority levels k (the robot file's tasks)."""
+    return len(_split_tasks(gm))
+
+
+def known_rows(gm: GeneratedModel) -> list[int]:
+    """Task rows whose velocity is known exactly (``joint`` tasks: J a unit row, Y_k = 0)."""
+    return [t["row"] + r for t in gm.tasks if t["kind"] == "joint" for r in range(int(t["dim"]))]
 
 
 def lower_filtered(gm: GeneratedModel, opts: LawOptions) -> bool:
-    """Whether the step has the bounded resolution's lower level: a subtask, whose gain is
-    bounded (b_max), velocity saturated (v_max) and contribution filtered (state v_f, T_v).
+    """Whether the step has the bounded resolution's lower levels: subtasks, whose gains are
+    bounded (b_max), velocities saturated (v_max) and contributions filtered (state v_f, T_v).
     (C-H's resolution is always its own DLS, so "bounded" implies RAM.)"""
-    return bool(_split_tasks(gm)[1]) and opts.resolution == "bounded"
+    return levels(gm) > 1 and opts.resolution == "bounded"
 
 
 def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     n, m = gm.n, gm.m
-    m1, m2 = _split_tasks(gm)
+    rows = _split_tasks(gm)
     B = [Block("h", 1, 1, "control period [s]"),
          Block("alpha", 1, 1, "task error gain alpha [1/s]"),
          Block("Kp", n, n, "joint sliding gain K_p [N m s/rad]"),
-         Block("Km1", m1, m1, "primary task gain K_m1")]
-    if m2 and opts.scheme == "ram":
-        B.append(Block("Km2", m2, m2, "subtask gain K_m2"))
+         Block("Km1", rows[0], rows[0], "primary task gain K_m1")]
+    if opts.scheme == "ram":
+        B += [Block(f"Km{i + 1}", r, r, f"level-{i + 1} task gain K_m{i + 1}" if len(rows) > 2 else "subtask gain K_m2")
+              for i, r in enumerate(rows) if i]
     B += [Block("lambda_max", 1, 1, "maximum damping (Gaussian SRI) / gamma_max (C-H DLS)"),
           Block("eps", 1, 1, "singular region size epsilon")]
+    if len(rows) > 2:
+        B.append(Block("sigma_r", 1, 1, "rank threshold of the stacked null-space projectors "
+                       "(levels 3 and below; below eps)"))
     if opts.scheme == "ch":
         B += [Block("Gamma_d", len(gm.theta_d), len(gm.theta_d), "constant gain for theta_d (P_d(0))"),
               Block("Gamma_k", len(gm.theta_k), len(gm.theta_k), "constant gain for theta_k (P_k(0))")]
@@ -211,9 +230,9 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
         B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
                        "theta_dk(theta_d, theta_k) (default law)"))
     if lower_filtered(gm, opts):
-        B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
-              Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
-              Block("T_v", 1, 1, "time constant of the lower level's contribution filter [s]")]
+        B += [Block("b_max", 1, 1, "bound on every lower level's damped-inverse gain |(J_i N_{i-1})*|"),
+              Block("v_max", 1, 1, "bound on each lower level's joint-velocity contribution [rad/s]"),
+              Block("T_v", 1, 1, "time constant of the lower levels' contribution filters [s]")]
     if opts.resolution == "bounded" and opts.scheme == "ram":
         B.append(Block("e_max", 1, 1, "clamp of the primary task error in the reference velocity "
                        "(task units)"))
@@ -224,6 +243,7 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     n, m = gm.n, gm.m
     pd, pk = len(gm.theta_d), len(gm.theta_k)
     pdk = len(gm.manifest["coupling"])
+    nl = max(levels(gm) - 1, 1)
     B = [Block("theta_d", pd, 1, "estimate of theta_d"),
          Block("theta_k", pk, 1, "estimate of theta_k")]
     if opts.scheme == "ch":
@@ -239,10 +259,11 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("W_k", m, pk, "filtered kinematic regressor W_k"),
           Block("tau_prev", n, 1, "previous commanded torque [N m]"),
           Block("shape", n, 1, "transition-shaping offset [N m]"),
-          Block("regime", 1, 1, "1 while the largest lambda_G exceeds Delta, else 0"),
+          Block("regime", nl, 1, "per lower level: 1 while its largest lambda_G exceeds Delta, else 0"),
           Block("started", 1, 1, "0 before the first step, then 1")]
     if lower_filtered(gm, opts):
-        B.append(Block("v_f", n, 1, "filtered lower-level joint-velocity contribution [rad/s]"))
+        B.append(Block("v_f", n, nl, "filtered joint-velocity contribution of each lower level "
+                       "(column i-1: level i) [rad/s]"))
     return Layout(f"{gm.name}_{opts.tag}_state", B)
 
 
@@ -260,108 +281,46 @@ def input_layout(gm: GeneratedModel) -> Layout:
 
 def diag_layout(gm: GeneratedModel) -> Layout:
     n, m = gm.n, gm.m
+    nl = max(levels(gm) - 1, 1)   # per lower level i = 2..k (level 1 with a single task)
     return Layout(f"{gm.name}_diagnostics", [
-        Block("sigma", 1, 1, "smallest singular value of the matrix the priority resolution inverts "
-              "(J2 N1; J2 for eq. 68; J1 with a single task)"),
-        Block("damping", 1, 1, "largest damping factor (lambda_G, or gamma for C-H)"),
-        Block("mu", 1, 1, "subtask activation mu"),
+        Block("sigma", nl, 1, "per level: smallest singular value of the matrix the priority resolution "
+              "inverts (J_i N_{i-1}; J_i for eq. 68; J1 with a single task)"),
+        Block("damping", nl, 1, "per level: largest damping factor (lambda_G, or gamma for C-H)"),
+        Block("mu", nl, 1, "per level: subtask activation mu"),
         Block("xtilde", m, 1, "task errors x_d - x"),
         Block("s_q", n, 1, "joint sliding vector qdr - qd"),
         Block("tau", n, 1, "unshaped control torque [N m]"),
         Block("qdr", n, 1, "reference joint velocity"),
-        Block("gain", 1, 1, "gain of the lower level's damped inverse |(J2 N1)*| (0 with one task)"),
-        Block("lower_norm", 1, 1, "norm of the lower level's joint-velocity contribution before "
+        Block("gain", nl, 1, "per level: gain of the level's damped inverse |(J_i N_{i-1})*| "
+              "(0 with one task)"),
+        Block("lower_norm", nl, 1, "per level: norm of its joint-velocity contribution before "
               "saturation [rad/s]"),
         Block("saturated", 1, 1, "1 while the command is clipped to tau_limit (RAM), else 0")])
 
 
-def _sym_inv(A):
-    """Inverse of a small SX matrix in closed form (1x1, 2x2), else by solve."""
-    r = A.size1()
-    if r == 1:
-        return 1 / A
-    if r == 2:
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
-    return ca.solve(A, ca.SX.eye(r))
-
-
-def _smallest_singular_value(A):
-    """Smallest singular value of a 1- or 2-row matrix, in closed form (a diagnostic)."""
-    if A.size1() == 1:
-        return ca.sqrt(ca.sumsqr(A))
-    S = ca.mtimes(A, A.T)
-    half_tr = (S[0, 0] + S[1, 1]) / 2
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    lam_min = half_tr - ca.sqrt(ca.fmax(half_tr ** 2 - det, 0))
-    return ca.sqrt(ca.fmax(lam_min, 0))
-
-
-def _pinv_rows(A):
-    """Right pseudo-inverse A^T (A A^T)^-1 of a full-row-rank matrix."""
-    return ca.mtimes(A.T, _sym_inv(ca.mtimes(A, A.T)))
-
-
 class _Resolution:
-    """Reference joint velocity qdr(q, theta_k, x, xd, xd_dot) and its diagnostics."""
+    """Reference joint velocity qdr(q, theta_k, x, xd, xd_dot) and its diagnostics: the
+    recursive k-level resolution of ramgen/priority.py."""
 
     def __init__(self, gm: GeneratedModel, opts: LawOptions, g: dict):
         self.gm, self.opts, self.g = gm, opts, g
-        self.m1, self.m2 = _split_tasks(gm)
+        self.rows = _split_tasks(gm)
+        self.cfg = Config(opts.scheme, opts.resolution, LAMBDA_B_C)
 
     @property
     def filtered(self) -> bool:
         return lower_filtered(self.gm, self.opts)
 
     def __call__(self, q, theta_k, x, xd, xd_dot, v_f=None):
-        """qdr and its diagnostics; with the bounded resolution qdr = q1 + N1 v_f (v_f the
-        filter state) and info["v_target"] is the bounded contribution v_f follows."""
-        gm, g, m1, m2 = self.gm, self.g, self.m1, self.m2
-        n = gm.n
-        J = gm.f("J")(q, theta_k)
-        xr = reference_rate(xd - x, xd_dot, g, m1, self.opts)
-        J1 = J[:m1, :]
-        J1p = _pinv_rows(J1)
-        q1 = ca.mtimes(J1p, xr[:m1])
-        one, zero = ca.SX(1), ca.SX(0)
-        if not m2:
-            return q1, {"sigma": _smallest_singular_value(J1), "damping": zero, "mu": one,
-                        "gain": zero, "lower_norm": zero, "v_target": ca.SX.zeros(n)}
-        J2 = J[m1:, :]
-        N1 = ca.SX.eye(n) - ca.mtimes(J1p, J1)
-        if self.opts.resolution == "alternative":
-            A = J2                       # eq. 68: N1 J2^* xdot_2r
-            rhs = xr[m1:]
-        else:
-            A = ca.mtimes(J2, N1)        # eqs 21 / 61: N1 (J2 N1)^* (xdot_2r - J2 J1^+ xdot_1r)
-            rhs = xr[m1:] - ca.mtimes(J2, q1)
-        sigma = ca.sqrt(ca.sumsqr(A))    # m2 = 1: the single singular value
-        if self.opts.scheme == "ch":
-            # classical variable damping (eq. 60) with gamma_max = lambda_max
-            gam2 = ca.if_else(sigma >= g["eps"], 0, (1 - (sigma / g["eps"]) ** 2) * g["lambda_max"] ** 2)
-            damp = ca.sqrt(gam2)
-            den = sigma ** 2 + gam2
-            mu = one
-        elif self.opts.resolution == "exact":
-            damp = zero
-            den = sigma ** 2
-            mu = one
-        else:
-            damp = g["lambda_max"] * ca.exp(-(sigma / g["eps"]) ** 2)   # eq. 63
-            den = sigma ** 2 + damp ** 2                                   # eq. 62
-            if self.opts.resolution == "bounded":
-                den = den + damping_floor(sigma, g["b_max"])
-            mu = ca.if_else(damp <= g["Delta"], 1, ca.exp(-(1 - damp / g["Delta"]) ** 2))  # eq. 66
-        Astar = A.T / den
-        v = ca.mtimes(N1, ca.mtimes(Astar, rhs))
-        lower_norm = ca.sqrt(ca.sumsqr(v))
-        if self.filtered:
-            v = v * saturation_scale(ca.sumsqr(v), g["v_max"])
-            qdr = q1 + ca.mtimes(N1, v_f)
-        else:
-            qdr = q1 + v
-        return qdr, {"sigma": sigma, "damping": damp, "mu": mu, "gain": sigma / den,
-                     "lower_norm": lower_norm, "v_target": v}
+        """qdr and its diagnostics (each an SX column over the lower levels); with the
+        bounded resolution qdr = q1 + sum_i N_{i-1} v_f,i (v_f the filter states, n x (k-1))
+        and info["v_target"] holds the bounded contributions v_f follows (n x (k-1))."""
+        J = self.gm.f("J")(q, theta_k)
+        xr = reference_rate(xd - x, xd_dot, self.g, self.rows[0], self.opts)
+        qdr, info = resolve(J, xr, self.rows, self.g, self.cfg, v_f if self.filtered else None)
+        out = {k: ca.vertcat(*v) for k, v in info.items() if k != "v_target"}
+        out["v_target"] = ca.horzcat(*info["v_target"])
+        return qdr, out
 
 
 def reference_rate(xt, xd_dot, g, m1, opts):
@@ -378,17 +337,7 @@ def reference_rate(xt, xd_dot, g, m1, opts):
 def damping_floor(sigma, b_max):
     """lambda_B^2 of the bounded resolution: sigma/(sigma^2 + lambda_B^2) <= b_max for every
     sigma >= 0; zero, with its slope, from sigma = 2/b_max on (see the module docstring)."""
-    u2 = (sigma * b_max / 2) ** 2
-    return ca.if_else(u2 < 1, LAMBDA_B_C / b_max ** 2 * (1 - u2) ** 2, 0)
-
-
-def saturation_scale(r2, v_max):
-    """s(r)/r for r = sqrt(r2): 1 up to the knee r = v_max/2, then a tanh approach to v_max
-    (C^2 at the knee).  The square root is taken of max(r2, knee^2), so neither branch nor its
-    derivative is singular at r = 0."""
-    knee = v_max / 2
-    r = ca.sqrt(ca.fmax(r2, knee ** 2))
-    return ca.if_else(r2 > knee ** 2, (knee + knee * ca.tanh((r - knee) / knee)) / r, 1)
+    return damping_floor_sq(sigma ** 2, b_max, LAMBDA_B_C)
 
 
 def consistent_coupling(gm, th_dk, th_d, th_k, rho):
@@ -426,7 +375,9 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     if opts.scheme not in SCHEMES or opts.law not in LAWS or opts.resolution not in RESOLUTIONS:
         raise ValueError(f"unknown law variant {opts}")
     n, m = gm.n, gm.m
-    m1, m2 = _split_tasks(gm)
+    rows = _split_tasks(gm)
+    m1, nl = rows[0], max(len(rows) - 1, 1)
+    off = [sum(rows[:i]) for i in range(len(rows) + 1)]
     SL, GL, IL, DL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), diag_layout(gm)
     zs, zg, zi = ca.SX.sym("state", SL.size), ca.SX.sym("gains", GL.size), ca.SX.sym("inputs", IL.size)
     s, g, u = SL.unpack(zs), GL.unpack(zg), IL.unpack(zi)
@@ -439,17 +390,17 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     # qdr as a function of everything it depends on, for its exact derivative
     sq_, sth_, sx_, sxd_, sxdd_, svf_ = (ca.SX.sym(k, v) for k, v in
                                          (("q", n), ("th", th_k.size1()), ("x", m), ("xd", m), ("xdd", m),
-                                          ("vf", n)))
-    qdr_expr, info_expr = res(sq_, sth_, sx_, sxd_, sxdd_, svf_)
+                                          ("vf", n * nl)))
+    qdr_expr, info_expr = res(sq_, sth_, sx_, sxd_, sxdd_, ca.reshape(svf_, n, nl))
     G_expr = ca.jacobian(qdr_expr, sx_)
     args = [sq_, sth_, sx_, sxd_, sxdd_, svf_]
     info_keys = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")
     fres = ca.Function("resolution", args + [zg], [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
-    v_f = s["v_f"] if res.filtered else ca.SX.zeros(n)
-    qdr, G, *info = fres(q, th_k, x, xd, xdd, v_f, zg)
+    v_f = s["v_f"] if res.filtered else ca.SX.zeros(n, nl)
+    qdr, G, *info = fres(q, th_k, x, xd, xdd, ca.vec(v_f), zg)
     info = dict(zip(info_keys, info))
-    # the lower level's filter (bounded resolution): v_f' = (v_target - v_f) / T_v
-    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else ca.SX.zeros(n)
+    # the lower levels' filters (bounded resolution): v_f' = (v_target - v_f) / T_v
+    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else ca.SX.zeros(n, nl)
     sigma, damp, mu = info["sigma"], info["damping"], info["mu"]
     saturated = ca.SX(0)
 
@@ -472,8 +423,9 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         y_k = g["lambda_fk"] * (x - x_fn)
         e_k = ca.mtimes(s["W_k"], th_k) - y_k
         track = ca.mtimes([Yk[:m1, :].T, Km1, xt[:m1]])
-        if m2:
-            track = track + mu * ca.mtimes([Yk[m1:, :].T, g["Km2"], xt[m1:]])
+        for i in range(1, len(rows)):   # level i+1, weighted by its mu
+            a, b = off[i], off[i + 1]
+            track = track + mu[i - 1] * ca.mtimes([Yk[a:b, :].T, g[f"Km{i + 1}"], xt[a:b]])
         # anti-windup: theta_k's rate enters qddr0 and so the torque itself, so its freeze
         # follows the previous period's command (clipped commands sit exactly at the limit)
         free_prev = 1 - _any(ca.fabs(s["tau_prev"]) >= g["tau_limit"])
@@ -481,15 +433,16 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
 
     # exact total derivative of qdr, the xdot-term left out (it goes through G and theta_dk)
     dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m),
-            ca.SX.sym("dvf", n)]
+            ca.SX.sym("dvf", n * nl)]
     qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_), ca.vertcat(*dirs))
     fdd = ca.Function("qddr0", args + [zg] + dirs, [qddr0])
-    qddr0 = fdd(q, th_k, x, xd, xdd, v_f, zg, qd, th_k_rate, xdd, xddd, v_f_rate)
+    qddr0 = fdd(q, th_k, x, xd, xdd, ca.vec(v_f), zg, qd, th_k_rate, xdd, xddd, ca.vec(v_f_rate))
 
     Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
     Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
-    if m2 and opts.scheme == "ram":  # C-H: the primary task's term only
-        Km_sx = Km_sx + mu * ca.mtimes([J[m1:, :].T, g["Km2"], sx[m1:]])
+    for i in range(1, len(rows) if opts.scheme == "ram" else 1):  # C-H: the primary task's term only
+        a, b = off[i], off[i + 1]
+        Km_sx = Km_sx + mu[i - 1] * ca.mtimes([J[a:b, :].T, g[f"Km{i + 1}"], sx[a:b]])
 
     if opts.scheme == "ch":
         # C-H: qddr with the estimated task velocity J^ qd in place of xdot
@@ -506,8 +459,9 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         Lam = D * ca.tanh(s_q / g["zeta"])
         tau = (ca.mtimes(Ydr, th_d) + ca.mtimes(Ybar, th_dk) + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
         # transition shaping
-        regime = ca.if_else(damp > g["Delta"], 1, 0) if m2 else ca.SX(0)
-        switch = ca.logic_or(s["started"] < 0.5, ca.fabs(regime - s["regime"]) > 0.5)
+        # transition shaping fires when any lower level changes regime
+        regime = ca.if_else(damp > g["Delta"], 1, 0) if len(rows) > 1 else ca.SX(0)
+        switch = ca.logic_or(s["started"] < 0.5, _any(ca.fabs(regime - s["regime"]) > 0.5))
         decay = ca.exp(-h / g["T_shape"])
         shape = ca.if_else(switch, s["tau_prev"] - tau, s["shape"] * decay)
         tau_pre = tau + shape

@@ -1,0 +1,271 @@
+"""The recursive priority resolution for k levels (SPATIAL.md, "k priority levels"), on CasADi SX.
+
+Levels i = 1..k with m_i rows each (the robot file's task list, in priority order), task
+Jacobians J_i and reference rates xdot_ir:
+
+    q_1 = J_1^+ xdot_1r
+    q_i = q_{i-1} + N_{i-1} (J_i N_{i-1})* (xdot_ir - J_i q_{i-1}),   qdr = q_k
+
+with N_{i-1} the null-space projector of the stacked J_1..J_{i-1}.  For k = 2 this is
+eq. 21/61.  ``(.)*`` is the level's singularity-robust inverse (SRI): with
+``A A^T = U diag(w_j) U^T`` (w_j = sigma_j^2, a small symmetric eigenproblem, see
+:func:`sym_eig`),
+
+    A* = A^T U diag(1/(w_j + lambda_j^2)) U^T
+
+per singular direction: ``lambda_j = lambda_G(sigma_j) = lambda_max exp(-(sigma_j/eps)^2)``
+(eq. 63, RAM), plus the bounded resolution's damping floor lambda_B^2(sigma_j) (laws.py),
+or C-H's variable damping gamma_j^2 = (1 - (sigma_j/eps)^2) lambda_max^2 for sigma_j < eps
+(eq. 60), or none ("exact").  mu_i (eq. 66) uses the level's largest lambda_G, i.e. that of
+its smallest singular value.
+
+Stacked projectors.  N_1 = I - J_1^+ J_1 (the primary task is assumed of full rank, as in
+the paper).  For i >= 2 the projector is updated through the level's own eigenproblem,
+
+    N_i = N_{i-1} - A^T U diag(r(w_j)) U^T A,     A = J_i N_{i-1},
+
+with r(w) = 1/w the exact update (then A^T u_j / sigma_j = v_j are orthonormal right singular
+vectors in the range of N_{i-1}, and N_i = N_{i-1} - sum_j v_j v_j^T is the exact projector).
+At an algorithmic singularity of the stack (sigma_j -> 0) 1/w is 0/0; the bounded update
+takes ``r(w) = 1/w`` for ``w >= w_r = sigma_r^2`` and ``r(w) = (2 w_r - w)/w_r^2`` below,
+i.e. it removes ``c_j v_j v_j^T`` with ``c_j = w r(w) = 1 - (1 - w/w_r)^2`` in [0, 1]
+(continuous with its slope at w_r, zero at w = 0).  So N_i is symmetric with eigenvalues in
+[0, 1] (|N_i| <= 1 for any state: bounded), its range lies in that of N_{i-1} (the lower
+levels never disturb levels 1..i-1), it is the exact projector while every sigma_j >= sigma_r,
+and below it a direction of level i is released gradually: |J_i N_i| <= sigma_r, i.e. a
+lower level may move level i's rows by at most sigma_r |v| there -- inside the region where
+level i itself is already damped (choose sigma_r below eps).
+
+Bounded resolution (every lower level i >= 2, see laws.py for the derivations): the
+damping floor bounds every singular direction's gain sigma_j/(w_j + lambda_j^2) by b_max;
+the level's contribution v_i = N_{i-1} A_i* (xdot_ir - J_i q_{i-1}) is saturated smoothly at
+v_max and followed by its own first-order filter state v_f,i, and
+
+    q_i = q_{i-1} + N_{i-1} v_f,i
+
+(projected with the current N_{i-1}, so J_j q_i = J_j q_{i-1} exactly for j < i whatever
+v_f,i holds: the priority structure is kept exactly).  q_{i-1} in level i's error is the
+(filtered) reference so far, the one the arm is actually asked to follow.
+
+Everything is branch-free (``if_else`` evaluates both sides; the unused side is finite),
+with loops of fixed length, so the same graph is emitted as straight-line C.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+MAX_LEVEL_ROWS = 6          # rows of one level (the SRI's eigenproblem size)
+JACOBI_SWEEPS = {1: 0, 2: 1, 3: 5, 4: 6, 5: 7, 6: 8}   # cyclic sweeps per size (tests: 1e-12 vs eigh)
+_TINY = 1e-300              # keeps the unused branch of a rotation finite (value and derivative)
+
+
+def sym_inv(A):
+    """Inverse of a small SX matrix in closed form (1x1, 2x2), else by solve."""
+    r = A.size1()
+    if r == 1:
+        return 1 / A
+    if r == 2:
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
+    return ca.solve(A, ca.SX.eye(r))
+
+
+def pinv_rows(A):
+    """Right pseudo-inverse A^T (A A^T)^-1 of a full-row-rank matrix."""
+    return ca.mtimes(A.T, sym_inv(ca.mtimes(A, A.T)))
+
+
+def sym_eig(S, sweeps: int | None = None):
+    """Eigen-decomposition of a small symmetric SX matrix: (w, U) with S = U diag(w) U^T.
+
+    Cyclic Jacobi: a fixed number of sweeps over the pairs (p, q), each rotation the one
+    that zeroes S_pq (``t = tan(theta) = 2 S_pq sgn(d) / (|d| + sqrt(d^2 + 4 S_pq^2))``,
+    d = S_qq - S_pp, |theta| <= pi/4).  Branch-free and exact where it must be: a pair that
+    is already diagonal (S_pq = 0, repeated eigenvalues included) gets t = 0, the identity;
+    zero eigenvalues need nothing special.  For 1x1 the decomposition is S itself, for 2x2
+    one rotation is exact; larger sizes converge quadratically (JACOBI_SWEEPS).  Eigenvalues
+    are not sorted.  w is a list of SX scalars, U an SX matrix (columns: eigenvectors)."""
+    m = S.size1()
+    if m > MAX_LEVEL_ROWS:
+        raise ValueError(f"eigenproblem of size {m} > {MAX_LEVEL_ROWS}")
+    a = [[S[i, j] for j in range(m)] for i in range(m)]
+    V = [[ca.SX(1) if i == j else ca.SX(0) for j in range(m)] for i in range(m)]
+    for _ in range(JACOBI_SWEEPS[m] if sweeps is None else sweeps):
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = a[p][q]
+                d = a[q][q] - a[p][p]
+                sgn = ca.if_else(d >= 0, 1, -1)
+                t = 2 * apq * sgn / (ca.fabs(d) + ca.sqrt(ca.fmax(d * d + 4 * apq * apq, _TINY)))
+                c = 1 / ca.sqrt(1 + t * t)
+                s = t * c
+                app, aqq = a[p][p] - t * apq, a[q][q] + t * apq
+                for r in range(m):
+                    if r in (p, q):
+                        continue
+                    arp, arq = a[r][p], a[r][q]
+                    a[r][p] = a[p][r] = c * arp - s * arq
+                    a[r][q] = a[q][r] = s * arp + c * arq
+                a[p][p], a[q][q] = app, aqq
+                a[p][q] = a[q][p] = ca.SX(0)
+                for r in range(m):
+                    vrp, vrq = V[r][p], V[r][q]
+                    V[r][p] = c * vrp - s * vrq
+                    V[r][q] = s * vrp + c * vrq
+    w = [a[i][i] for i in range(m)]
+    U = ca.vertcat(*[ca.horzcat(*row) for row in V])
+    return w, U
+
+
+def spectral_apply(A, U, f, rhs):
+    """A^T U diag(f) U^T rhs (rhs a column or a matrix with A's rows); for one row A^T f rhs."""
+    if A.size1() == 1:
+        return ca.mtimes(A.T, f[0] * rhs)
+    return ca.mtimes(A.T, ca.mtimes(U, ca.mtimes(ca.diag(ca.vertcat(*f)), ca.mtimes(U.T, rhs))))
+
+
+def _gram(A):
+    return ca.sumsqr(A) if A.size1() == 1 else ca.mtimes(A, A.T)
+
+
+def smallest_singular_value(A):
+    """Smallest singular value of a matrix of <= 6 rows (a diagnostic): closed form for one
+    or two rows, else through :func:`sym_eig`."""
+    if A.size1() == 1:
+        return ca.sqrt(ca.sumsqr(A))
+    S = ca.mtimes(A, A.T)
+    if A.size1() == 2:
+        half_tr = (S[0, 0] + S[1, 1]) / 2
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        lam_min = half_tr - ca.sqrt(ca.fmax(half_tr ** 2 - det, 0))
+        return ca.sqrt(ca.fmax(lam_min, 0))
+    w, _ = sym_eig(S)
+    return ca.sqrt(ca.fmax(_fmin(w), 0))
+
+
+def _fmin(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = ca.fmin(out, x)
+    return out
+
+
+def _fmax(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = ca.fmax(out, x)
+    return out
+
+
+def damping_floor_sq(w, b_max, c):
+    """lambda_B^2 of the bounded resolution in terms of w = sigma^2 (laws.damping_floor)."""
+    u2 = w * b_max ** 2 / 4
+    return ca.if_else(u2 < 1, c / b_max ** 2 * (1 - u2) ** 2, 0)
+
+
+def projector_weight(w, w_r):
+    """r(w) of the bounded projector update: 1/w from w_r on, (2 w_r - w)/w_r^2 below."""
+    return ca.if_else(w >= w_r, 1 / ca.fmax(w, w_r), (2 * w_r - w) / w_r ** 2)
+
+
+def saturation_scale(r2, v_max):
+    """s(r)/r for r = sqrt(r2): 1 up to the knee r = v_max/2, then a tanh approach to v_max
+    (C^2 at the knee).  The square root is taken of max(r2, knee^2), so neither branch nor its
+    derivative is singular at r = 0."""
+    knee = v_max / 2
+    r = ca.sqrt(ca.fmax(r2, knee ** 2))
+    return ca.if_else(r2 > knee ** 2, (knee + knee * ca.tanh((r - knee) / knee)) / r, 1)
+
+
+@dataclass(frozen=True)
+class Config:
+    """What the resolution needs to know of the law variant."""
+
+    scheme: str = "ram"             # "ram" | "ch"
+    resolution: str = "gaussian"    # "bounded" | "gaussian" | "exact" | "alternative"
+    floor_c: float = 0.3            # damping-floor constant (laws.LAMBDA_B_C)
+
+    @property
+    def filtered(self) -> bool:
+        return self.resolution == "bounded" and self.scheme == "ram"
+
+
+def level_damping(w, g, cfg: Config):
+    """Per singular direction (w_j = sigma_j^2): the denominators w_j + lambda_j^2 of the SRI,
+    the level's largest damping factor, and its mu (eq. 66; 1 for C-H and exact)."""
+    one = ca.SX(1)
+    if cfg.scheme == "ch":
+        eps2, lm2 = g["eps"] ** 2, g["lambda_max"] ** 2
+        gam2 = [ca.if_else(wj >= eps2, 0, (1 - wj / eps2) * lm2) for wj in w]
+        return [wj + gj for wj, gj in zip(w, gam2)], ca.sqrt(_fmax(gam2)), one
+    if cfg.resolution == "exact":
+        return list(w), ca.SX(0), one
+    lam = [g["lambda_max"] * ca.exp(-wj / g["eps"] ** 2) for wj in w]        # eq. 63
+    den = [wj + lj ** 2 for wj, lj in zip(w, lam)]                             # eq. 62
+    if cfg.resolution == "bounded":
+        den = [d + damping_floor_sq(wj, g["b_max"], cfg.floor_c) for d, wj in zip(den, w)]
+    damp = _fmax(lam)
+    mu = ca.if_else(damp <= g["Delta"], 1, ca.exp(-(1 - damp / g["Delta"]) ** 2))   # eq. 66
+    return den, damp, mu
+
+
+def resolve(J, xr, rows, g, cfg: Config, v_f=None):
+    """qdr and per-level diagnostics.
+
+    J: stacked task Jacobian (sum(rows) x n), xr: stacked reference rates, rows: m_i per
+    level, g: gains (SX; lambda_max, eps, Delta, and b_max, v_max for the bounded resolution,
+    sigma_r with three levels or more), v_f: the filter states (n x (k-1)) of the bounded
+    resolution.  Returns (qdr, info) with info's entries lists over the lower levels
+    i = 2..k (for one level: level 1's sigma and neutral values): sigma (smallest singular
+    value of the matrix the level inverts), damping, mu, gain (largest |A*| over directions),
+    lower_norm (|v_i| before saturation) and v_target (the columns v_f follows)."""
+    n = J.size2()
+    k = len(rows)
+    off = [sum(rows[:i]) for i in range(k + 1)]
+    J1 = J[:rows[0], :]
+    J1p = pinv_rows(J1)
+    qdr = ca.mtimes(J1p, xr[:rows[0]])
+    zero, one = ca.SX(0), ca.SX(1)
+    if k == 1:
+        return qdr, {"sigma": [smallest_singular_value(J1)], "damping": [zero], "mu": [one],
+                     "gain": [zero], "lower_norm": [zero], "v_target": [ca.SX.zeros(n)]}
+    N = ca.SX.eye(n) - ca.mtimes(J1p, J1)
+    info = {key: [] for key in ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")}
+    for i in range(1, k):
+        Ji, xri = J[off[i]:off[i + 1], :], xr[off[i]:off[i + 1]]
+        An = ca.mtimes(Ji, N)                       # J_i N_{i-1}
+        if cfg.resolution == "alternative":         # eq. 68: N_{i-1} J_i* xdot_ir
+            A, rhs = Ji, xri
+        else:                                       # eqs 21 / 61
+            A, rhs = An, xri - ca.mtimes(Ji, qdr)
+        Sg = _gram(A)
+        if rows[i] == 1:
+            w, U = [Sg], None
+        else:
+            w, U = sym_eig(Sg)
+        den, damp, mu = level_damping(w, g, cfg)
+        f = [1 / d for d in den]
+        v = ca.mtimes(N, spectral_apply(A, U, f, rhs))
+        sigma = ca.sqrt(ca.fmax(_fmin(w), 0))
+        gains = [ca.sqrt(ca.fmax(wj, 0)) * fj for wj, fj in zip(w, f)]
+        info["sigma"].append(sigma)
+        info["damping"].append(damp)
+        info["mu"].append(mu)
+        info["gain"].append(_fmax(gains))
+        info["lower_norm"].append(ca.sqrt(ca.sumsqr(v)))
+        if cfg.filtered:
+            v = v * saturation_scale(ca.sumsqr(v), g["v_max"])
+            qdr_next = qdr + ca.mtimes(N, v_f[:, i - 1])
+        else:
+            qdr_next = qdr + v
+        info["v_target"].append(v)
+        if i + 1 < k:                               # N_i for the next level (bounded update)
+            if cfg.resolution == "alternative":
+                Sg = _gram(An)
+                w, U = ([Sg], None) if rows[i] == 1 else sym_eig(Sg)
+            r = [projector_weight(wj, g["sigma_r"] ** 2) for wj in w]
+            N = N - spectral_apply(An, U, r, An)
+        qdr = qdr_next
+    return qdr, info
