@@ -99,6 +99,9 @@ def squared_norm(terms):
 
 
 def task_value(robot: Robot, task: Task, base, phi) -> sp.Matrix:
+    if task.kind == "joint":   # q_j = phi_j - phi_{j-1}
+        j = int(task.frame_from[len("joint"):]) - 1
+        return sp.Matrix([phi[j] - (phi[j - 1] if j else 0)])
     if task.kind == "tip_position":
         return point(frame_terms(robot, "tip", base, phi))
     if task.kind == "squared_distance":
@@ -123,8 +126,11 @@ def derive_tasks(robot: Robot, q, qd, base):
 
     monos = set()
     polys = []
-    for v in vels:
+    for t, v in zip(robot.tasks, vels):
         rows = []
+        if t.kind == "joint":   # known exactly: no kinematic parameter, Y_k = 0
+            polys.append(rows)
+            continue
         for e in v:
             poly = sp.Poly(e, *bsyms)
             if any(sum(m) == 0 for m in poly.monoms()):
@@ -151,7 +157,7 @@ def derive_tasks(robot: Robot, q, qd, base):
             for j, expo in enumerate(order):
                 if expo in coeffs:
                     Yk[r, j] = sp.expand(coeffs[expo])
-        J = (Yk * tk_syms).jacobian(qd)
+        J = x.jacobian(q) if t.kind == "joint" else (Yk * tk_syms).jacobian(qd)
         tasks.append(TaskModel(t.name, t.kind, task_dim(t), x, Yk, J))
     monomial_names = ["*".join(f"{s}" if e == 1 else f"{s}^{e}" for s, e in zip(bsyms, expo) if e)
                       for expo in order]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
 
-TASK_KINDS = ("tip_position", "squared_distance")
+TASK_KINDS = ("tip_position", "squared_distance", "joint")
 PARAMETER_SETS = ("minimal", "appendix2")
 
 
@@ -159,8 +159,19 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     tasks = []
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "from", "to"), TASK_KINDS)
-        if kind == "squared_distance":
+        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "from", "to", "joint"), TASK_KINDS)
+        if kind != "joint" and "joint" in tk:
+            raise DescriptionError(src, f"{where}.joint", f"not used by {kind}")
+        if kind == "joint":   # one joint angle (posture): x = q_j, J a unit row, Y_k = 0
+            j = tk.get("joint")
+            if j not in frames[:n]:
+                raise DescriptionError(src, f"{where}.joint",
+                                       f"unknown joint {j!r} (known: {', '.join(frames[:n])})")
+            for key in ("from", "to"):
+                if key in tk:
+                    raise DescriptionError(src, f"{where}.{key}", "not used by joint")
+            tasks.append(Task(tname, kind, j, j))
+        elif kind == "squared_distance":
             a, b = tk.get("from"), tk.get("to")
             for key, v in (("from", a), ("to", b)):
                 if v not in frames:

@@ -22,7 +22,8 @@ matrices, the quantities as CasADi SX graphs of the recursions in
   axis, two rows), linear in the kinematic parameters theta_kb: joint-origin
   translations along the task's path, the task frame's offset, the tool tip t, the tool
   axis a.  theta_k is their identifiable reduction (the same exact row reduction on the
-  kinematic regressor), so Y_k theta_k = J qd.
+  kinematic regressor), so Y_k theta_k = J qd.  ``joint`` (posture: x = q_j) is known
+  exactly: its J row is the unit row and its Y_k row is zero (J qd = qd_j).
 * Ybar_dr is evaluated from the dM slices, G and Y_k (an MX Function: one n x n times
   n x p_k product per slice), never expanded; its columns are the (theta_d, theta_k)
   pairs whose columns differ, merged exactly as in the planar model.
@@ -102,6 +103,8 @@ def dynamic_reduction(robot: SpatialRobot) -> tuple[Reduction, list]:
 # ------------------------------------------------------------------ kinematic parameters
 
 def _task_frames(task) -> list:
+    if task.kind == "joint":
+        return []
     return [task.frame_from, task.frame] if task.kind == "squared_distance" else [task.frame]
 
 
@@ -208,6 +211,9 @@ def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w):
     index = {c: k for k, c in enumerate(cols)}
     V = []
     for task in robot.tasks:
+        if task.kind == "joint":   # known exactly: Y_k = 0 (J is the unit row, SpatialSX)
+            V.append([0] * len(cols))
+            continue
         xs, vs = task_columns(robot, task, layout, R0, w)
         if task.kind != "squared_distance":
             for r in task.rows:
@@ -404,7 +410,13 @@ class SpatialSX:
         w = [[0, 0, 0]] + [v[2] for v in vel]
         thkb = S["theta_kb"]
         xs_rows = []
+        joint_rows = []   # (row, joint index) of the joint tasks
         for task in robot.tasks:
+            if task.kind == "joint":
+                idx = [j.name for j in robot.joints].index(task.frame)
+                joint_rows.append((len(xs_rows), idx))
+                xs_rows.append(q[idx])
+                continue
             xs, _ = task_columns(robot, task, layout, R0, w)
             D = ca.vertcat(*[ca.horzcat(*[sx(v[r]) for v in xs]) for r in range(3)])
             p = ca.mtimes(D, thkb)
@@ -414,6 +426,8 @@ class SpatialSX:
         Vm = ca.vertcat(*[ca.horzcat(*[sx(x) for x in row]) for row in V])
         self.Yk = Vm[:, list(model.kin_reduction.pivots)]
         self.J = ca.jacobian(ca.mtimes(self.Yk, S["theta_k"]), qd)
+        for r, idx in joint_rows:
+            self.J[r, idx] = 1
         self.S_ybar = {"q": ca.MX.sym("q", n), "qd": ca.MX.sym("qd", n), "G": ca.MX.sym("G", n, model.m)}
 
     def ybar(self, q, qd, G):

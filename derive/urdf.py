@@ -32,7 +32,7 @@ import mpmath
 
 from .robot import DescriptionError, _unknown_keys as _unknown, name_and_description, task_header
 
-SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance")
+SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance", "joint")
 AXIS_ROWS = {"x": 0, "y": 1, "z": 2}
 
 # Standard inertial parameters of one body, in Pinocchio's order: mass, first moments
@@ -77,8 +77,8 @@ class SpatialTool:
 @dataclass(frozen=True)
 class SpatialTask:
     name: str
-    kind: str                 # "position" | "axis" | "squared_distance"
-    frame: str                # a frame name, or "tool" (squared_distance: the "to" frame)
+    kind: str                 # "position" | "axis" | "squared_distance" | "joint"
+    frame: str                # a frame name, or "tool" (squared_distance: the "to" frame; joint: the joint)
     rows: tuple[int, ...]     # rows of the 3-vector (squared_distance: (0,), one row)
     frame_from: str = ""      # squared_distance: the "from" frame
 
@@ -513,8 +513,20 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     tasks = []
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "frame", "rows", "from", "to"),
+        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "frame", "rows", "from", "to", "joint"),
                                       SPATIAL_TASK_KINDS)
+        if kind != "joint" and "joint" in tk:
+            raise DescriptionError(src, f"{where}.joint", f"not used by {kind}")
+        if kind == "joint":   # one joint's value (posture): x = q_j, J a unit row, Y_k = 0
+            jn = tk.get("joint")
+            names = [j.name for j in jout]
+            if jn not in names:
+                raise DescriptionError(src, f"{where}.joint", f"unknown joint {jn!r} (known: {', '.join(names)})")
+            for key in ("frame", "rows", "from", "to"):
+                if key in tk:
+                    raise DescriptionError(src, f"{where}.{key}", "not used by joint (joint)")
+            tasks.append(SpatialTask(tname, kind, jn, (0,), jn))
+            continue
         if kind == "squared_distance":
             ends = []
             for key in ("from", "to"):
@@ -549,6 +561,8 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
             raise DescriptionError(src, f"{where}.rows", "a pointing task takes two rows of the axis")
         tasks.append(SpatialTask(tname, kind, frame, tuple(sorted(AXIS_ROWS[r] for r in rows))))
     for i, t in enumerate(tasks):
+        if t.kind == "joint":
+            continue
         ends = [t.frame_from, t.frame] if t.kind == "squared_distance" else [t.frame]
         for j in jout[:max(robot_frame_body(f) for f in ends)]:
             if j.kind != "revolute":

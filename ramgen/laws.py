@@ -156,7 +156,15 @@ def controller_support(gm: GeneratedModel) -> str | None:
         _split_tasks(gm)
     except ValueError as exc:
         return str(exc)
+    if "urdf" in gm.manifest and not SPATIAL_CONTROLLERS:
+        return (f"{gm.name}: the controllers of a URDF arm are not generated yet (unrolled, the "
+                "Panda's default-law step has 156 k operations and serializes to 14 MB)")
     return None
+
+
+# Whether `make generate` builds the controllers of URDF arms (their task stacks are
+# supported; the unrolled step is the obstacle, see controller_support).
+SPATIAL_CONTROLLERS = False
 
 
 def _split_tasks(gm: GeneratedModel) -> list[int]:
@@ -422,6 +430,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         e_d = ca.mtimes(W_d, th_d) - s["y_d"]
         y_k = g["lambda_fk"] * (x - x_fn)
         e_k = ca.mtimes(s["W_k"], th_k) - y_k
+        for r in known_rows(gm):    # a joint task's velocity is known: no prediction error
+            e_k[r] = 0
         track = ca.mtimes([Yk[:m1, :].T, Km1, xt[:m1]])
         for i in range(1, len(rows)):   # level i+1, weighted by its mu
             a, b = off[i], off[i + 1]
@@ -438,6 +448,11 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     fdd = ca.Function("qddr0", args + [zg] + dirs, [qddr0])
     qddr0 = fdd(q, th_k, x, xd, xdd, ca.vec(v_f), zg, qd, th_k_rate, xdd, xddd, ca.vec(v_f_rate))
 
+    known = known_rows(gm)
+    if known and opts.scheme == "ram":
+        # the known task velocities (joint tasks, J a unit row) enter qddr exactly; the
+        # coupling term Ybar theta_dk estimates M G Y_k theta_k, the rest (C-H: G J qd below)
+        qddr0 = qddr0 + ca.mtimes(G[:, known], ca.mtimes(J[known, :], qd))
     Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
     Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
     for i in range(1, len(rows) if opts.scheme == "ram" else 1):  # C-H: the primary task's term only

@@ -22,17 +22,18 @@ def intervals(t: np.ndarray, flag: np.ndarray, h: float) -> list[list[float]]:
     return out
 
 
-def singular_windows(r: Result, eps: float, min_length: float = 0.0) -> list[list[float]]:
-    """Where sigma of J2 N1 (the inverted projected Jacobian) is below eps."""
-    sig = r.diag["sigma"][:, 0]
+def singular_windows(r: Result, eps: float, min_length: float = 0.0, level: int = 0) -> list[list[float]]:
+    """Where sigma of J_i N_{i-1} (the inverted projected Jacobian of lower level i = level + 2;
+    J1 with a single task) is below eps."""
+    sig = r.diag["sigma"][:, level]
     ok = np.isfinite(sig)
     w = intervals(r.t[ok], sig[ok] < eps, r.scenario.h)
     return [iv for iv in w if iv[1] - iv[0] >= min_length]
 
 
-def main_singular_window(r: Result, eps: float):
-    """The longest singular interval (the paper's shaded window), or None."""
-    w = singular_windows(r, eps)
+def main_singular_window(r: Result, eps: float, level: int = 0):
+    """The longest singular interval (the paper's shaded window) of a lower level, or None."""
+    w = singular_windows(r, eps, level=level)
     return max(w, key=lambda iv: iv[1] - iv[0]) if w else None
 
 
@@ -55,6 +56,8 @@ def task_rows(gm) -> list[tuple[str, str]]:
     for t in gm.tasks:
         if t["kind"] == "tip_position":
             rows += [(f"{t['name']}_x", "m"), (f"{t['name']}_y", "m")]
+        elif t["kind"] == "joint":
+            rows.append((t["name"], "rad"))
         else:
             rows += [(t["name"] if t["dim"] == 1 else f"{t['name']}_{i}", "m^2") for i in range(t["dim"])]
     return rows
@@ -108,14 +111,12 @@ def compute_metrics(r: Result) -> dict:
     row_names = [nm for nm, _ in rows]
     core = run_metrics(r)
     errors, max_tau, dtau = core["task_errors"], core["max_abs_tau"], core["sum_abs_dtau"]
-    mu = r.diag["mu"][:, 0]
-    okmu = np.isfinite(mu)
-    mu_stats = {
-        "min": float(np.min(mu[okmu])), "mean": float(np.mean(mu[okmu])),
-        "fraction_below_0.5": float(np.mean(mu[okmu] < 0.5)),
-        "fraction_equal_1": float(np.mean(mu[okmu] == 1.0)),
-        "crossings_of_0.5": int(np.count_nonzero(np.diff((mu[okmu] < 0.5).astype(int)))),
-    }
+    mu_stats = _mu_stats(r.diag["mu"][:, 0])
+    # per lower level i = 2..k (the top-level keys are level 2's, or level 1's with one task)
+    per_level = [{"level": c + 2, "singular_windows": singular_windows(r, eps, level=c),
+                  "main_singular_window": main_singular_window(r, eps, level=c),
+                  "mu": _mu_stats(r.diag["mu"][:, c])}
+                 for c in range(r.diag["mu"].shape[1])] if len(gm.tasks) > 1 else []
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
     every = int(r.meta.get("save_every", 1))
     th_d = r.state["theta_d"]
@@ -141,6 +142,7 @@ def compute_metrics(r: Result) -> dict:
         "singular_windows": singular_windows(r, eps),
         "main_singular_window": main_singular_window(r, eps),
         "mu": mu_stats,
+        "levels": per_level,
         "max_abs_tau": max_tau,
         # the law's torque before shaping and actuator limits, and the time each joint spends
         # at its limit (the plant applies the command clipped to +-tau_limit); over the stored
@@ -164,6 +166,14 @@ def compute_metrics(r: Result) -> dict:
         okp = np.isfinite(r.state["P_d"]).all(axis=1)
         out["max_norm_P"] = {k: float(np.max(np.linalg.norm(r.state[k][okp], axis=1))) for k in ("P_d", "P_k")}
     return out
+
+
+def _mu_stats(mu: np.ndarray) -> dict:
+    ok = np.isfinite(mu)
+    return {"min": float(np.min(mu[ok])), "mean": float(np.mean(mu[ok])),
+            "fraction_below_0.5": float(np.mean(mu[ok] < 0.5)),
+            "fraction_equal_1": float(np.mean(mu[ok] == 1.0)),
+            "crossings_of_0.5": int(np.count_nonzero(np.diff((mu[ok] < 0.5).astype(int))))}
 
 
 def table(metrics: list[dict]) -> str:
@@ -194,6 +204,12 @@ def table(metrics: list[dict]) -> str:
         "-" if m["main_singular_window"] is None else
         f"{m['main_singular_window'][0]:.3f}-{m['main_singular_window'][1]:.3f}" for m in metrics]))
     rows.append(("mu min / mean [1]", [f"{m['mu']['min']:.3f} / {m['mu']['mean']:.3f}" for m in metrics]))
+    for lv in range(1, min(len(m.get("levels", [])) for m in metrics)):   # levels 3..k
+        rows.append((f"level {lv + 2} singular window [s]", [
+            "-" if (w := m["levels"][lv]["main_singular_window"]) is None else f"{w[0]:.3f}-{w[1]:.3f}"
+            for m in metrics]))
+        rows.append((f"level {lv + 2} mu min / mean [1]", [
+            f"{m['levels'][lv]['mu']['min']:.3f} / {m['levels'][lv]['mu']['mean']:.3f}" for m in metrics]))
     rows.append(("diverged [s]", [("at %.3f" % m["diverged_at_s"]) if m["diverged"] else "no" for m in metrics]))
     sums = [k for k in metrics[0]["estimates"] if "+" in k and all(k in m["estimates"] for m in metrics)]
     for key in sums:

@@ -25,18 +25,25 @@ def _label(r: Result) -> str:
     return f"{LABEL[o.scheme]}{extra}, {r.scenario.rate:g} Hz"
 
 
-def _sigma_name(r: Result) -> str:
-    """What sigma is the singular value of, for this run."""
+def _sigma_name(r: Result, level: int = 0) -> str:
+    """What sigma is the singular value of, for this run (lower level level + 2)."""
     if len(r.scenario.model.tasks) == 1:
         return "Ĵ1"
-    return "Ĵ2" if r.scenario.options.resolution == "alternative" else "Ĵ2N̂1"
+    i = level + 2
+    return f"Ĵ{i}" if r.scenario.options.resolution == "alternative" else f"Ĵ{i}N̂{i - 1}"
 
 
-def _window(r: Result):
+def _levels(r: Result) -> int:
+    """Number of per-level diagnostic columns (lower levels; 1 with a single task)."""
+    return r.diag["sigma"].shape[1]
+
+
+def _window(r: Result, level: int = 0):
     """The run's own longest singular window (each scheme inverts its own Jacobian)."""
-    return main_singular_window(r, float(r.scenario.gains["eps"][0, 0]))
+    return main_singular_window(r, float(r.scenario.gains["eps"][0, 0]), level=level)
 
 
+LEVEL_SHADES = ("#f3e0c0", "#d8e8f3", "#e3f0d8")
 SHADE = {"ram": dict(color="0.85"), "ch": dict(facecolor="none", edgecolor="tab:red", hatch="///", lw=0.0,
                                                alpha=0.5)}
 
@@ -44,11 +51,16 @@ SHADE = {"ram": dict(color="0.85"), "ch": dict(facecolor="none", edgecolor="tab:
 def _mark(ax, runs: list[Result]):
     """Shade each run's singular window and mark where a run diverged."""
     for r in runs:
-        win = _window(r)
         sch = r.scenario.options.scheme
-        if win is not None:
+        for lv in range(_levels(r)):   # each lower level's own window, a lighter shade further down
+            win = _window(r, lv)
+            if win is None:
+                continue
             who = f", {LABEL[sch]}" if len(runs) > 1 else ""
-            ax.axvspan(win[0], win[1], zorder=0, label=f"σ({_sigma_name(r)}) < ε{who}", **SHADE[sch])
+            style = dict(SHADE[sch])
+            if lv and sch == "ram":
+                style["color"] = LEVEL_SHADES[(lv - 1) % len(LEVEL_SHADES)]
+            ax.axvspan(win[0], win[1], zorder=0, label=f"σ({_sigma_name(r, lv)}) < ε{who}", **style)
         if r.diverged and r.diverged_at is not None:
             ax.axvline(r.diverged_at, color="k", lw=1.0, ls="-.",
                        label=f"{LABEL[sch]} diverged, t = {r.diverged_at:.3f} s")
@@ -61,6 +73,8 @@ def _rows(gm):
         if t["kind"] == "tip_position":
             out += [(f"task {t['name']} (tip position), x axis", f"x̃ ({t['name']})", "m"),
                     (f"task {t['name']} (tip position), y axis", f"ỹ ({t['name']})", "m")]
+        elif t["kind"] == "joint":
+            out += [(f"task {t['name']} (angle of {t['frame_from']})", f"x̃ ({t['name']})", "rad")]
         else:
             what = f"squared distance {t['frame_from']} → {t['frame_to']}"
             out += [(f"task {t['name']} ({what})", f"x̃ ({t['name']})", "m²")]
@@ -159,13 +173,17 @@ def fig7(r: Result, path: Path):
     fig, axs = plt.subplots(2, 2, figsize=(12, 8))
     ax = axs[0, 0]
     _mark(ax, [r])
-    ax.plot(r.t, r.diag["sigma"][:, 0], label=f"σ of {_sigma_name(r)}")
-    ax.plot(r.t, r.diag["damping"][:, 0], label="damping λ_G")
+    for lv in range(_levels(r)):
+        tag = f", level {lv + 2}" if _levels(r) > 1 else ""
+        ax.plot(r.t, r.diag["sigma"][:, lv], label=f"σ of {_sigma_name(r, lv)}")
+        ax.plot(r.t, r.diag["damping"][:, lv], label=f"damping λ_G{tag}")
     ax.axhline(float(r.scenario.gains["eps"][0, 0]), color="k", lw=0.8, ls=":", label="ε")
     ax.set_ylabel("σ, λ_G [1]")
     ax.set_xlabel("t [s]")
     ax2 = ax.twinx()
-    ax2.plot(r.t, r.diag["mu"][:, 0], color="tab:green", lw=0.8, alpha=0.7, label="μ")
+    for lv in range(_levels(r)):
+        ax2.plot(r.t, r.diag["mu"][:, lv], color=("tab:green", "tab:olive", "tab:cyan")[lv % 3], lw=0.8,
+                 alpha=0.7, label=f"μ{lv + 2}" if _levels(r) > 1 else "μ")
     ax2.set_ylabel("μ [1]")
     ax2.set_ylim(-0.05, 1.05)
     h1, l1 = ax.get_legend_handles_labels()

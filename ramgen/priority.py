@@ -20,21 +20,28 @@ or C-H's variable damping gamma_j^2 = (1 - (sigma_j/eps)^2) lambda_max^2 for sig
 its smallest singular value.
 
 Stacked projectors.  N_1 = I - J_1^+ J_1 (the primary task is assumed of full rank, as in
-the paper).  For i >= 2 the projector is updated through the level's own eigenproblem,
+the paper).  For i >= 2 the projector is updated through a small eigenproblem of its own,
 
-    N_i = N_{i-1} - A^T U diag(r(w_j)) U^T A,     A = J_i N_{i-1},
+    N_i = N_{i-1} - N_{i-1} J_i^T U diag(r(w_j)) U^T J_i N_{i-1},
+    M = J_i N_{i-1} J_i^T = U diag(w_j) U^T,
 
-with r(w) = 1/w the exact update (then A^T u_j / sigma_j = v_j are orthonormal right singular
-vectors in the range of N_{i-1}, and N_i = N_{i-1} - sum_j v_j v_j^T is the exact projector).
-At an algorithmic singularity of the stack (sigma_j -> 0) 1/w is 0/0; the bounded update
-takes ``r(w) = 1/w`` for ``w >= w_r = sigma_r^2`` and ``r(w) = (2 w_r - w)/w_r^2`` below,
-i.e. it removes ``c_j v_j v_j^T`` with ``c_j = w r(w) = 1 - (1 - w/w_r)^2`` in [0, 1]
-(continuous with its slope at w_r, zero at w = 0).  So N_i is symmetric with eigenvalues in
-[0, 1] (|N_i| <= 1 for any state: bounded), its range lies in that of N_{i-1} (the lower
-levels never disturb levels 1..i-1), it is the exact projector while every sigma_j >= sigma_r,
-and below it a direction of level i is released gradually: |J_i N_i| <= sigma_r, i.e. a
-lower level may move level i's rows by at most sigma_r |v| there -- inside the region where
-level i itself is already damped (choose sigma_r below eps).
+with r(w) = 1/w the exact update (N_{i-1} an exact projector: M = A A^T for A = J_i N_{i-1},
+and N_i = N_{i-1} - sum_j v_j v_j^T with v_j the right singular vectors of A).  At an
+algorithmic singularity of the stack (sigma_j = sqrt(w_j) -> 0) 1/w is 0/0; the bounded update
+takes ``r(w) = 1/w`` for ``w >= w_r = sigma_r^2`` and ``r(w) = (2 w_r - w)/w_r^2`` below, so
+that ``c_j = w r(w) = 1 - (1 - w/w_r)^2`` lies in [0, 1] (continuous with its slope at w_r,
+zero at w = 0).  Writing N_{i-1} = L L^T and B = J_i L (so M = B B^T):
+
+    N_i = L (I - B^T U diag(r) U^T B) L^T,   I - B^T U diag(r) U^T B = I - V diag(c_j) V^T,
+
+so N_i is symmetric with eigenvalues in [0, 1] for any state (|N_i| <= 1: bounded); its
+range lies in that of N_{i-1} (so J_j N_i = 0 wherever J_j N_{i-1} = 0: what a lower level
+adds never reaches the levels above); ``J_i N_i = U diag(sigma_j (1 - c_j)) V^T L^T`` is zero
+while every sigma_j >= sigma_r, and below sigma_r a direction of level i is released
+gradually, |J_i N_i| <= sigma_r: a lower level may move level i's rows by at most sigma_r |v|
+there, inside the region where level i is already damped (choose sigma_r below eps).  The
+metric M = J_i N_{i-1} J_i^T (rather than A A^T) is what keeps J_i N_i = 0 exact even where
+a higher level's direction is half released (N_{i-1} not idempotent).
 
 Bounded resolution (every lower level i >= 2, see laws.py for the derivations): the
 damping floor bounds every singular direction's gain sigma_j/(w_j + lambda_j^2) by b_max;
@@ -262,9 +269,11 @@ def resolve(J, xr, rows, g, cfg: Config, v_f=None):
             qdr_next = qdr + v
         info["v_target"].append(v)
         if i + 1 < k:                               # N_i for the next level (bounded update)
-            if cfg.resolution == "alternative":
-                Sg = _gram(An)
-                w, U = ([Sg], None) if rows[i] == 1 else sym_eig(Sg)
+            M = ca.mtimes(An, Ji.T)                 # J_i N_{i-1} J_i^T
+            if rows[i] == 1:
+                w, U = [M], None
+            else:
+                w, U = sym_eig((M + M.T) / 2)
             r = [projector_weight(wj, g["sigma_r"] ** 2) for wj in w]
             N = N - spectral_apply(An, U, r, An)
         qdr = qdr_next

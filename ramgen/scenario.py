@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DescriptionError as ScenarioError
-from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
+from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout, levels
 from .model import GeneratedModel, ModelNotFound, load_model
 from .physical import parse_tool
 from .plant import NO_LIMIT
@@ -285,6 +285,11 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     gains = {}
     known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
     for key, v in graw.items():
+        if key not in known and (re.fullmatch(r"Km[1-9][0-9]*", key) or key == "sigma_r"):
+            k = levels(gm)
+            raise ScenarioError(src, f"gains.{key}", f"{robot} defines {k} priority level{'s' if k > 1 else ''} "
+                                f"(its [[tasks]]), so its gains are {', '.join(f'Km{i + 1}' for i in range(k))}"
+                                + (" and sigma_r" if k > 2 else " (sigma_r from three levels on)"))
         if key not in known or key in NOT_GAINS:
             raise ScenarioError(src, f"gains.{key}", "unknown gain")
         b = known[key]
@@ -302,7 +307,8 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
             else:
                 gains[key] = np.full((b.rows, 1), _num(src, f"gains.{key}", v, positive=True))
         else:
-            gains[key] = _matrix(src, f"gains.{key}", v, b.rows, b.cols, spd=key in SPD_GAINS)
+            gains[key] = _matrix(src, f"gains.{key}", v, b.rows, b.cols,
+                                 spd=key in SPD_GAINS or re.fullmatch(r"Km[0-9]+", key) is not None)
 
     est = _table(src, data, "estimates")
     _keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))

@@ -64,6 +64,10 @@ BAD = [
     ("robot as a path", ('robot = "paper_arm" ', 'robot = "../generated/paper_arm" '), "scenario.robot"),
     ("shorter than a period", ("duration = 10.0", "duration = 0.0004"), "scenario.duration"),
     ("unknown law", ('law = "default"', 'law = "bogus"'), "scenario.law"),
+    ("a level the robot does not define", ("Km2 = 0.1", "Km2 = 0.1\nKm3 = 0.1"), "gains.Km3"),
+    ("a projector threshold for two levels", ("Km2 = 0.1", "Km2 = 0.1\nsigma_r = 0.01"), "gains.sigma_r"),
+    ("trajectory rows of another stack", ("[[trajectory]]\noffset = 0.5054", "[[trajectory]]\noffset = 0.5054\n"
+                                          "[[trajectory]]\noffset = 0.7"), "trajectory"),
 ]
 
 

@@ -25,7 +25,7 @@ from ramgen.derive.robot import DescriptionError, load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
-ROBOT_FILES = [ROOT / "robots" / f"{n}.toml" for n in ("paper_arm", "planar2", "planar4", "panda")]
+ROBOT_FILES = [ROOT / "robots" / f"{n}.toml" for n in ("paper_arm", "planar2", "planar4", "planar5", "panda")]
 PAPER = (ROOT / "robots" / "paper_arm.toml").read_text()
 TIMEOUT = 240
 
@@ -93,22 +93,24 @@ def test_regenerate_is_byte_identical(regenerated):
     out, proc = regenerated["fresh"]
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
-    assert proc.stdout.splitlines() == [f"generated {out / n}" for n in ("paper_arm", "planar2", "planar4", "panda")]
+    assert proc.stdout.splitlines() == [f"generated {out / n}" for n in ("paper_arm", "planar2", "planar4", "planar5",
+                                                                                 "panda")]
     assert_same_tree(out, GENERATED)
 
 
 def test_regenerate_over_existing_output(regenerated):
     out, proc = regenerated["inplace"]
     assert proc.returncode == 0, proc.stderr
-    for name in ("panda", "paper_arm", "planar2", "planar4"):
+    for name in ("panda", "paper_arm", "planar2", "planar4", "planar5"):
         assert_same_tree(out / name, GENERATED / name)
     assert (out / "unrelated" / "keep.txt").read_text() == "keep me\n"
-    assert sorted(p.name for p in out.iterdir()) == ["panda", "paper_arm", "planar2", "planar4", "unrelated"]
+    assert sorted(p.name for p in out.iterdir()) == ["panda", "paper_arm", "planar2", "planar4", "planar5",
+                                                  "unrelated"]
 
 
 def test_manifest_lists_its_folder(regenerated):
     out, _ = regenerated["fresh"]
-    for name in ("panda", "paper_arm", "planar2", "planar4"):
+    for name in ("panda", "paper_arm", "planar2", "planar4", "planar5"):
         manifest = json.loads((out / name / "manifest.json").read_text())
         listed = set(manifest["files"])
         present = {p.name for p in (out / name).iterdir()}
@@ -142,6 +144,10 @@ BAD = [
      "tasks[1].to"),
     ("multiline_description", mutate('description = "3-link', 'description = "a */ b\\n3-link'),
      "robot.description"),
+    ("more_task_rows_than_joints", PAPER + '\n[[tasks]]\nname = "x3"\nkind = "joint"\njoint = "joint3"\n', "tasks"),
+    ("unknown_joint", mutate('kind = "squared_distance"\nfrom = "joint2"\nto = "tip"', 'kind = "joint"\njoint = "joint7"'),
+     "tasks[1].joint"),
+    ("joint_field_on_a_distance", mutate('from = "joint2"', 'from = "joint2"\njoint = "joint2"'), "tasks[1].joint"),
     ("overflowing_parameters", mutate("mass = 5.0", "mass = 1e308").replace("length = 0.42", "length = 10.0"),
      "theta_d1"),
 ]

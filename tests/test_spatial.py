@@ -282,6 +282,8 @@ TOML_MUTATIONS = [
     ("mass = 0.8 ", "mass = -0.8 ", "tool.mass"),
     ("inertia = [0.004, 0.004, 0.0008,", "inertia = [0.004, 0.004, 0.01,", "tool.inertia"),
     ('kind = "axis"', 'kind = "orientation"', "tasks[1].kind"),
+    ('kind = "axis"\nframe = "tool"\nrows = ["x", "y"]', 'kind = "joint"\njoint = "panda_joint9"', "tasks[1].joint"),
+    ('rows = ["x", "y"]', 'rows = ["x", "y"]\njoint = "panda_joint4"', "tasks[1].joint"),
 ]
 
 
@@ -337,19 +339,22 @@ to = "tool"
 '''
 
 
-@pytest.fixture(scope="module")
-def sqdist(tmp_path_factory):
-    """A Panda variant with a row selection and two squared-distance tasks, derived in
-    memory (model functions only)."""
+def panda_variant(d: Path, tasks: str):
+    """(robot, model, functions) of the Panda with another task list, derived in memory
+    (model functions only)."""
     from ramgen.derive.functions import model_functions
-    d = tmp_path_factory.mktemp("sqdist")
-    text = TOML_TEXT[:TOML_TEXT.index("# Tasks in priority order")] + SQDIST_TASKS
+    text = TOML_TEXT[:TOML_TEXT.index("# Tasks in priority order")] + tasks
     (d / "panda.toml").write_text(text.replace('urdf = "panda/panda.urdf"',
                                                f'urdf = "{ROOT / "robots" / "panda" / "panda.urdf"}"'))
     robot = load_robot(d / "panda.toml")
     model = derive_spatial(robot)
-    fns = {s.quantity: s.function for s in model_functions(model)}
-    return robot, model, fns
+    return robot, model, {s.quantity: s.function for s in model_functions(model)}
+
+
+@pytest.fixture(scope="module")
+def sqdist(tmp_path_factory):
+    """A Panda variant with a row selection and two squared-distance tasks."""
+    return panda_variant(tmp_path_factory.mktemp("sqdist"), SQDIST_TASKS)
 
 
 def test_squared_distance_tasks(sqdist, pin_arm):
@@ -383,3 +388,45 @@ def test_prismatic_joint_on_a_task_path_is_refused(tmp_path):
     line, = proc.stderr.strip().splitlines()
     assert "panda.toml" in line and "tasks[0]" in line and "panda_joint3" in line, line
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- joint task
+
+JOINT_TASKS = '''
+[[tasks]]
+name = "x1"
+kind = "position"
+frame = "tool"
+
+[[tasks]]
+name = "x2"
+kind = "axis"
+frame = "tool"
+rows = ["x", "y"]
+
+[[tasks]]
+name = "x3"
+kind = "joint"
+joint = "panda_joint4"
+'''
+
+
+def test_joint_task(tmp_path, pin_arm):
+    """A posture level (x = q_4): its J row is the unit row, its Y_k row zero; the other rows
+    keep Y_k theta_k = J qd, and J matches central differences of x on every row."""
+    _, model, f = panda_variant(tmp_path, JOINT_TASKS)
+    tk = np.array([p.value for p in model.theta_k])
+    tkb = np.array([p.value for p in model.kin_base])
+    pm, data, fid = pin_arm
+    h = 1e-6
+    for q, qd, _, _ in states(30):
+        x = np.asarray(f["x"](q, tkb)).ravel()
+        pin.forwardKinematics(pm, data, q)
+        pin.updateFramePlacements(pm, data)
+        assert rel_err(x[:3], data.oMf[fid].translation) < REL_TOL and x[5] == q[3]
+        J, Yk = np.asarray(f["J"](q, tk)), np.asarray(f["Yk"](q, qd))
+        assert np.array_equal(J[5], np.eye(7)[3]) and not Yk[5].any()
+        assert rel_err(Yk[:5] @ tk, J[:5] @ qd) < REL_TOL
+        fd = np.column_stack([(np.asarray(f["x"](q + h * e, tkb)) - np.asarray(f["x"](q - h * e, tkb))).ravel()
+                              / (2 * h) for e in np.eye(7)])
+        assert np.abs(J - fd).max() < 1e-8

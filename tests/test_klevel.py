@@ -1,0 +1,107 @@
+"""Three priority levels on a robot: robots/planar5.toml (tip position, a squared distance, a
+joint posture) generated, simulated and tracking in closed loop at 1 kHz, and its planar
+``joint`` task (x = q_j, J a unit row, Y_k = 0) against finite differences."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ramgen.laws import LawOptions, _Resolution, diag_layout, gains_layout, reference_rate, state_layout
+from ramgen.model import load_model
+from ramgen.scenario import load_scenario
+from ramgen.simulate import gains_vector, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def gm5():
+    return load_model("planar5")
+
+
+@pytest.fixture(scope="module")
+def sc5(gm5):
+    return load_scenario(ROOT / "scenarios/planar5.toml", model=gm5)
+
+
+def test_joint_task_rows(gm5):
+    """x3 = q5 exactly; its J row is e5 and its Y_k row zero; the other rows keep
+    Y_k theta_k = J qd; every row of J matches central differences of x."""
+    rng = np.random.default_rng(51)
+    h = 1e-6
+    row = next(t["row"] for t in gm5.tasks if t["kind"] == "joint")
+    for _ in range(50):
+        q, qd = rng.uniform(-np.pi, np.pi, 5), rng.normal(0, 1, 5)
+        x = np.asarray(gm5.f("x")(q, gm5.theta_kb)).ravel()
+        J = np.asarray(gm5.f("J")(q, gm5.theta_k))
+        Yk = np.asarray(gm5.f("Yk")(q, qd))
+        assert x[row] == q[4]
+        assert np.array_equal(J[row], np.eye(5)[4]) and not Yk[row].any()
+        other = [r for r in range(gm5.m) if r != row]
+        ref = J[other] @ qd
+        assert np.abs(Yk[other] @ gm5.theta_k - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+        fd = np.column_stack([(np.asarray(gm5.f("x")(q + h * e, gm5.theta_kb))
+                               - np.asarray(gm5.f("x")(q - h * e, gm5.theta_kb))).ravel() / (2 * h)
+                              for e in np.eye(5)])
+        assert np.abs(J - fd).max() < 1e-8     # central differences: O(h^2) + rounding/h
+
+
+def test_layouts_are_per_level(gm5):
+    opts = LawOptions("ram", "default")
+    GL, SL, DL = gains_layout(gm5, opts), state_layout(gm5, opts), diag_layout(gm5)
+    assert [b.name for b in GL.blocks if b.name.startswith("Km")] == ["Km1", "Km2", "Km3"]
+    assert GL.by_name["Km1"].rows == 2 and "sigma_r" in GL
+    assert (SL.by_name["v_f"].rows, SL.by_name["v_f"].cols) == (5, 2) and SL.by_name["regime"].rows == 2
+    assert all(DL.by_name[k].rows == 2 for k in ("sigma", "damping", "mu", "gain", "lower_norm"))
+    # C-H: its own DLS per level, the primary task gain only
+    assert [b.name for b in gains_layout(gm5, LawOptions("ch")).blocks if b.name.startswith("Km")] == ["Km1"]
+    manifest = json.loads((ROOT / "generated/planar5/manifest.json").read_text())
+    assert not manifest.get("controllers_unsupported") and {"ram_default", "ram_paper", "ch"} <= set(
+        manifest["controllers"])
+
+
+def test_priority_on_the_robot(gm5, sc5):
+    """On random states of planar5 (the generated J): level 1 met exactly whatever the
+    filter states hold, level 2 independent of level 3's filter state."""
+    opts = sc5.options
+    GL = gains_layout(gm5, opts)
+    zg = ca.SX.sym("g", GL.size)
+    g = GL.unpack(zg)
+    q, th, x, xd, xv = (ca.SX.sym(k, s) for k, s in (("q", 5), ("th", len(gm5.theta_k)), ("x", 4), ("xd", 4),
+                                                      ("xv", 4)))
+    vf = ca.SX.sym("vf", 5, 2)
+    qdr, info = _Resolution(gm5, opts, g)(q, th, x, xd, xv, vf)
+    xr = reference_rate(xd - x, xv, g, 2, opts)
+    F = ca.Function("r", [q, th, x, xd, xv, vf, zg], [qdr, xr, gm5.f("J")(q, th), info["sigma"]])
+    gv = gains_vector(sc5)
+    rng = np.random.default_rng(52)
+    for _ in range(200):
+        qv = rng.uniform(-np.pi, np.pi, 5)
+        thv = gm5.theta_k * rng.uniform(0.7, 1.3, len(gm5.theta_k))
+        xm = np.asarray(gm5.f("x")(qv, gm5.theta_kb)).ravel()
+        args = [qv, thv, xm, xm + rng.normal(0, 0.02, 4), rng.normal(0, 0.3, 4)]
+        v1 = rng.normal(0, 1, (5, 2))
+        v2 = v1 + np.column_stack([np.zeros(5), rng.normal(0, 5, 5)])
+        a, xrv, J, sig = (np.asarray(o) for o in F(*args, v1, gv))
+        b = np.asarray(F(*args, v2, gv)[0])
+        xrv, a, b = xrv.ravel(), a.ravel(), b.ravel()
+        scale = max(1.0, np.abs(J).max() * max(np.abs(a).max(), np.abs(b).max()))
+        assert np.abs(J[:2] @ a - xrv[:2]).max() <= 1e-12 * scale
+        if sig.ravel()[0] >= float(sc5.gains["sigma_r"][0, 0]):
+            assert abs(J[2] @ (a - b)) <= 1e-12 * scale
+
+
+def test_three_levels_track_in_closed_loop_at_1khz(sc5):
+    """The shipped planar5 scenario, default law at 1 kHz, 3 s: no divergence, every level
+    tracks (measured on [1, 3] s: tip 2.6 / 2.9 mm, x2 1.0e-4 m^2, x3 1.3e-3 rad RMS; max|tau| 5.5 N m)."""
+    r = simulate(sc5.with_overrides(duration=3.0), progress=False)
+    assert not r.diverged
+    e = (r.xd - r.x)[r.t >= 1.0]
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    assert np.all(rms[:2] < 4e-3) and rms[2] < 3e-4 and rms[3] < 3e-3, rms
+    assert np.nanmax(np.abs(r.tau)) < 20.0
+    assert r.diag["mu"].shape[1] == 2 and r.state["v_f"].shape[1] == 10   # n x (k-1), flat
