@@ -11,7 +11,8 @@ from ramgen.scenario import load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = {"paper_arm": ROOT / "robots/paper_arm.toml",
           "planar2": ROOT / "robots/planar2.toml",
-          "planar4": ROOT / "robots/planar4.toml"}
+          "planar4": ROOT / "robots/planar4.toml",
+          "planar5": ROOT / "robots/planar5.toml"}
 
 
 @pytest.fixture(params=sorted(ROBOTS), scope="session")

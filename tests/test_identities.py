@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from ramgen.laws import known_rows
 from ramgen.model import load_model
 
 # Identities that hold exactly in real arithmetic, evaluated with the generated expanded
@@ -267,7 +268,12 @@ def test_Yk_task_velocity(gmodel, rng):
     q, qd = s["q"], s["qd"]
     J = batch(gmodel, "J", q, gmodel.theta_k)
     Yk = batch(gmodel, "Yk", q, qd)
-    check("Yk theta_k = J qd", gmodel, rel_err(Yk @ gmodel.theta_k, mv(J, qd)), RTOL)
+    # joint tasks (posture) are known exactly: their J rows are unit rows, their Y_k rows zero
+    J0 = np.zeros_like(J)
+    for r in known_rows(gmodel):
+        assert not Yk[:, r].any() and np.all(np.abs(J[:, r]).sum(axis=1) == 1.0) and np.all(J[:, r].max(axis=1) == 1)
+        J0[:, r] = J[:, r]
+    check("Yk theta_k = J qd", gmodel, rel_err(Yk @ gmodel.theta_k + mv(J0, qd), mv(J, qd)), RTOL)
 
 
 # --------------------------------------------------- 8. theta_dk and the coupling term
@@ -343,11 +349,14 @@ def test_Ybar_coupling_regressor(gmodel, rng):
 
 def test_full_reference_identity(gmodel, rng):
     """SPEC: qddr = qddr0 + G xdot, xdot = J qd;
-    M qddr + C qdr + g = Ydr(q, qd, qdr, qddr0) theta_d + Ybar(q, qd, G) theta_dk."""
+    M qddr + C qdr + g = Ydr(q, qd, qdr, qddr0) theta_d + Ybar(q, qd, G) theta_dk, with the
+    known task velocities (joint tasks) moved into qddr0 as the law does."""
     s = random_states(gmodel, rng)
     q, qd, qdr, qddr0, G = s["q"], s["qd"], s["qdr"], s["qddr"], s["G"]
     J = batch(gmodel, "J", q, gmodel.theta_k)
     qddr = qddr0 + mv(G, mv(J, qd))
+    kn = known_rows(gmodel)
+    qddr0 = qddr0 + mv(G[:, :, kn], mv(J[:, kn], qd))
     M = batch(gmodel, "M", q, gmodel.theta_d)
     C = batch(gmodel, "C", q, qd, gmodel.theta_d)
     g = batch(gmodel, "g", q, gmodel.theta_d)[:, :, 0]
@@ -384,11 +393,11 @@ def _sim_rhs(gmodel, amp, omega, phase, kd):
 def test_filtered_regressors_along_trajectory(gmodel):
     n, m = gmodel.n, gmodel.m
     pd, pk = len(gmodel.theta_d), len(gmodel.theta_k)
-    q0 = np.array([math.pi / 3, -math.pi / 2, -math.pi / 6, 0.4])[:n]
-    qd0 = np.array([0.3, -0.2, 0.4, -0.1])[:n]
+    q0 = np.array([math.pi / 3, -math.pi / 2, -math.pi / 6, 0.4, -0.3])[:n]
+    qd0 = np.array([0.3, -0.2, 0.4, -0.1, 0.2])[:n]
     Mdiag = np.diag(gmodel.eval("M", q0, gmodel.theta_d))
     amp = 2.0 * Mdiag                                   # ~2 rad/s^2 of commanded acceleration
-    omega = 2 * math.pi * np.array([0.5, 0.7, 0.9, 1.1])[:n]
+    omega = 2 * math.pi * np.array([0.5, 0.7, 0.9, 1.1, 1.3])[:n]
     phase = 0.7 * np.arange(n)
     kd = 1.5 * Mdiag                                    # light damping
     rhs, sizes = _sim_rhs(gmodel, amp, omega, phase, kd)
@@ -414,7 +423,8 @@ def test_filtered_regressors_along_trajectory(gmodel):
     check("y_d = W_d theta_d (DOP853 1e-12)", gmodel, rel_err(Wd @ gmodel.theta_d, yd), SIM_TOL)
     x = batch(gmodel, "x", q, gmodel.theta_kb)[:, :, 0]
     yk = LF_K * (x - xf)
-    check("y_k = W_k theta_k (DOP853 1e-12)", gmodel, rel_err(Wk @ gmodel.theta_k, yk), SIM_TOL)
+    rows = [r for r in range(m) if r not in known_rows(gmodel)]   # joint tasks: no prediction (law: e_k = 0)
+    check("y_k = W_k theta_k (DOP853 1e-12)", gmodel, rel_err((Wk @ gmodel.theta_k)[:, rows], yk[:, rows]), SIM_TOL)
     # the identities are not trivially 0 = 0
     assert np.max(np.abs(yd)) > 0.1 and np.max(np.abs(yk)) > 0.01
 
@@ -485,6 +495,8 @@ def _rigid_x(robot, q):
     for t in robot.tasks:
         if t.kind == "tip_position":
             x.extend(tip)
+        elif t.kind == "joint":
+            x.append(q[int(t.frame_from[len("joint"):]) - 1])
         else:
             d = frames[t.frame_to] - frames[t.frame_from]
             x.append(d @ d)

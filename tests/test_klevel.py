@@ -105,3 +105,21 @@ def test_three_levels_track_in_closed_loop_at_1khz(sc5):
     assert np.all(rms[:2] < 4e-3) and rms[2] < 3e-4 and rms[3] < 3e-3, rms
     assert np.nanmax(np.abs(r.tau)) < 20.0
     assert r.diag["mu"].shape[1] == 2 and r.state["v_f"].shape[1] == 10   # n x (k-1), flat
+
+
+def test_known_task_velocity_completes_the_coupling_term(gm5):
+    """The law splits M G xdot into Ybar theta_dk (the Y_k theta_k part, estimated) and
+    M G_known J_known qd (joint tasks, known exactly, in qddr0): with the true parameters the
+    two add up to M G J qd for any G."""
+    from ramgen.laws import known_rows
+    known = known_rows(gm5)
+    assert known == [3]
+    rng = np.random.default_rng(53)
+    for _ in range(50):
+        q, qd, G = rng.uniform(-np.pi, np.pi, 5), rng.normal(0, 1, 5), rng.normal(0, 1, (5, 4))
+        M = np.asarray(gm5.f("M")(q, gm5.theta_d))
+        J = np.asarray(gm5.f("J")(q, gm5.theta_k))
+        split = (np.asarray(gm5.f("Ybar")(q, qd, G)) @ gm5.theta_dk
+                 + M @ G[:, known] @ (J[known] @ qd))
+        want = M @ G @ (J @ qd)
+        assert np.abs(split - want).max() <= 1e-12 * max(1.0, np.abs(want).max())
