@@ -125,7 +125,7 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
     gm = GeneratedModel(prefix, dest, manifest)
     unsupported = controller_support(gm)
-    if unsupported:  # the model is still useful; the controllers need 1 or 2 tasks, subtask <= 1 row
+    if unsupported:  # the model is still useful (see controller_support)
         manifest["controllers_unsupported"] = unsupported
     manifest["controllers"], steps = ({}, {}) if unsupported else controllers(gm, dest)
     substep = build_plant_substep(gm)
