@@ -97,11 +97,14 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def csv_header(n: int, rows: list[str]) -> list[str]:
+def csv_header(n: int, rows: list[str], levels: int = 1) -> list[str]:
     """Columns of results.csv: joints by number, task values by task row name (SI units:
-    s, rad, m or m^2, N m; sigma, damping and mu are dimensionless)."""
+    s, rad, m or m^2, N m; sigma, damping and mu are dimensionless: level 2's, or level 1's
+    with one task, then sigma_3, damping_3, mu_3 ... for the further lower levels)."""
+    diag = ["sigma", "damping", "mu"] + [f"{c}_{i + 3}" for i in range(levels - 1)
+                                          for c in ("sigma", "damping", "mu")]
     return (["t"] + [f"q{i + 1}" for i in range(n)] + rows + [f"{nm}_desired" for nm in rows]
-            + [f"tau{i + 1}" for i in range(n)] + ["sigma", "damping", "mu"])
+            + [f"tau{i + 1}" for i in range(n)] + diag)
 
 
 def save_result(r, folder: Path, prefix: str = ""):
@@ -115,11 +118,12 @@ def save_result(r, folder: Path, prefix: str = ""):
     rows = [nm for nm, _ in task_rows(r.scenario.model)]
     with open(folder / f"{prefix}results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(csv_header(n, rows))
+        lv = r.diag["sigma"].shape[1]
+        w.writerow(csv_header(n, rows, lv))
         for k in range(len(r.t)):
             w.writerow([f"{r.t[k]:.10g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]
-                       + [f"{r.diag[c][k, 0]:.9g}" for c in ("sigma", "damping", "mu")])
+                       + [f"{r.diag[c][k, i]:.9g}" for i in range(lv) for c in ("sigma", "damping", "mu")])
     metrics = compute_metrics(r)
     (folder / f"{prefix}metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return metrics

@@ -303,3 +303,34 @@ def test_task_stack_limits():
         _split_tasks(_Stub((7,), 9))
     with pytest.raises(ValueError, match="8 rows, more than the 7 joints"):
         _split_tasks(_Stub((3, 3, 2), 7))
+
+
+@pytest.mark.parametrize("resolution", ["gaussian", "bounded"])
+def test_derivatives_through_the_eigen_routine(resolution):
+    """The law differentiates qdr (G and the reference acceleration, by AD through the Jacobi
+    rotations): the AD Jacobian matches central differences on regular stacks, and stays
+    finite where the eigenproblem is degenerate (a level dependent on the ones above,
+    A A^T = I, an exactly diagonal A A^T)."""
+    rows, n = (2, 3, 1), 8
+    m = sum(rows)
+    J, xr, vf = ca.SX.sym("J", m, n), ca.SX.sym("xr", m), ca.SX.sym("vf", n, 2)
+    g = {key: ca.SX(v) for key, v in GAINS.items()}
+    qdr, _ = resolve(J, xr, list(rows), g, Config("ram", resolution, LAMBDA_B_C), vf)
+    z = ca.vertcat(ca.vec(J), xr, ca.vec(vf))
+    F = ca.Function("f", [z], [qdr, ca.jacobian(qdr, z)])
+    rng = np.random.default_rng(10)
+    for _ in range(10):
+        zv = np.concatenate([_stack(rng, rows, n, "regular").ravel(order="F"), rng.normal(size=m),
+                             rng.normal(size=2 * n)])
+        jac = np.asarray(F(zv)[1])
+        d = 1e-6
+        fd = np.column_stack([(np.asarray(F(zv + d * e)[0]) - np.asarray(F(zv - d * e)[0])).ravel() / (2 * d)
+                              for e in np.eye(len(zv))])
+        assert np.abs(jac - fd).max() <= 1e-6 * max(1.0, np.abs(jac).max())   # O(d^2) + rounding/d
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    J1 = rng.normal(size=(2, n))
+    for Jv in (np.vstack([J1, rng.normal(size=(3, 2)) @ J1, rng.normal(size=(1, n))]),   # A = 0
+               np.vstack([Q[:, :2].T, Q[:, 2:5].T, rng.normal(size=(1, n))]),              # A A^T = I
+               np.vstack([np.eye(n)[:2], 0.5 * np.eye(n)[2:5], np.ones((1, n))])):         # diagonal
+        zv = np.concatenate([Jv.ravel(order="F"), rng.normal(size=m), rng.normal(size=2 * n)])
+        assert all(np.isfinite(np.asarray(o)).all() for o in F(zv))
