@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ramgen.derive.robot import DescriptionError, load_robot
@@ -291,13 +292,14 @@ def test_description_cannot_break_the_c_comment(tmp_path):
     assert cc.returncode == 0, cc.stderr                       # ... but inert
 
 
-def test_unsupported_task_structure_keeps_the_model(tmp_path, monkeypatch):
-    """A 2-row subtask: the model is generated, the controllers are not, and a scenario for
-    that robot fails in one line naming the field."""
+def test_two_row_subtask_gets_controllers(tmp_path, monkeypatch):
+    """A 1-row primary task and a 2-row subtask (the paper's tasks in reverse order): the
+    k-level resolution takes it, so the controllers are generated and a scenario runs."""
     import tomllib
 
     import ramgen.scenario as scen
     from ramgen.model import load_model
+    from ramgen.simulate import simulate
     head, _, _ = PAPER.partition("[[tasks]]")
     text = head.replace('name = "paper_arm"', 'name = "rev_arm"') + (
         '[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint2"\nto = "tip"\n\n'
@@ -308,11 +310,13 @@ def test_unsupported_task_structure_keeps_the_model(tmp_path, monkeypatch):
     proc = run_derive(out, [robot])
     assert proc.returncode == 0, proc.stderr
     gm = load_model("rev_arm", out)
-    assert "subtask of dimension 2" in gm.manifest["controllers_unsupported"]
-    assert gm.manifest["controllers"] == {} and (out / "rev_arm" / "rev_arm_model.c").exists()
+    assert "controllers_unsupported" not in gm.manifest
+    assert {"ram_default", "ram_paper", "ch"} <= set(gm.manifest["controllers"])
     monkeypatch.setattr(scen, "load_model", lambda name: load_model(name, out))
     data = tomllib.loads((ROOT / "scenarios/paper.toml").read_text())
-    data["scenario"]["robot"] = "rev_arm"
-    with pytest.raises(scen.ScenarioError) as exc:
-        scen.scenario_from_dict(data, "s.toml")
-    assert exc.value.field == "scenario.robot" and "\n" not in str(exc.value)
+    data["scenario"].update(robot="rev_arm", duration=0.2)
+    data["trajectory"] = data["trajectory"][2:] + data["trajectory"][:2]   # x2 first now
+    sc = scen.scenario_from_dict(data, "s.toml")
+    assert sc.gains["Km1"].shape == (1, 1) and sc.gains["Km2"].shape == (2, 2)
+    r = simulate(sc, progress=False)
+    assert not r.diverged and np.isfinite(r.tau).all()

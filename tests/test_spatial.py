@@ -284,6 +284,8 @@ TOML_MUTATIONS = [
     ('kind = "axis"', 'kind = "orientation"', "tasks[1].kind"),
     ('kind = "axis"\nframe = "tool"\nrows = ["x", "y"]', 'kind = "joint"\njoint = "panda_joint9"', "tasks[1].joint"),
     ('rows = ["x", "y"]', 'rows = ["x", "y"]\njoint = "panda_joint4"', "tasks[1].joint"),
+    ('rows = ["x", "y"]', 'rows = ["x", "y"]\n\n[[tasks]]\nname = "x3"\nkind = "position"\nframe = "panda_link4"',
+     "tasks: total task dimension exceeds the 7 joints"),
 ]
 
 

@@ -42,5 +42,5 @@ def test_model_and_plant_compile_strict(robot_name, compiler, tmp_path):
 
 
 def test_manifest_says_why_there_are_no_controllers(gmodel):
-    assert "subtask of dimension 2" in gmodel.manifest["controllers_unsupported"]
+    assert "not generated yet" in gmodel.manifest["controllers_unsupported"]
     assert gmodel.manifest["controllers"] == {}

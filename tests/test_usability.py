@@ -290,12 +290,12 @@ def _frames(src: Path, opt: str, tmp: Path) -> dict:
 @pytest.mark.parametrize("header", HEADERS, ids=lambda p: p.stem)
 def test_stack_figure_bounds_the_measured_frames(header, tmp_path):
     """step + step_flat + kernel frames (gcc -fstack-usage) stay below the header's figure.
-    -O0 needs the most; planar4's kernels take a minute each to optimize, so they are
-    measured at -O0 only (measured at -O2: 23840 and 27408 bytes, against 34144 and 39648
-    at -O0)."""
+    -O0 needs the most; planar4's and planar5's kernels take a minute each to optimize, so
+    they are measured at -O0 only (planar4 measured at -O2: 23840 and 27408 bytes, against
+    34144 and 39648 at -O0)."""
     stated = int(re.search(r"at most (\d+) bytes", header.read_text()).group(1))
     p = header.stem
-    for opt in ("-O0",) if header.parent.name == "planar4" else ("-O0", "-O2", "-Os"):
+    for opt in ("-O0",) if header.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-Os"):
         fr = _frames(header.with_suffix(".c"), opt, tmp_path)
         used = fr[f"{p}_step"] + fr[f"{p}_step_flat"] + fr[f"{p}_gen_f0"]
         print(f"[stack] {p:<22s} {opt}: {used} bytes (stated {stated})")
