@@ -512,6 +512,7 @@ def section_scaling(tab: Table, tmp: Path, reps: dict, max_n: int = 9):
     head = ("robot", "th_d", "th_k", "th_dk", "ops M/nle/Ydr", "RAM ops", "model C", "RAM C", "gen s", "RSS GB",
             "cc model s", "cc RAM s", "M/crba C:C++ ns", "nle/rnea ns", "Ydr/regr ns", "pin py crba/rnea/regr us")
     robots = [(f"chain{n}", n) for n in range(2, max_n + 1)] + [("panda", None)]
+    targets = []
     for name, n in robots:
         log(f"section 5: {name}")
         if n is None:
@@ -560,10 +561,16 @@ def section_scaling(tab: Table, tmp: Path, reps: dict, max_n: int = 9):
                ns("gen_M", "pin_crba"), ns("gen_nle", "pin_rnea"), ns("gen_Ydr", "pin_regressor"),
                "/".join(f"{v:.2f}" for v in py))
         lines.append(" | ".join(str(c) for c in row))
+        if n == 7:   # issue 7's targets for the 7-link chain (tip + squared-distance tasks)
+            targets.append((gen_s, ram_c.stat().st_size if ram_c.exists() else None))
         shutil.rmtree(out, ignore_errors=True)
     tab.note(" | ".join(head))
     for ln in lines:
         tab.note(ln)
+    for gen_s, size in targets:
+        tab.target("7-link chain: generation (wall)", f"{gen_s:.1f} s", "<= 30 s", gen_s <= 30)
+        tab.target("7-link chain: RAM controller C (structured step)",
+                   "-" if size is None else f"{size / 1e6:.2f} MB", "<= 1 MB", size is not None and size <= 1e6)
     tab.note("C:C++ = generated C / Pinocchio C++ in one compiled loop (model_bench.cpp); RAM C compiled "
              "only up to 4 MB; the Panda has no controllers yet (manifest: controllers_unsupported)")
 
@@ -660,6 +667,7 @@ def section_sim(tab: Table, sc, reps: dict, results: dict):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a short smoke run (fewer repetitions)")
+    ap.add_argument("--only-scaling", action="store_true", help="section 5 (scaling) alone")
     args = ap.parse_args(argv)
     reps = dict(step_rounds=11, c_batches=20, c_calls=1000, ctypes_batches=8,
                 casadi_batches=10, casadi_calls=200, numpy_batches=8, numpy_calls=30,
@@ -670,6 +678,14 @@ def main(argv=None) -> int:
                     model_rounds=2, model_batches=2, cpp_rounds=6, cpp_calls=5000, sim_rounds=1)
     t_start = time.perf_counter()
     load0 = os.getloadavg()
+    if args.only_scaling:
+        tab = Table()
+        with tempfile.TemporaryDirectory(prefix="ramgen-bench-") as td:
+            section_scaling(tab, Path(td), reps, max_n=5 if args.quick else 9)
+        tab.note(f"bench.py --only-scaling total {time.perf_counter() - t_start:.0f} s, load avg "
+                 f"{load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end")
+        print(tab.render([f"ramgen benchmarks, section 5 alone; {os.cpu_count()} CPUs; {platform.platform()}"]))
+        return 0
     sc = load_scenario(SCENARIO)
     gm = sc.model
     log("set-up: simulate() to the mid-run state, C library")

@@ -44,12 +44,36 @@ for _cls, _names in _OP_CLASSES.items():
 
 
 def op_counts(f: ca.Function) -> dict:
-    """Arithmetic operations of an SX Function, by class, and their total."""
+    """Arithmetic operations of a Function, by class, and their total.
+
+    SX: one per instruction.  MX (a structured controller step): the operations of every
+    called Function, once per call; an elementwise matrix operation counts one per nonzero;
+    a product A B (n x k times k x m) counts n k m multiplications and as many additions;
+    a linear solve (QR of an r x r matrix, then r right-hand sides) 2 r^3 of each."""
     counts = {k: 0 for k in _OP_CLASSES}
+    mx = f.is_a("MXFunction")
     for k in range(f.n_instructions()):
-        cls = _OP_OF.get(f.instruction_id(k))
-        if cls:
-            counts[cls] += 1
+        op = f.instruction_id(k)
+        if not mx:
+            cls = _OP_OF.get(op)
+            if cls:
+                counts[cls] += 1
+            continue
+        node = f.instruction_MX(k)
+        if op == ca.OP_CALL:
+            for cls, v in op_counts(node.which_function()).items():
+                if cls != "total":
+                    counts[cls] += v
+        elif op == ca.OP_MTIMES:
+            a, b = node.dep(1), node.dep(2)
+            counts["mul"] += a.size1() * a.size2() * b.size2()
+            counts["add"] += a.size1() * a.size2() * b.size2()
+        elif op == ca.OP_SOLVE:
+            r = node.dep(1).size1()
+            counts["mul"] += 2 * r ** 3
+            counts["add"] += 2 * r ** 3
+        elif _OP_OF.get(op):
+            counts[_OP_OF[op]] += node.nnz()
     counts["total"] = sum(counts.values())
     return counts
 

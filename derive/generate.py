@@ -319,6 +319,7 @@ def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
         out[opts.tag] = {
             "function": f.name(), "file": f"{f.name()}.casadi", "scheme": opts.scheme,
             "law": opts.law, "resolution": opts.resolution, "ops": emit.op_counts(f),
+            "code": "structured" if f.is_a("MXFunction") else "unrolled",
             "instructions": f.n_instructions(),
             "state": state_layout(gm, opts).describe(), "gains": gains_layout(gm, opts).describe(),
             "inputs": input_layout(gm).describe(), "diagnostics": diag_layout(gm).describe(),

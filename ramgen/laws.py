@@ -283,7 +283,7 @@ def _sym_inv(A):
     if r == 2:
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
-    return ca.solve(A, ca.SX.eye(r))
+    return ca.solve(A, type(A).eye(r))
 
 
 def _smallest_singular_value(A):
@@ -402,7 +402,7 @@ def consistent_coupling(gm, th_dk, th_d, th_k, rho):
 
 def _any(flags):
     """1 where any entry of a 0/1 SX column is 1, else 0."""
-    out = ca.SX(0)
+    out = type(flags)(0)
     for i in range(flags.size1()):
         out = ca.logic_or(out, flags[i])
     return ca.if_else(out, 1, 0)
@@ -421,21 +421,62 @@ def _bgf(P, W, R, lam0, k0, h, law):
     return (Pn + Pn.T) / 2
 
 
-def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
-    """The controller step as one SX Function (see the module docstring)."""
+def structured_code(gm: GeneratedModel) -> bool:
+    """Whether a robot's controller steps are built structured (see ``build_step``): from five
+    joints on, or for any spatial robot, where the unrolled step outgrows the cache and the
+    compiler (a 7-link planar chain: 2.2 MB of C, 88 k operations)."""
+    return gm.n >= STRUCTURED_FROM_N or "urdf" in gm.manifest
+
+
+STRUCTURED_FROM_N = 5
+
+
+def coupling_regressor(gm: GeneratedModel, q, Yk, G):
+    """Ybar_dr(q, qd, G) as matrix operations on the dM/dtheta_d slices (a generated
+    Function) and W = G Y_k(q, qd): P_i = dM_i W for every slice that a coupling entry uses, then
+    the entries' columns picked from the P_i (merged entries share one column)."""
+    n = gm.n
+    coupling = gm.manifest["coupling"]
+    dM = gm.f("dM")(q)
+    W = ca.mtimes(G, Yk)
+    pk = len(gm.theta_k)
+    slices = sorted({int(i) for e in coupling for i, _ in e["pairs"]})
+    pos = {i: k for k, i in enumerate(slices)}
+    P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
+    return P[:, [pos[int(e["pairs"][0][0])] * pk + int(e["pairs"][0][1]) for e in coupling]]
+
+
+def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = None) -> ca.Function:
+    """The controller step as one CasADi Function (see the module docstring).
+
+    Unrolled (``structured=False``, the default below five joints): one SX graph with the
+    model Functions inlined, straight-line code after CSE -- the fastest form for small arms.
+    Structured (``structured=True``, the default from five joints and for spatial robots): an
+    MX graph whose nodes are calls of the generated model Functions (each one straight-line
+    SX code, emitted once), the priority resolution and its exact derivative as two SX
+    Functions, and the law's linear algebra (the BGF gain propagation, the coupling products
+    dM_i G Y_k, the torque sums) as matrix operations, which the C code generator emits as
+    loops: code size grows with the kinds of operations, not with p_d^2.  Both forms compute
+    the same step (equal to round-off; tests/test_structured.py)."""
     if opts.scheme not in SCHEMES or opts.law not in LAWS or opts.resolution not in RESOLUTIONS:
         raise ValueError(f"unknown law variant {opts}")
+    if structured is None:
+        structured = structured_code(gm)
+    X = ca.MX if structured else ca.SX
     n, m = gm.n, gm.m
     m1, m2 = _split_tasks(gm)
     SL, GL, IL, DL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), diag_layout(gm)
-    zs, zg, zi = ca.SX.sym("state", SL.size), ca.SX.sym("gains", GL.size), ca.SX.sym("inputs", IL.size)
+    zs, zg, zi = X.sym("state", SL.size), X.sym("gains", GL.size), X.sym("inputs", IL.size)
     s, g, u = SL.unpack(zs), GL.unpack(zg), IL.unpack(zi)
+    # the resolution and its derivative are SX Functions of their own (over SX gains)
+    zg_sx = ca.SX.sym("gains", GL.size) if structured else zg
+    g_sx = GL.unpack(zg_sx) if structured else g
     h, alpha = g["h"], g["alpha"]
     q, qd, x, xd, xdd, xddd = u["q"], u["qd"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
     th_d, th_k = s["theta_d"], s["theta_k"]
     xt = xd - x
 
-    res = _Resolution(gm, opts, g)
+    res = _Resolution(gm, opts, g_sx)
     # qdr as a function of everything it depends on, for its exact derivative
     sq_, sth_, sx_, sxd_, sxdd_, svf_ = (ca.SX.sym(k, v) for k, v in
                                          (("q", n), ("th", th_k.size1()), ("x", m), ("xd", m), ("xdd", m),
@@ -444,14 +485,14 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     G_expr = ca.jacobian(qdr_expr, sx_)
     args = [sq_, sth_, sx_, sxd_, sxdd_, svf_]
     info_keys = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")
-    fres = ca.Function("resolution", args + [zg], [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
-    v_f = s["v_f"] if res.filtered else ca.SX.zeros(n)
+    fres = ca.Function(f"{gm.name}_{opts.tag}_resolution", args + [zg_sx], [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
+    v_f = s["v_f"] if res.filtered else X.zeros(n)
     qdr, G, *info = fres(q, th_k, x, xd, xdd, v_f, zg)
     info = dict(zip(info_keys, info))
     # the lower level's filter (bounded resolution): v_f' = (v_target - v_f) / T_v
-    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else ca.SX.zeros(n)
+    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else X.zeros(n)
     sigma, damp, mu = info["sigma"], info["damping"], info["mu"]
-    saturated = ca.SX(0)
+    saturated = X(0)
 
     J = gm.f("J")(q, th_k)
     J1 = J[:m1, :]
@@ -463,10 +504,10 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     if opts.scheme == "ch":
         th_k_rate = -2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])
     else:
-        W1n = ca.if_else(s["started"] > 0, s["W1"], gm.f("Ya")(q, qd))
+        Ya, Yb = gm.f("Ya")(q, qd), gm.f("Yb")(q, qd)
+        W1n = ca.if_else(s["started"] > 0, s["W1"], Ya)
         x_fn = ca.if_else(s["started"] > 0, s["x_f"], x)
         lam_f = g["lambda_f"]
-        Ya, Yb = gm.f("Ya")(q, qd), gm.f("Yb")(q, qd)
         W_d = lam_f * (Ya - W1n) + s["W2"]
         e_d = ca.mtimes(W_d, th_d) - s["y_d"]
         y_k = g["lambda_fk"] * (x - x_fn)
@@ -483,7 +524,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
     dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m),
             ca.SX.sym("dvf", n)]
     qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_), ca.vertcat(*dirs))
-    fdd = ca.Function("qddr0", args + [zg] + dirs, [qddr0])
+    fdd = ca.Function(f"{gm.name}_{opts.tag}_qddr0", args + [zg_sx] + dirs, [qddr0])
     qddr0 = fdd(q, th_k, x, xd, xdd, v_f, zg, qd, th_k_rate, xdd, xddd, v_f_rate)
 
     Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
@@ -501,12 +542,12 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
         state_new = SL.pack_sx({"theta_d": th_d_new, "theta_k": th_k_new})
         tau_cmd = tau
     else:
-        Ybar = gm.f("Ybar")(q, qd, G)
+        Ybar = coupling_regressor(gm, q, Yk, G) if structured else gm.f("Ybar")(q, qd, G)
         th_dk, D = s["theta_dk"], s["D"]
         Lam = D * ca.tanh(s_q / g["zeta"])
         tau = (ca.mtimes(Ydr, th_d) + ca.mtimes(Ybar, th_dk) + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
         # transition shaping
-        regime = ca.if_else(damp > g["Delta"], 1, 0) if m2 else ca.SX(0)
+        regime = ca.if_else(damp > g["Delta"], 1, 0) if m2 else X(0)
         switch = ca.logic_or(s["started"] < 0.5, ca.fabs(regime - s["regime"]) > 0.5)
         decay = ca.exp(-h / g["T_shape"])
         shape = ca.if_else(switch, s["tau_prev"] - tau, s["shape"] * decay)
@@ -550,7 +591,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
             "theta_d": th_d_new, "theta_k": th_k_new,
             "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
-            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new})
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": X(1), "v_f": v_f_new})
 
     diag = DL.pack_sx({"sigma": sigma, "damping": damp, "mu": mu, "xtilde": xt, "s_q": s_q,
                        "tau": tau, "qdr": qdr, "gain": info["gain"], "lower_norm": info["lower_norm"],
