@@ -35,7 +35,8 @@ class Scenario:
     substep: float
     vision_every: int
     disturbance: dict
-    trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...])
+    trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...]) or
+                               # ("points", times, values): rest-to-rest quintic segments
     gains: dict                # name -> ndarray, per the gains layout (h excluded)
     estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
     tau_max: float
@@ -88,13 +89,33 @@ class Scenario:
         t = np.asarray(t, dtype=float)
         m = len(self.trajectory)
         xd, xv, xa = (np.zeros((t.size, m)) for _ in range(3))
-        for r, (off, terms) in enumerate(self.trajectory):
+        for r, row in enumerate(self.trajectory):
+            if row[0] == "points":
+                xd[:, r], xv[:, r], xa[:, r] = _points_row(row[1], row[2], t)
+                continue
+            off, terms = row
             xd[:, r] = off
             for a, w, ph in terms:
                 xd[:, r] += a * np.sin(w * t + ph)
                 xv[:, r] += a * w * np.cos(w * t + ph)
                 xa[:, r] -= a * w * w * np.sin(w * t + ph)
         return xd, xv, xa
+
+
+def _points_row(times: np.ndarray, values: np.ndarray, t: np.ndarray):
+    """A task row through values[i] at times[i], rest to rest: on each segment the quintic
+    s(u) = 10u^3 - 15u^4 + 6u^5 of u = (t - t_i)/(t_i+1 - t_i), whose velocity and
+    acceleration vanish at both ends, so x_d is C^2 through every point (a path with
+    corners stops at each corner); held at the first value before times[0] and the last
+    after times[-1]."""
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    T = times[k + 1] - times[k]
+    u = np.clip((t - times[k]) / T, 0.0, 1.0)
+    dv = values[k + 1] - values[k]
+    s = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    ds = 30 * u ** 2 * (1 - u) ** 2
+    dds = 60 * u * (1 - u) * (1 - 2 * u)
+    return values[k] + dv * s, dv * ds / T, dv * dds / T ** 2
 
 
 def _num(src, path, v, *, positive=False, nonneg=False):
@@ -161,6 +182,21 @@ def _matrix(src, path, v, r, c, *, spd):
                 raise ScenarioError(src, path, "must be positive definite")
         return A
     raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
+
+
+def _parse_points(src, where, row):
+    """A row given as points = [...] at times = [...] [s] (strictly increasing)."""
+    for k in ("offset", "terms"):
+        if k in row:
+            raise ScenarioError(src, f"{where}.{k}", "give either offset/terms or points/times, not both")
+    pts, ts = _get(src, row, where, "points"), _get(src, row, where, "times")
+    if not isinstance(pts, list) or len(pts) < 2:
+        raise ScenarioError(src, f"{where}.points", f"must be a list of at least 2 numbers, got {pts!r}")
+    values = _vec(src, f"{where}.points", pts, len(pts))
+    times = _vec(src, f"{where}.times", ts, len(pts))
+    if np.any(np.diff(times) <= 0):
+        raise ScenarioError(src, f"{where}.times", "must be strictly increasing")
+    return ("points", times, values)
 
 
 def _options(src, scheme: str, law: str, resolution: str | None) -> LawOptions:
@@ -263,7 +299,10 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         where = f"trajectory[{r}]"
         if not isinstance(row, dict):
             raise ScenarioError(src, where, "must be a table")
-        _keys(src, where, row, ("offset", "terms"))
+        _keys(src, where, row, ("offset", "terms", "points", "times"))
+        if "points" in row or "times" in row:
+            trajectory.append(_parse_points(src, where, row))
+            continue
         off = _num(src, f"{where}.offset", _get(src, row, where, "offset"))
         terms = []
         raw_terms = row.get("terms", [])
