@@ -164,6 +164,33 @@ def _coupling_structure(q, dM, Yk, theta_d, theta_k) -> list[CouplingEntry]:
     return out
 
 
+def linear_coefficients(X: sp.Matrix, th: list) -> list[sp.Matrix]:
+    """The matrices X_i of X = sum_i X_i theta_i, for X expanded and linear in the symbols th
+    (M, C, g and Mdot are): every term of an entry carries exactly one theta factor, so one
+    pass over the terms sorts them by that factor -- the same expressions as X.diff(theta_i)
+    after expansion, without differentiating the whole expression p_d times.  An entry whose
+    terms are not of that form falls back to differentiation."""
+    index = {s: i for i, s in enumerate(th)}
+    out = [sp.zeros(X.rows, X.cols) for _ in th]
+    for r in range(X.rows):
+        for c in range(X.cols):
+            e = X[r, c]
+            parts = [[] for _ in th]
+            for term in sp.Add.make_args(e):
+                if term == 0:
+                    continue
+                factors = sp.Mul.make_args(term)
+                hits = [f for f in factors if f in index]
+                rest = sp.Mul(*[f for f in factors if f not in index]) if len(hits) == 1 else None
+                if rest is None or rest.free_symbols & index.keys():
+                    parts = None
+                    break
+                parts[index[hits[0]]].append(rest)
+            for i in range(len(th)):
+                out[i][r, c] = sp.expand(e.diff(th[i])) if parts is None else sp.Add(*parts[i])
+    return out
+
+
 def derive_model(robot: Robot) -> Model:
     n = robot.n
     q = tuple(sp.Symbol(f"q{i + 1}", real=True) for i in range(n))
@@ -175,15 +202,23 @@ def derive_model(robot: Robot) -> Model:
     dyn = derive_dynamics(robot, phys, q, qd)
     th = [p.symbol for p in dyn.theta_d]
 
-    def regressor(expr):
-        return sp.Matrix(expr).jacobian(th).applyfunc(sp.expand)
-
     M, C, g = dyn.M, dyn.C, dyn.g
-    Yd = regressor(M * sp.Matrix(qdd) + C * sp.Matrix(qd) + g)
-    Ydr = regressor(M * sp.Matrix(qddr) + C * sp.Matrix(qdr) + g)
-    Ya = regressor(M * sp.Matrix(qd))
-    Yb = regressor(-dyn.Mdot * sp.Matrix(qd) + C * sp.Matrix(qd) + g)
-    dM = [M.diff(s).applyfunc(sp.expand) for s in th]
+    dM, dC, dg, dMdot = (linear_coefficients(X, th) for X in (M, C, g, dyn.Mdot))
+
+    def regressor(*products):
+        """Columns i = sum over (coefficient matrices of theta_d,i, vector) products, expanded:
+        the Jacobian of the sum of those products in theta_d, which is linear in theta_d."""
+        cols = [sp.zeros(n, 1) for _ in th]
+        for coeffs, v in products:
+            for i in range(len(th)):
+                cols[i] += coeffs[i] * v
+        return sp.Matrix.hstack(*cols).applyfunc(sp.expand)
+
+    one = sp.ones(1, 1)
+    Yd = regressor((dM, sp.Matrix(qdd)), (dC, sp.Matrix(qd)), (dg, one))
+    Ydr = regressor((dM, sp.Matrix(qddr)), (dC, sp.Matrix(qdr)), (dg, one))
+    Ya = regressor((dM, sp.Matrix(qd)))
+    Yb = regressor(([-D for D in dMdot], sp.Matrix(qd)), (dC, sp.Matrix(qd)), (dg, one))
 
     base = kinematic_base(robot, phys)
     theta_k, tasks, monos = derive_tasks(robot, q, qd, base)
