@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="duration [s] (default: the scenario's)")
         p.add_argument("--law", default=None, help="paper | default, the RAM adaptation law (default: the scenario's)")
         p.add_argument("--backend", default="casadi", help="casadi | c (default: casadi)")
+        p.add_argument("--plant", default=None, metavar="ENGINE",
+                       help="builtin | mujoco, the simulated robot (default: the scenario's [plant] engine, "
+                       "else builtin)")
         p.add_argument("--save-every", type=_positive_int("--save-every"), default=None, metavar="K",
                        help="store every K-th period of the time series (default: 1, or what keeps "
                        f"the stored series under {STORE_BUDGET_MB} MB)")
@@ -174,8 +177,13 @@ def _run(sc, args, scheme=None):
         kw["scheme"] = scheme
     if args.law:
         kw["law"] = args.law
+    if args.plant:
+        kw["engine"] = args.plant
     sc = sc.with_overrides(**kw)
     every = storage_plan(sc, args.save_every)
+    if sc.engine == "mujoco":
+        from .mujoco_plant import simulate_mujoco
+        return simulate_mujoco(sc, progress=not args.no_progress, save_every=every, backend=args.backend)
     if args.backend == "c":
         from .cbackend import simulate_c
         return simulate_c(sc, progress=not args.no_progress, save_every=every)
@@ -257,6 +265,7 @@ def main(argv=None) -> int:
     from .errors import DescriptionError
 
     from .cbackend import CBackendError
+    from .scenario import ENGINES
     from .sweep import SweepError
     ap = _parser()
     try:
@@ -272,6 +281,8 @@ def main(argv=None) -> int:
             raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")
         if args.backend not in ("casadi", "c"):
             raise UsageError(f"ramgen: --backend: unknown backend {args.backend!r} (known: casadi, c)")
+        if getattr(args, "plant", None) not in (None, *ENGINES):
+            raise UsageError(f"ramgen: --plant: unknown plant engine {args.plant!r} (known: {', '.join(ENGINES)})")
         if args.command == "sweep":
             from .sweep import cmd_sweep
             return cmd_sweep(args)

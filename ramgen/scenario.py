@@ -21,6 +21,7 @@ from .plant import NO_LIMIT
 from .sensing import Sensing, parse_sensing
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
+ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.mujoco_plant)
 
 
 @dataclass
@@ -46,6 +47,7 @@ class Scenario:
     resolution_given: bool = True            # False: the resolution follows the law (its own)
     sensing: Sensing = field(default_factory=Sensing)
     tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
+    engine: str = "builtin"                    # plant.engine: one of ENGINES
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -74,6 +76,8 @@ class Scenario:
         for k, v in list(kw.items()):
             if v is None:
                 kw.pop(k)
+        if "engine" in kw:
+            _engine(self.source, "--plant", kw["engine"])
         if "rate" in kw and not (math.isfinite(kw["rate"]) and kw["rate"] > 0):
             raise ScenarioError(self.source, "--rate", f"must be > 0, got {kw['rate']!r}")
         if "duration" in kw and not (math.isfinite(kw["duration"]) and kw["duration"] > 0):
@@ -116,6 +120,12 @@ def _points_row(times: np.ndarray, values: np.ndarray, t: np.ndarray):
     ds = 30 * u ** 2 * (1 - u) ** 2
     dds = 60 * u * (1 - u) * (1 - 2 * u)
     return values[k] + dv * s, dv * ds / T, dv * dds / T ** 2
+
+
+def _engine(src, path, v) -> str:
+    if v not in ENGINES:
+        raise ScenarioError(src, path, f"unknown plant engine {v!r} (known: {', '.join(ENGINES)})")
+    return v
 
 
 def _num(src, path, v, *, positive=False, nonneg=False):
@@ -268,7 +278,8 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
 
     plant = _table(src, data, "plant")
-    _keys(src, "plant", plant, ("substep", "vision_every", "tool"))
+    _keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
+    engine = _engine(src, "plant.engine", plant.get("engine", "builtin"))
     substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
     ve = _get(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
@@ -378,7 +389,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
-                  tool=parse_tool(src, gm, plant.get("tool", {})))
+                  tool=parse_tool(src, gm, plant.get("tool", {})), engine=engine)
     _check_gain_set(sc)
     return sc
 

@@ -79,6 +79,35 @@ def gains_vector(sc: Scenario) -> np.ndarray:
     return GL.pack({b.name: vals[b.name] for b in GL.blocks})
 
 
+def sense(gm: GeneratedModel, se: Sensing, h: float | None, q, qd, x_true, zs, w):
+    """The sensing model of one period on MX symbols: (controller inputs, next sensing
+    state) from the true state, the true task values ``x_true``, the sensing state ``zs``
+    (the held image or delay line, then the encoder filter) and the period's inputs ``w``.
+    Shared by the built-in plant's loop and the MuJoCo plant's."""
+    n, m = gm.n, gm.m
+    tail = [zs[i * m:(i + 1) * m] for i in range(se.tail)]
+    t, xd, xv, xa, vis = w[0], w[1:1 + m], w[1 + m:1 + 2 * m], w[1 + 2 * m:1 + 3 * m], w[1 + 3 * m]
+    image = x_true + w[2 + 3 * m:] if se.noisy else x_true
+    camera = ca.if_else(vis > 0.5, image, tail[-1])
+    x_meas = tail[0] if se.vision_latency else camera
+    q_meas, qd_meas, extra = q, qd, []
+    if se.quantized:
+        res = ca.DM(se.resolution())
+        q_meas = res * ca.floor(q / res + 0.5)
+    if se.filtered:
+        a = se.filter_coefficient(h)
+        q_prev, v_prev = zs[se.tail * m:se.tail * m + n], zs[se.tail * m + n:]
+        qd_meas = a * v_prev + (1 - a) * ((q_meas - q_prev) / h)
+        extra = [q_meas, qd_meas]
+    inputs = ca.vertcat(t, q_meas, qd_meas, x_meas, xd, xv, xa)
+    return inputs, ca.vertcat(*tail[1:], camera, *extra)
+
+
+def period_inputs_size(gm: GeneratedModel, se: Sensing) -> int:
+    """Length of w = [t, xd, xd', xd'', vision?, noise?]."""
+    return 1 + 3 * gm.m + 1 + (gm.m if se.noisy else 0)
+
+
 def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Function | None = None,
                 sensing: Sensing | None = None, h: float | None = None):
     """One period: (z = [q, qd, state, sensing state], w = [t, xd, xd', xd'', vision?, noise?],
@@ -91,29 +120,15 @@ def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Fu
     plant = build_plant_step(gm, substeps)
     ns = 2 * n + SL.size
     nz = ns + se.state_size(n, m)
-    z, w = ca.MX.sym("z", nz), ca.MX.sym("w", 1 + 3 * m + 1 + (m if se.noisy else 0))
+    z, w = ca.MX.sym("z", nz), ca.MX.sym("w", period_inputs_size(gm, se))
     zg, zp = ca.MX.sym("gains", GL.size), ca.MX.sym("plant", PL.size)
     q, qd, st = z[:n], z[n:2 * n], z[2 * n:ns]
-    tail = [z[ns + i * m:ns + (i + 1) * m] for i in range(se.tail)]
-    t, xd, xv, xa, vis = w[0], w[1:1 + m], w[1 + m:1 + 2 * m], w[1 + 2 * m:1 + 3 * m], w[1 + 3 * m]
     P = PL.unpack(zp)
     x_true = gm.f("x")(q, P["theta_kb"])
-    image = x_true + w[2 + 3 * m:] if se.noisy else x_true
-    camera = ca.if_else(vis > 0.5, image, tail[-1])
-    x_meas = tail[0] if se.vision_latency else camera
-    q_meas, qd_meas, extra = q, qd, []
-    if se.quantized:
-        res = ca.DM(se.resolution())
-        q_meas = res * ca.floor(q / res + 0.5)
-    if se.filtered:
-        a = se.filter_coefficient(h)
-        q_prev, v_prev = z[ns + se.tail * m:ns + se.tail * m + n], z[ns + se.tail * m + n:]
-        qd_meas = a * v_prev + (1 - a) * ((q_meas - q_prev) / h)
-        extra = [q_meas, qd_meas]
-    inputs = ca.vertcat(t, q_meas, qd_meas, x_meas, xd, xv, xa)
+    inputs, zs_next = sense(gm, se, h, q, qd, x_true, z[ns:], w)
     st_next, tau, diag = ctrl(st, inputs, zg)
-    q_next, qd_next = plant(q, qd, tau, t, zp)
-    z_next = ca.vertcat(q_next, qd_next, st_next, *tail[1:], camera, *extra)
+    q_next, qd_next = plant(q, qd, tau, w[0], zp)
+    z_next = ca.vertcat(q_next, qd_next, st_next, zs_next)
     out = ca.vertcat(tau, diag, x_true)
     return ca.Function("loop", [z, w, zg, zp], [z_next, out]), nz
 

@@ -323,6 +323,9 @@ def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, over
     if seed < 0:
         raise SweepError(f"ramgen sweep: --seed must be >= 0, got {seed}")
     base = load_scenario(path)
+    if base.engine != "builtin":
+        raise SweepError(f"{src}: plant.engine: a sweep runs on the built-in plant, not {base.engine!r} "
+                         "(run single MuJoCo runs with ramgen simulate)")
     text = path.read_text(encoding="utf-8")
     data = tomllib.loads(text)
     if sweep_file is not None:

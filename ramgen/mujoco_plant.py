@@ -1,0 +1,257 @@
+"""The MuJoCo plant: the robot as an independent dynamics engine, ``[plant] engine = "mujoco"``.
+
+The robot is loaded into MuJoCo from the MJCF that ``ramgen.mjcf`` writes from its robot
+file (the tool welded to the tip link, no geoms, no joint damping, armature, friction loss
+or contacts, the robot file's gravity).  Each control period holds the command (ZOH) on
+one torque motor per joint, clipped by MuJoCo to the actuator limits of ``[limits]
+torque``, and advances with ``substeps`` calls of ``mj_step`` under MuJoCo's RK4
+integrator at dt = h / substeps.  The disturbance of eq. 69 enters as the generalized
+force ``qfrc_applied``, written by a control callback at every RK4 stage from that stage's
+time and velocity (as the built-in plant evaluates it), so both plants integrate the same
+ODE with the same method.  The task values are read from MuJoCo's sites (``ramgen.mjcf``
+puts one at every frame a task reads) and pass through the same sensing model as the
+built-in plant's (``ramgen.simulate.sense``).
+
+The true inertial parameters are the robot file's, with ``[plant.tool]``'s true tool for
+a planar chain; a plant theta_d given only as a vector (no physical bodies behind it) has
+no MuJoCo model and is refused.  The controller runs either as its CasADi step
+(``backend="casadi"``) or as the generated C step (``backend="c"``, ``<ctrl>_step_flat``
+through ctypes); the loop itself is Python, one MuJoCo call per sub-step.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import time
+
+import casadi as ca
+import numpy as np
+
+from .errors import DescriptionError
+from .laws import diag_layout, gains_layout, state_layout
+from .mjcf import robot_file, robot_mjcf
+from .scenario import Scenario
+from .simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,
+                       period_inputs_size, sense, sensing_inputs)
+
+ENGINE = "mujoco"
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover - a core dependency
+        raise DescriptionError("<install>", "mujoco", "the MuJoCo plant needs the mujoco package "
+                               "(pip install mujoco)") from None
+    return mujoco
+
+
+def task_specs(gm) -> list[tuple]:
+    """Per task: (kind, site names, rows) to read from MuJoCo's sites, in the model's order."""
+    if "urdf" not in gm.manifest:
+        out = []
+        for t in gm.tasks:
+            if t["kind"] == "tip_position":
+                out.append(("position", ("tip",), (0, 1)))
+            else:
+                out.append(("squared_distance", (t["frame_from"], t["frame_to"]), (0,)))
+        return out
+    from .derive.robot import load_robot
+    robot = load_robot(robot_file(gm))
+    out = []
+    for t in robot.tasks:
+        if t.kind == "squared_distance":
+            out.append(("squared_distance", (t.frame_from, t.frame), (0,)))
+        else:
+            out.append((t.kind, (t.frame,), t.rows))
+    return out
+
+
+class MujocoPlant:
+    """One MuJoCo model and data of a scenario's robot, advanced one control period at a time."""
+
+    def __init__(self, sc: Scenario):
+        mj = self.mj = _mujoco()
+        gm = sc.model
+        if sc.plant_theta_d is not None:
+            raise DescriptionError(sc.source, "plant.engine", "the MuJoCo plant takes its bodies from the robot "
+                                   "file; a true theta_d without physical bodies has no MuJoCo model")
+        self.n, self.substeps = gm.n, sc.substeps
+        self.dt = sc.h / sc.substeps
+        self.xml = robot_mjcf(gm, self.dt, tool=sc.tool, tau_limit=sc.tau_limit)
+        self.model = mj.MjModel.from_xml_string(self.xml)
+        self.data = mj.MjData(self.model)
+        if self.model.nv != gm.n or self.model.nu != gm.n:
+            raise DescriptionError(sc.source, "plant.engine", f"the MuJoCo model has {self.model.nv} joints, "
+                                   f"the generated {gm.name!r} {gm.n}")
+        d = sc.disturbance
+        self.viscous, self.coulomb = np.asarray(d["viscous"]), np.asarray(d["coulomb"])
+        self.bias, self.amplitude = np.asarray(d["bias"]), np.asarray(d["amplitude"])
+        self.omega = 2 * np.pi * d["frequency_hz"]
+        names = [self.model.site(i).name for i in range(self.model.nsite)]
+        self.tasks = [(kind, [names.index(s) for s in sites], rows) for kind, sites, rows in task_specs(gm)]
+        self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.mjcf)
+        self._qvel, self._applied = self.data.qvel, self.data.qfrc_applied   # views into mjData
+        self._warnings = self._warning_count()
+
+    def disturbance(self, qd, t):
+        """tau_d = -(viscous qd + coulomb sgn(qd)) + bias + amplitude sin(omega t)   (eq. 69)."""
+        return -(self.viscous * qd + self.coulomb * np.sign(qd)) + self.bias + self.amplitude * np.sin(self.omega * t)
+
+    def _callback(self, m, d):   # at every RK4 stage, with the stage's time and velocity
+        self._applied[:] = self.disturbance(self._qvel, self.data.time)
+
+    @contextlib.contextmanager
+    def active(self):
+        """MuJoCo's control callback (process-wide) set to this plant's disturbance."""
+        mj = self.mj
+        prev = mj.get_mjcb_control()
+        mj.set_mjcb_control(self._callback)
+        try:
+            yield self
+        finally:
+            mj.set_mjcb_control(prev)
+
+    def reset(self, q, qd, t: float = 0.0):
+        d = self.data
+        self.mj.mj_resetData(self.model, d)
+        d.qpos[:], d.qvel[:], d.time = q, qd, t
+        self._warnings = self._warning_count()
+
+    def _warning_count(self) -> int:
+        return int(sum(w.number for w in self.data.warning))
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.data.qvel.copy()
+
+    def task_values(self) -> np.ndarray:
+        """The tasks x(q) at the current state, from the sites."""
+        mj, d = self.mj, self.data
+        mj.mj_kinematics(self.model, d)
+        out = []
+        for kind, sites, rows in self.tasks:
+            if kind == "position":
+                v = d.site_xpos[sites[0]]
+            elif kind == "axis":
+                v = d.site_xmat[sites[0]].reshape(3, 3)[:, self.axis_row]
+            else:
+                diff = d.site_xpos[sites[1]] - d.site_xpos[sites[0]]
+                v = np.array([diff @ diff])
+            out.extend(v[list(rows)])
+        return np.array(out)
+
+    def advance(self, tau, t: float) -> bool:
+        """One control period from time t under the held command tau (the callback must be
+        active); False when MuJoCo met a bad state (it would reset it: a divergence)."""
+        mj, m, d = self.mj, self.model, self.data
+        d.ctrl[:] = tau
+        for k in range(self.substeps):
+            d.time = t + k * self.dt
+            mj.mj_step(m, d)
+        w = self._warning_count()
+        ok = w == self._warnings and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+        self._warnings = w
+        return ok
+
+
+def sensing_function(sc: Scenario) -> ca.Function:
+    """(q, qd, x_true, sensing state, w) -> (controller inputs, next sensing state)."""
+    gm, se = sc.model, sc.sensing
+    n, m = gm.n, gm.m
+    q, qd, x = ca.MX.sym("q", n), ca.MX.sym("qd", n), ca.MX.sym("x", m)
+    zs, w = ca.MX.sym("zs", se.state_size(n, m)), ca.MX.sym("w", period_inputs_size(gm, se))
+    inputs, zs_next = sense(gm, se, sc.h, q, qd, x, zs, w)
+    return ca.Function("sense", [q, qd, x, zs, w], [inputs, zs_next])
+
+
+def c_controller(sc: Scenario):
+    """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag)."""
+    from .cbackend import library
+    gm, opts = sc.model, sc.options
+    cvars = gm.manifest.get("c_controllers", {})
+    if opts.tag not in cvars:
+        raise DescriptionError(sc.source, "--backend", f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
+    fn = getattr(library(gm), f"{cvars[opts.tag]['c_name']}_step_flat")
+    fn.restype = ctypes.c_int
+    n, nd = gm.n, diag_layout(gm).size
+    P = ctypes.POINTER(ctypes.c_double)
+
+    def step(st, inputs, g):
+        st = np.array(st, dtype=float)
+        inp, gg = np.ascontiguousarray(inputs, dtype=float), np.ascontiguousarray(g, dtype=float)
+        tau, diag = np.zeros(n), np.zeros(nd)
+        fn(st.ctypes.data_as(P), inp.ctypes.data_as(P), gg.ctypes.data_as(P), tau.ctypes.data_as(P),
+           diag.ctypes.data_as(P))
+        return st, tau, diag
+    return step
+
+
+def casadi_controller(sc: Scenario, ctrl: ca.Function | None = None):
+    f = ctrl or controller_function(sc.model, sc.options)
+
+    def step(st, inputs, g):
+        a, b, c = f(st, inputs, g)
+        return np.asarray(a).ravel(), np.asarray(b).ravel(), np.asarray(c).ravel()
+    return step
+
+
+def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int = 1, backend: str = "casadi",
+                    ctrl: ca.Function | None = None):
+    """The closed loop of ramgen.simulate.simulate with the MuJoCo plant; the same Result
+    (``meta["plant"] = "mujoco"``)."""
+    gm, opts = sc.model, sc.options
+    n, m = gm.n, gm.m
+    K = sc.steps
+    wall0 = time.perf_counter()
+    plant = MujocoPlant(sc)
+    step = c_controller(sc) if backend == "c" else casadi_controller(sc, ctrl)
+    sensef = sensing_function(sc)
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    g = gains_vector(sc)
+    noise, zs = sensing_inputs(sc)
+    st = initial_state(sc)
+    nz = 2 * n + SL.size + len(zs)
+    rec = Recorder(sc, nz, n + DL.size + m, save_every)
+    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (MuJoCo)", progress)
+    plant.reset(sc.q0, sc.qd0)
+    o_tau = DL.offsets["tau"]
+    diverged, when, reason = False, None, ""
+    k = 0
+    with plant.active():
+        while k < K and not diverged:
+            c = min(CHUNK, K - k)
+            t, xd, xv, xa = drive_inputs(sc, k, c)
+            vis = ((k + np.arange(c)) % sc.vision_every == 0).astype(float)
+            W = np.vstack([t, xd.T, xv.T, xa.T, vis] + ([noise[k:k + c].T] if noise is not None else []))
+            Zc, Yc = np.full((c, nz), np.nan), np.full((c, n + DL.size + m), np.nan)
+            rows = c
+            for j in range(c):
+                q, qd = plant.q, plant.qd
+                x = plant.task_values()
+                Zc[j] = np.concatenate([q, qd, st, zs])
+                inputs, zs_next = sensef(q, qd, x, zs, W[:, j])
+                st_next, tau, diag = step(st, np.asarray(inputs).ravel(), g)
+                Yc[j] = np.concatenate([tau, diag, x])
+                law = diag[o_tau:o_tau + n]
+                bad = not (np.isfinite(Yc[j]).all() and np.isfinite(st_next).all())
+                if bad or (np.abs(tau) > sc.tau_max).any() or (np.abs(law) > sc.tau_max).any():
+                    diverged, when = True, float(t[j])
+                    reason = "non-finite value" if bad else f"|tau| > {sc.tau_max:g} N m"
+                    rows = j + 1
+                    break
+                if not plant.advance(tau, float(t[j])):
+                    diverged, when, reason, rows = True, float(t[j]), "non-finite value", j + 1
+                    break
+                st, zs = st_next, np.asarray(zs_next).ravel()
+            rec.add(k, Zc[:rows], Yc[:rows])
+            k += rows
+            bar.update(k)
+    bar.close()
+    r = rec.result(diverged, when, reason, time.perf_counter() - wall0)
+    r.meta.update(plant=ENGINE, backend=backend)
+    return r
