@@ -70,21 +70,18 @@ def task_specs(gm) -> list[tuple]:
 class MujocoPlant:
     """One MuJoCo model and data of a scenario's robot, advanced one control period at a time."""
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, gm, h: float, substeps: int, disturbance: dict, tau_limit=None, tool: dict | None = None,
+                 source: str = "<plant>"):
         mj = self.mj = _mujoco()
-        gm = sc.model
-        if sc.plant_theta_d is not None:
-            raise DescriptionError(sc.source, "plant.engine", "the MuJoCo plant takes its bodies from the robot "
-                                   "file; a true theta_d without physical bodies has no MuJoCo model")
-        self.n, self.substeps = gm.n, sc.substeps
-        self.dt = sc.h / sc.substeps
-        self.xml = robot_mjcf(gm, self.dt, tool=sc.tool, tau_limit=sc.tau_limit)
+        self.n, self.substeps = gm.n, int(substeps)
+        self.dt = h / self.substeps
+        self.xml = robot_mjcf(gm, self.dt, tool=tool, tau_limit=tau_limit)
         self.model = mj.MjModel.from_xml_string(self.xml)
         self.data = mj.MjData(self.model)
         if self.model.nv != gm.n or self.model.nu != gm.n:
-            raise DescriptionError(sc.source, "plant.engine", f"the MuJoCo model has {self.model.nv} joints, "
+            raise DescriptionError(source, "plant.engine", f"the MuJoCo model has {self.model.nv} joints, "
                                    f"the generated {gm.name!r} {gm.n}")
-        d = sc.disturbance
+        d = disturbance
         self.viscous, self.coulomb = np.asarray(d["viscous"]), np.asarray(d["coulomb"])
         self.bias, self.amplitude = np.asarray(d["bias"]), np.asarray(d["amplitude"])
         self.omega = 2 * np.pi * d["frequency_hz"]
@@ -93,6 +90,14 @@ class MujocoPlant:
         self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.mjcf)
         self._qvel, self._applied = self.data.qvel, self.data.qfrc_applied   # views into mjData
         self._warnings = self._warning_count()
+
+    @classmethod
+    def for_scenario(cls, sc: Scenario) -> "MujocoPlant":
+        """The plant of a scenario: its robot, period, sub-steps, disturbance, limits and true tool."""
+        if sc.plant_theta_d is not None:
+            raise DescriptionError(sc.source, "plant.engine", "the MuJoCo plant takes its bodies from the robot "
+                                   "file; a true theta_d without physical bodies has no MuJoCo model")
+        return cls(sc.model, sc.h, sc.substeps, sc.disturbance, sc.tau_limit, sc.tool, sc.source)
 
     def disturbance(self, qd, t):
         """tau_d = -(viscous qd + coulomb sgn(qd)) + bias + amplitude sin(omega t)   (eq. 69)."""
@@ -208,7 +213,7 @@ def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int =
     n, m = gm.n, gm.m
     K = sc.steps
     wall0 = time.perf_counter()
-    plant = MujocoPlant(sc)
+    plant = MujocoPlant.for_scenario(sc)
     step = c_controller(sc) if backend == "c" else casadi_controller(sc, ctrl)
     sensef = sensing_function(sc)
     SL, DL = state_layout(gm, opts), diag_layout(gm)
