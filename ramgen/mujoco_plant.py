@@ -89,6 +89,9 @@ class MujocoPlant:
         self.tasks = [(kind, [names.index(s) for s in sites], rows) for kind, sites, rows in task_specs(gm)]
         self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.mjcf)
         self._qvel, self._applied = self.data.qvel, self.data.qfrc_applied   # views into mjData
+        W = mj.mjtWarning
+        self._bad = [self.data.warning[int(w)] for w in (W.mjWARN_BADQPOS, W.mjWARN_BADQVEL, W.mjWARN_BADQACC,
+                                                               W.mjWARN_BADCTRL)]
         self._warnings = self._warning_count()
 
     @classmethod
@@ -124,7 +127,9 @@ class MujocoPlant:
         self._warnings = self._warning_count()
 
     def _warning_count(self) -> int:
-        return int(sum(w.number for w in self.data.warning))
+        """MuJoCo's count of bad positions, velocities, accelerations and controls (it resets the state or
+        zeroes the control on each)."""
+        return sum(w.number for w in self._bad)
 
     @property
     def q(self) -> np.ndarray:

@@ -261,3 +261,20 @@ def test_sweep_refuses_the_mujoco_engine(tmp_path):
     f.write_text(PAPER.read_text().replace("substep = 1e-4 ", 'engine = "mujoco"\nsubstep = 1e-4 '))
     p = ramgen("sweep", f, "--samples", "1", "--out", tmp_path / "sw")
     assert p.returncode == 2 and "plant.engine" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_divergence_is_reported_as_on_the_builtin_plant(scenario):
+    """|tau| beyond [limits] tau_max stops both runs at the same period; a state MuJoCo
+    would reset (non-finite or huge) is a divergence, not a silent restart."""
+    import dataclasses
+    short = scenario.with_overrides(duration=0.5)
+    cap = 0.5 * np.abs(simulate(short, progress=False).tau).max()
+    sc = dataclasses.replace(short, tau_max=cap)
+    rb, rm = simulate(sc, progress=False), simulate_mujoco(sc, progress=False)
+    assert rb.diverged and rm.diverged and rm.diverged_at == rb.diverged_at < 0.5
+    assert rm.divergence_reason == rb.divergence_reason == f"|tau| > {cap:g} N m"
+    assert len(rm.t) == len(rb.t) and np.array_equal(np.isnan(rm.tau), np.isnan(rb.tau))
+    plant = MujocoPlant.for_scenario(scenario)
+    plant.reset([1e20, 0.0, 0.0], np.zeros(3))
+    with plant.active():
+        assert not plant.advance(np.zeros(3), 0.0)
