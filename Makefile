@@ -41,3 +41,4 @@ bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py
 	$(PY) benchmarks/robustness.py --draws 200
 	$(PY) benchmarks/sweep_bench.py
+	$(PY) benchmarks/mujoco_bench.py

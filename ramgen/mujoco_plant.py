@@ -265,3 +265,46 @@ def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int =
     r = rec.result(diverged, when, reason, time.perf_counter() - wall0)
     r.meta.update(plant=ENGINE, backend=backend)
     return r
+
+
+def open_loop_difference(gm, h: float, substeps: int, disturbance: dict, taus, q0, qd0, tau_limit=None,
+                         tool: dict | None = None, pp=None):
+    """Both plants under one torque sequence (one row per period) from (q0, qd0): the largest
+    |q| difference, the largest |qd| difference relative to max(1, |qd|), and the built-in
+    plant's final (q, qd).  ``pp``: the built-in plant's parameter vector (default: the
+    model's true parameters with ``disturbance`` and ``tau_limit``)."""
+    from .plant import build_plant_step, plant_params
+    plant = MujocoPlant(gm, h, substeps, disturbance, tau_limit, tool)
+    step = build_plant_step(gm, substeps)
+    pp = plant_params(gm, disturbance, h, tau_limit=tau_limit) if pp is None else pp
+    q, qd = np.array(q0, float), np.array(qd0, float)
+    plant.reset(q, qd)
+    eq = ev = 0.0
+    with plant.active():
+        for k, tau in enumerate(taus):
+            if not plant.advance(tau, k * h):
+                return np.inf, np.inf, q, qd
+            qn, qdn = step(q, qd, tau, k * h, pp)
+            q, qd = np.asarray(qn).ravel(), np.asarray(qdn).ravel()
+            eq = max(eq, float(np.abs(plant.q - q).max()))
+            ev = max(ev, float(np.abs(plant.qd - qd).max() / max(1.0, np.abs(qd).max())))
+    return eq, ev, q, qd
+
+
+def _numbers(d, pre=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_numbers(v, f"{pre}{k}."))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[pre + k] = float(v)
+        elif isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v):
+            out.update({f"{pre}{k}[{i}]": float(x) for i, x in enumerate(v)})
+    return out
+
+
+def metric_differences(ref: dict, other: dict, floor: float = 1e-6) -> dict:
+    """Relative difference |other - ref| / max(|ref|, floor) of every number the two
+    metrics.json dictionaries share (wall times left out), by dotted key."""
+    a, b = _numbers(ref), _numbers(other)
+    return {k: abs(b[k] - v) / max(abs(v), floor) for k, v in a.items() if k in b and "wall" not in k}

@@ -33,8 +33,8 @@ from ramgen.cbackend import simulate_c
 from ramgen.metrics import compute_metrics
 from ramgen.mjcf import robot_mjcf
 from ramgen.model import load_model
-from ramgen.mujoco_plant import MujocoPlant, simulate_mujoco
-from ramgen.plant import build_plant_step, plant_layout, plant_params
+from ramgen.mujoco_plant import MujocoPlant, metric_differences, open_loop_difference, simulate_mujoco
+from ramgen.plant import plant_layout
 from ramgen.scenario import load_scenario, scenario_from_dict
 from ramgen.simulate import plant_vector, simulate
 
@@ -92,24 +92,6 @@ def test_mujoco_model_equals_the_generated_model(name):
     assert max(worst.values()) < 1e-12, worst
 
 
-def _open_loop(gm, substeps, h, dist, taus, q0, qd0, tau_limit=None, tool=None, pp=None):
-    """Both plants under one torque sequence: the largest |q| and |qd| differences."""
-    plant = MujocoPlant(gm, h, substeps, dist, tau_limit, tool)
-    step = build_plant_step(gm, substeps)
-    pp = plant_params(gm, dist, h, tau_limit=tau_limit) if pp is None else pp
-    q, qd = np.array(q0, float), np.array(qd0, float)
-    plant.reset(q, qd)
-    eq = ev = 0.0
-    with plant.active():
-        for k, tau in enumerate(taus):
-            assert plant.advance(tau, k * h)
-            qn, qdn = step(q, qd, tau, k * h, pp)
-            q, qd = np.asarray(qn).ravel(), np.asarray(qdn).ravel()
-            eq = max(eq, np.abs(plant.q - q).max())
-            ev = max(ev, np.abs(plant.qd - qd).max() / max(1.0, np.abs(qd).max()))
-    return eq, ev, q, qd
-
-
 def test_open_loop_paper_arm_with_disturbance_and_limits(scenario):
     """The paper scenario's plant (eq. 69 disturbance, 10 RK4 steps per period) under a random
     torque sequence that also exceeds the actuator limits (clipped by MuJoCo's ctrlrange)."""
@@ -117,22 +99,21 @@ def test_open_loop_paper_arm_with_disturbance_and_limits(scenario):
     rng = np.random.default_rng(3)
     taus = rng.uniform(-12, 12, (1000, gm.n))
     limits = np.array([8.0, 5.0, 2.0])
-    eq, ev, q, qd = _open_loop(gm, scenario.substeps, scenario.h, scenario.disturbance, taus,
-                               scenario.q0, scenario.qd0, tau_limit=limits)
+    eq, ev, q, qd = open_loop_difference(gm, scenario.h, scenario.substeps, scenario.disturbance, taus,
+                                         scenario.q0, scenario.qd0, tau_limit=limits)
     assert eq < 1e-9 and ev < 1e-9, (eq, ev)
     assert np.abs(qd).max() > 1.0   # the arm moved
 
 
 def test_open_loop_panda_under_gravity():
-    """The Panda with its torch under gravity and a torque sequence around gravity
-    compensation (the built-in plant of generated/panda)."""
+    """The Panda with its torch under gravity, from a random pose at a random velocity, under
+    random torques and a per-joint disturbance of eq. 69 (the built-in plant of
+    generated/panda, 2 RK4 steps per 1 ms period)."""
     gm = load_model("panda")
-    rng = np.random.default_rng(4)
-    dist = {"viscous": np.full(7, 0.2), "coulomb": np.full(7, 0.05), "bias": rng.uniform(-1, 1, 7),
-            "amplitude": rng.uniform(-2, 2, 7), "frequency_hz": 1.0}
-    q0 = np.array([0.0, -0.4, 0.0, -2.0, 0.0, 1.6, 0.8])
-    taus = gm.eval("g", q0, gm.theta_d).ravel() + rng.uniform(-3, 3, (500, 7))
-    eq, ev, q, qd = _open_loop(gm, 4, 1e-3, dist, taus, q0, np.zeros(7))
+    rng = np.random.default_rng(11)
+    dist = dict(zip(("viscous", "coulomb", "bias", "amplitude"), rng.uniform(0, 1, (4, 7))), frequency_hz=2.0)
+    q0, qd0 = rng.uniform(-1.5, 1.5, 7), rng.uniform(-0.5, 0.5, 7)
+    eq, ev, q, qd = open_loop_difference(gm, 1e-3, 2, dist, rng.uniform(-4, 4, (400, 7)), q0, qd0)
     assert eq < 1e-9 and ev < 1e-9, (eq, ev)
     assert np.abs(q - q0).max() > 0.05
 
@@ -147,25 +128,13 @@ def test_open_loop_true_tool(scenario):
     assert sc.tool
     rng = np.random.default_rng(5)
     taus = rng.uniform(-5, 5, (500, 3))
-    eq, ev, *_ = _open_loop(sc.model, sc.substeps, sc.h, sc.disturbance, taus, sc.q0, sc.qd0,
-                            tool=sc.tool, pp=plant_vector(sc))
+    eq, ev, *_ = open_loop_difference(sc.model, sc.h, sc.substeps, sc.disturbance, taus, sc.q0, sc.qd0,
+                                      tool=sc.tool, pp=plant_vector(sc))
     assert eq < 1e-9 and ev < 1e-9, (eq, ev)
     plant = MujocoPlant.for_scenario(sc)
     plant.reset(sc.q0, sc.qd0)
     x = sc.model.eval("x", sc.q0, plant_vector(sc)[plant_layout(sc.model).slice("theta_kb")]).ravel()
     assert np.abs(plant.task_values() - x).max() < 1e-12
-
-
-def _flat(d, pre=""):
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{pre}{k}."))
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            out[pre + k] = float(v)
-        elif isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v):
-            out.update({f"{pre}{k}[{i}]": float(x) for i, x in enumerate(v)})
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -184,14 +153,8 @@ def test_closed_loop_paper_scenario_agrees(paper_runs):
     assert np.abs(rm.x - rb.x).max() < 1e-9
     for key in ("theta_d", "theta_k"):
         assert np.abs(rm.state[key] - rb.state[key]).max() < 1e-8
-    mb, mm = _flat(compute_metrics(rb)), _flat(compute_metrics(rm))
-    compared = 0
-    for k, v in mb.items():
-        if "wall" in k or k not in mm:
-            continue
-        assert abs(mm[k] - v) <= 1e-8 * max(abs(v), 1e-6), (k, mm[k], v)
-        compared += 1
-    assert compared > 20
+    diff = metric_differences(compute_metrics(rb), compute_metrics(rm))
+    assert len(diff) > 20 and max(diff.values()) <= 1e-8, max(diff.items(), key=lambda kv: kv[1])
 
 
 def test_closed_loop_c_controller_and_sensing(scenario):
