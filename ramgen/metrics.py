@@ -137,7 +137,8 @@ def compute_metrics(r: Result) -> dict:
     out = {
         "scenario": sc.source, "robot": gm.name, "scheme": sc.options.scheme, "law": sc.options.law,
         "resolution": sc.options.resolution, "rate_hz": sc.rate, "duration_s": sc.duration,
-        "substeps": sc.substeps, "task_rows": row_names, "task_errors": errors,
+        "substeps": sc.substeps, "plant": r.meta.get("plant", "builtin"), "task_rows": row_names,
+        "task_errors": errors,
         "singular_windows": singular_windows(r, eps),
         "main_singular_window": main_singular_window(r, eps),
         "mu": mu_stats,

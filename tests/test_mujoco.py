@@ -200,7 +200,11 @@ def test_cli_plant_mujoco(tmp_path):
     assert p2.returncode == 0, p2.stderr
     a, b = np.load(out / "results.npz"), np.load(tmp_path / "c" / "results.npz")
     assert np.array_equal(a["tau"], b["tau"]) or np.abs(a["tau"] - b["tau"]).max() < 1e-9
-    assert json.loads((out / "metrics.json").read_text())["scheme"] == "ram"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scheme"] == "ram" and m["plant"] == "mujoco"
+    p3 = ramgen("compare", "--plant", "mujoco", "--duration", "0.1", "--out", tmp_path / "cmp", "--no-progress")
+    assert p3.returncode == 0, p3.stderr
+    assert json.loads((tmp_path / "cmp" / "ch_metrics.json").read_text())["plant"] == "mujoco"
 
 
 @pytest.mark.parametrize("args, field", [
