@@ -92,6 +92,7 @@ class MujocoPlant:
         W = mj.mjtWarning
         self._bad = [self.data.warning[int(w)] for w in (W.mjWARN_BADQPOS, W.mjWARN_BADQVEL, W.mjWARN_BADQACC,
                                                                W.mjWARN_BADCTRL)]
+        self.last_warning = ""
         self._warnings = self._warning_count()
 
     @classmethod
@@ -109,16 +110,22 @@ class MujocoPlant:
     def _callback(self, m, d):   # at every RK4 stage, with the stage's time and velocity
         self._applied[:] = self.disturbance(self._qvel, self.data.time)
 
+    def _warning(self, msg):   # instead of MuJoCo's print and MUJOCO_LOG.TXT in the working folder
+        self.last_warning = str(msg).strip()
+
     @contextlib.contextmanager
     def active(self):
-        """MuJoCo's control callback (process-wide) set to this plant's disturbance."""
+        """MuJoCo's control callback (process-wide) set to this plant's disturbance, and its
+        warnings kept in ``last_warning`` (a bad state is reported as a divergence)."""
         mj = self.mj
-        prev = mj.get_mjcb_control()
+        prev, prev_warn = mj.get_mjcb_control(), mj.get_mju_user_warning()
         mj.set_mjcb_control(self._callback)
+        mj.set_mju_user_warning(self._warning)
         try:
             yield self
         finally:
             mj.set_mjcb_control(prev)
+            mj.set_mju_user_warning(prev_warn)
 
     def reset(self, q, qd, t: float = 0.0):
         d = self.data
@@ -255,7 +262,8 @@ def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int =
                     rows = j + 1
                     break
                 if not plant.advance(tau, float(t[j])):
-                    diverged, when, reason, rows = True, float(t[j]), "non-finite value", j + 1
+                    diverged, when, rows = True, float(t[j]), j + 1
+                    reason = f"non-finite value (MuJoCo: {plant.last_warning or 'bad state'})"
                     break
                 st, zs = st_next, np.asarray(zs_next).ravel()
             rec.add(k, Zc[:rows], Yc[:rows])

@@ -230,7 +230,7 @@ def test_sweep_refuses_the_mujoco_engine(tmp_path):
     assert p.returncode == 2 and "plant.engine" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
-def test_divergence_is_reported_as_on_the_builtin_plant(scenario):
+def test_divergence_is_reported_as_on_the_builtin_plant(scenario, tmp_path, monkeypatch):
     """|tau| beyond [limits] tau_max stops both runs at the same period; a state MuJoCo
     would reset (non-finite or huge) is a divergence, not a silent restart."""
     import dataclasses
@@ -241,7 +241,10 @@ def test_divergence_is_reported_as_on_the_builtin_plant(scenario):
     assert rb.diverged and rm.diverged and rm.diverged_at == rb.diverged_at < 0.5
     assert rm.divergence_reason == rb.divergence_reason == f"|tau| > {cap:g} N m"
     assert len(rm.t) == len(rb.t) and np.array_equal(np.isnan(rm.tau), np.isnan(rb.tau))
+    monkeypatch.chdir(tmp_path)
     plant = MujocoPlant.for_scenario(scenario)
     plant.reset([1e20, 0.0, 0.0], np.zeros(3))
     with plant.active():
         assert not plant.advance(np.zeros(3), 0.0)
+    assert "QPOS" in plant.last_warning
+    assert not list(tmp_path.iterdir())   # MuJoCo's warning went to the plant, not to MUJOCO_LOG.TXT
