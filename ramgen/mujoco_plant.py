@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import DescriptionError
-from .laws import diag_layout, gains_layout, state_layout
+from .laws import diag_layout, state_layout
 from .mjcf import robot_file, robot_mjcf
 from .scenario import Scenario
 from .simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,
@@ -187,7 +187,9 @@ def sensing_function(sc: Scenario) -> ca.Function:
 
 
 def c_controller(sc: Scenario):
-    """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag)."""
+    """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag);
+    a status other than OK (non-finite input or result: tau = 0, state untouched) comes back as
+    a non-finite tau, which the loop reports as a divergence as the built-in C loop does."""
     from .cbackend import library
     gm, opts = sc.model, sc.options
     cvars = gm.manifest.get("c_controllers", {})
@@ -202,8 +204,10 @@ def c_controller(sc: Scenario):
         st = np.array(st, dtype=float)
         inp, gg = np.ascontiguousarray(inputs, dtype=float), np.ascontiguousarray(g, dtype=float)
         tau, diag = np.zeros(n), np.zeros(nd)
-        fn(st.ctypes.data_as(P), inp.ctypes.data_as(P), gg.ctypes.data_as(P), tau.ctypes.data_as(P),
-           diag.ctypes.data_as(P))
+        status = fn(st.ctypes.data_as(P), inp.ctypes.data_as(P), gg.ctypes.data_as(P), tau.ctypes.data_as(P),
+                    diag.ctypes.data_as(P))
+        if status != 0:
+            tau[:] = np.nan
         return st, tau, diag
     return step
 
@@ -220,7 +224,8 @@ def casadi_controller(sc: Scenario, ctrl: ca.Function | None = None):
 def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int = 1, backend: str = "casadi",
                     ctrl: ca.Function | None = None):
     """The closed loop of ramgen.simulate.simulate with the MuJoCo plant; the same Result
-    (``meta["plant"] = "mujoco"``)."""
+    (``meta["plant"] = "mujoco"``).  ``backend``: "casadi" (the controller's CasADi step,
+    ``ctrl`` if given) or "c" (the generated C step)."""
     gm, opts = sc.model, sc.options
     n, m = gm.n, gm.m
     K = sc.steps

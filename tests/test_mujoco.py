@@ -248,3 +248,16 @@ def test_divergence_is_reported_as_on_the_builtin_plant(scenario, tmp_path, monk
         assert not plant.advance(np.zeros(3), 0.0)
     assert "QPOS" in plant.last_warning
     assert not list(tmp_path.iterdir())   # MuJoCo's warning went to the plant, not to MUJOCO_LOG.TXT
+
+
+def test_c_step_status_becomes_a_nonfinite_torque(scenario):
+    """The C step refuses a NaN input (status 1, tau = 0): on the MuJoCo plant that is a
+    non-finite torque, a divergence, as in the built-in C loop."""
+    from ramgen.laws import input_layout
+    from ramgen.mujoco_plant import c_controller
+    from ramgen.simulate import gains_vector, initial_state
+    st0 = initial_state(scenario)
+    inputs = np.zeros(input_layout(scenario.model).size)
+    inputs[1] = np.nan
+    st, tau, _ = c_controller(scenario)(st0, inputs, gains_vector(scenario))
+    assert np.isnan(tau).all() and np.array_equal(st, st0)
