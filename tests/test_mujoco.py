@@ -80,7 +80,7 @@ def test_mujoco_model_equals_the_generated_model(name):
         mujoco.mj_forward(m, d)
         mujoco.mj_fullM(m, d, M)
         Mg = gm.eval("M", q, gm.theta_d)
-        nle = gm.eval("nle", q, qd, gm.theta_d).ravel()
+        nle = gm.eval("C", q, qd, gm.theta_d) @ qd + gm.eval("g", q, gm.theta_d).ravel()   # C qdot + g
         worst["M"] = max(worst["M"], np.abs(M - Mg).max() / np.abs(Mg).max())
         worst["nle"] = max(worst["nle"], np.abs(d.qfrc_bias - nle).max() / max(1.0, np.abs(nle).max()))
         x = gm.eval("x", q, gm.theta_kb).ravel()
@@ -172,6 +172,19 @@ def test_closed_loop_c_controller_and_sensing(scenario):
     assert np.abs(rm.tau - rb.tau).max() < 1e-9 and np.abs(rm.q - rb.q).max() < 1e-10
     assert np.abs(rc.tau - rm.tau).max() < 1e-9
     assert np.abs(rm.tau - simulate(scenario.with_overrides(duration=0.5), progress=False).tau).max() > 1e-6
+
+
+def test_closed_loop_with_actuator_limits(scenario):
+    """[limits] torque below the run's peak torques: MuJoCo's ctrlrange clips as the built-in
+    plant does (0.6 s, the joints saturate)."""
+    import dataclasses
+    short = scenario.with_overrides(duration=0.6)
+    peak = np.abs(simulate(short, progress=False).tau).max(axis=0)
+    sc = dataclasses.replace(short, tau_limit=0.6 * peak)
+    rb, rm = simulate(sc, progress=False), simulate_mujoco(sc, progress=False)
+    assert not rb.diverged and not rm.diverged
+    assert min(compute_metrics(rm)["saturation_time_s"]) > 0   # every joint spent time at its limit
+    assert np.abs(rm.q - rb.q).max() < 1e-10 and np.abs(rm.tau - rb.tau).max() < 1e-9
 
 
 def test_mujoco_refuses_a_bare_theta_d(scenario):
