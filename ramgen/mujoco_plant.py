@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import math
 import time
 
 import casadi as ca
@@ -82,8 +83,9 @@ class MujocoPlant:
             raise DescriptionError(source, "plant.engine", f"the MuJoCo model has {self.model.nv} joints, "
                                    f"the generated {gm.name!r} {gm.n}")
         d = disturbance
-        self.viscous, self.coulomb = np.asarray(d["viscous"]), np.asarray(d["coulomb"])
-        self.bias, self.amplitude = np.asarray(d["bias"]), np.asarray(d["amplitude"])
+        per_joint = [np.broadcast_to(np.asarray(d[k], dtype=float), (gm.n,)).tolist()
+                     for k in ("viscous", "coulomb", "bias", "amplitude")]
+        self._rows = list(zip(*per_joint))   # (viscous, coulomb, bias, amplitude) per joint
         self.omega = 2 * np.pi * d["frequency_hz"]
         names = [self.model.site(i).name for i in range(self.model.nsite)]
         self.tasks = [(kind, [names.index(s) for s in sites], rows) for kind, sites, rows in task_specs(gm)]
@@ -103,12 +105,13 @@ class MujocoPlant:
                                    "file; a true theta_d without physical bodies has no MuJoCo model")
         return cls(sc.model, sc.h, sc.substeps, sc.disturbance, sc.tau_limit, sc.tool, sc.source)
 
-    def disturbance(self, qd, t):
-        """tau_d = -(viscous qd + coulomb sgn(qd)) + bias + amplitude sin(omega t)   (eq. 69)."""
-        return -(self.viscous * qd + self.coulomb * np.sign(qd)) + self.bias + self.amplitude * np.sin(self.omega * t)
-
-    def _callback(self, m, d):   # at every RK4 stage, with the stage's time and velocity
-        self._applied[:] = self.disturbance(self._qvel, self.data.time)
+    def _callback(self, m, d):
+        """At every RK4 stage, the disturbance of eq. 69 at the stage's time t and velocity qd:
+        tau_d = -(viscous qd + coulomb sgn(qd)) + bias + amplitude sin(omega t)  (Python floats:
+        a few joints, called four times per sub-step)."""
+        s = math.sin(self.omega * self.data.time)
+        self._applied[:] = [-(c * v + f * ((v > 0) - (v < 0))) + b + a * s
+                            for (c, f, b, a), v in zip(self._rows, self._qvel.tolist())]
 
     def _warning(self, msg):   # instead of MuJoCo's print and MUJOCO_LOG.TXT in the working folder
         self.last_warning = str(msg).strip()
