@@ -69,14 +69,14 @@ _TINY = 1e-300              # keeps the unused branch of a rotation finite (valu
 
 
 def sym_inv(A):
-    """Inverse of a small SX matrix in closed form (1x1, 2x2), else by solve."""
+    """Inverse of a small SX or MX matrix in closed form (1x1, 2x2), else by solve."""
     r = A.size1()
     if r == 1:
         return 1 / A
     if r == 2:
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
-    return ca.solve(A, ca.SX.eye(r))
+    return ca.solve(A, type(A).eye(r))
 
 
 def pinv_rows(A):

@@ -21,6 +21,7 @@ from .plant import NO_LIMIT
 from .sensing import Sensing, parse_sensing
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
+ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.mujoco_plant)
 
 
 @dataclass
@@ -35,7 +36,8 @@ class Scenario:
     substep: float
     vision_every: int
     disturbance: dict
-    trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...])
+    trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...]) or
+                               # ("points", times, values): rest-to-rest quintic segments
     gains: dict                # name -> ndarray, per the gains layout (h excluded)
     estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
     tau_max: float
@@ -45,6 +47,7 @@ class Scenario:
     resolution_given: bool = True            # False: the resolution follows the law (its own)
     sensing: Sensing = field(default_factory=Sensing)
     tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
+    engine: str = "builtin"                    # plant.engine: one of ENGINES
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -73,6 +76,8 @@ class Scenario:
         for k, v in list(kw.items()):
             if v is None:
                 kw.pop(k)
+        if "engine" in kw:
+            _engine(self.source, "--plant", kw["engine"])
         if "rate" in kw and not (math.isfinite(kw["rate"]) and kw["rate"] > 0):
             raise ScenarioError(self.source, "--rate", f"must be > 0, got {kw['rate']!r}")
         if "duration" in kw and not (math.isfinite(kw["duration"]) and kw["duration"] > 0):
@@ -88,13 +93,39 @@ class Scenario:
         t = np.asarray(t, dtype=float)
         m = len(self.trajectory)
         xd, xv, xa = (np.zeros((t.size, m)) for _ in range(3))
-        for r, (off, terms) in enumerate(self.trajectory):
+        for r, row in enumerate(self.trajectory):
+            if row[0] == "points":
+                xd[:, r], xv[:, r], xa[:, r] = _points_row(row[1], row[2], t)
+                continue
+            off, terms = row
             xd[:, r] = off
             for a, w, ph in terms:
                 xd[:, r] += a * np.sin(w * t + ph)
                 xv[:, r] += a * w * np.cos(w * t + ph)
                 xa[:, r] -= a * w * w * np.sin(w * t + ph)
         return xd, xv, xa
+
+
+def _points_row(times: np.ndarray, values: np.ndarray, t: np.ndarray):
+    """A task row through values[i] at times[i], rest to rest: on each segment the quintic
+    s(u) = 10u^3 - 15u^4 + 6u^5 of u = (t - t_i)/(t_i+1 - t_i), whose velocity and
+    acceleration vanish at both ends, so x_d is C^2 through every point (a path with
+    corners stops at each corner); held at the first value before times[0] and the last
+    after times[-1]."""
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    T = times[k + 1] - times[k]
+    u = np.clip((t - times[k]) / T, 0.0, 1.0)
+    dv = values[k + 1] - values[k]
+    s = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    ds = 30 * u ** 2 * (1 - u) ** 2
+    dds = 60 * u * (1 - u) * (1 - 2 * u)
+    return values[k] + dv * s, dv * ds / T, dv * dds / T ** 2
+
+
+def _engine(src, path, v) -> str:
+    if v not in ENGINES:
+        raise ScenarioError(src, path, f"unknown plant engine {v!r} (known: {', '.join(ENGINES)})")
+    return v
 
 
 def _num(src, path, v, *, positive=False, nonneg=False):
@@ -161,6 +192,21 @@ def _matrix(src, path, v, r, c, *, spd):
                 raise ScenarioError(src, path, "must be positive definite")
         return A
     raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
+
+
+def _parse_points(src, where, row):
+    """A row given as points = [...] at times = [...] [s] (strictly increasing)."""
+    for k in ("offset", "terms"):
+        if k in row:
+            raise ScenarioError(src, f"{where}.{k}", "give either offset/terms or points/times, not both")
+    pts, ts = _get(src, row, where, "points"), _get(src, row, where, "times")
+    if not isinstance(pts, list) or len(pts) < 2:
+        raise ScenarioError(src, f"{where}.points", f"must be a list of at least 2 numbers, got {pts!r}")
+    values = _vec(src, f"{where}.points", pts, len(pts))
+    times = _vec(src, f"{where}.times", ts, len(pts))
+    if np.any(np.diff(times) <= 0):
+        raise ScenarioError(src, f"{where}.times", "must be strictly increasing")
+    return ("points", times, values)
 
 
 def _options(src, scheme: str, law: str, resolution: str | None) -> LawOptions:
@@ -232,7 +278,8 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
 
     plant = _table(src, data, "plant")
-    _keys(src, "plant", plant, ("substep", "vision_every", "tool"))
+    _keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
+    engine = _engine(src, "plant.engine", plant.get("engine", "builtin"))
     substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
     ve = _get(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
@@ -263,7 +310,10 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         where = f"trajectory[{r}]"
         if not isinstance(row, dict):
             raise ScenarioError(src, where, "must be a table")
-        _keys(src, where, row, ("offset", "terms"))
+        _keys(src, where, row, ("offset", "terms", "points", "times"))
+        if "points" in row or "times" in row:
+            trajectory.append(_parse_points(src, where, row))
+            continue
         off = _num(src, f"{where}.offset", _get(src, row, where, "offset"))
         terms = []
         raw_terms = row.get("terms", [])
@@ -345,7 +395,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
-                  tool=parse_tool(src, gm, plant.get("tool", {})))
+                  tool=parse_tool(src, gm, plant.get("tool", {})), engine=engine)
     _check_gain_set(sc)
     return sc
 

@@ -123,3 +123,33 @@ def test_known_task_velocity_completes_the_coupling_term(gm5):
                  + M @ G[:, known] @ (J[known] @ qd))
         want = M @ G @ (J @ qd)
         assert np.abs(split - want).max() <= 1e-12 * max(1.0, np.abs(want).max())
+
+
+@pytest.mark.parametrize("opts", [LawOptions("ram", "default"), LawOptions("ram", "paper"),
+                                  LawOptions("ram", "default", "gaussian"), LawOptions("ram", "default", "exact"),
+                                  LawOptions("ram", "default", "alternative"), LawOptions("ch")], ids=lambda o: o.tag)
+def test_structured_step_equals_unrolled_on_three_levels(sc5, opts):
+    """planar5's steps are structured (MX, five joints); the unrolled SX graph of the same
+    law agrees to round-off over 60 consecutive periods of random inputs."""
+    from ramgen.laws import build_step, structured_code
+    from ramgen.simulate import initial_state
+    from test_cbackend import _random_inputs
+    sc = sc5.with_overrides(scheme=opts.scheme, law=opts.law, resolution=opts.resolution)
+    gm = sc.model
+    assert structured_code(gm)
+    fu, fs = build_step(gm, opts, structured=False), build_step(gm, opts, structured=True)
+    g, st = gains_vector(sc), initial_state(sc)
+    rng = np.random.default_rng(54)
+    compared = 0
+    for k in range(60):
+        u = _random_inputs(gm, rng, k)
+        ref, out = fu(st, u, g), fs(st, u, g)
+        if not np.isfinite(np.asarray(ref[0])).all():   # random inputs drove the estimates off
+            st = initial_state(sc)
+            continue
+        for a, b in zip(out, ref):   # 1e-10: the two graphs order sums differently
+            a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+            assert np.abs(a - b).max() <= 1e-10 * max(1.0, np.abs(b).max())
+        st = np.asarray(out[0]).ravel()
+        compared += 1
+    assert compared >= 30, compared
