@@ -473,7 +473,13 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
 
         th_d_rate = s["P_d"] @ (free * (Ydr_.T @ s_q) - W_d.T @ (Rd @ e_d))
         grad_dk = free * g["L_dk"] * (Yb_dk.T @ s_q)
-        grad_D = free * g["L_r"] * s_q * th_
+        s_f_new = None
+        if opts.law == "default":
+            # the robust bound learns from s_q low-passed over T_D (exact for s_q held)
+            s_f_new = s_q - math.exp(-h / g["T_D"]) * (s_q - s["s_f"])
+            grad_D = free * g["L_r"] * s_f_new * np.tanh(s_f_new / g["zeta"])
+        else:
+            grad_D = free * g["L_r"] * s_q * th_
         if opts.law == "paper":
             th_dk_new = th_dk + h * (grad_dk - g["S"] * th_dk)
             D_new = D + h * (grad_D - g["N"] * D)
@@ -502,7 +508,8 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
             "theta_dk": (consistent_coupling(th_dk_new, th_d + h * th_d_rate, th_k + h * th_k_rate, g["rho_dk"])
                          if opts.law == "default" else th_dk_new), "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
-            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0, "v_f": v_f_new})
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0, "v_f": v_f_new,
+            "s_f": s_f_new})
 
     diag = _pack(DL, {"sigma": r["sigma"], "damping": r["damping"], "mu": mu, "xtilde": xt, "s_q": s_q,
                       "tau": tau, "qdr": qdr, "gain": r["gain"], "lower_norm": r["lower_norm"],

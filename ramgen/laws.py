@@ -65,6 +65,25 @@ continuous; when the product of the estimates is within rho_dk of the true theta
 holds the true value and the projection cannot increase |theta_dk~| (the usual projection
 argument), otherwise it trades that guarantee for boundedness, like the normalization.
 
+Robust bound's driver (default law): the paper's law ``D' = L_r s_q tanh(s_q/zeta) - N D``
+integrates a positive function of s_q, so zero-mean measurement noise in s_q (camera noise
+enters through alpha J1^+ x~) raises D as if it were disturbance.  With the paper's L_r = 1
+this is harmless because D hardly moves (measured on the paper's run: D = 0.29 N m on joint 1
+after 10 s against a disturbance of ~6 N m, so the robust term does nothing); with a gain
+that lets D learn the disturbance bound within a second or two (L_r = 200 in the paper
+scenario) it drifts: measured, 2 mm of camera noise drives D to 94, 317, 757 N m in 10 s
+(8.9, 4.7, 3.2 N m without noise; 10.2, 5.3, 3.8 N m with the filter).  The default law
+therefore drives the adaptation with ``s_f``, s_q low-passed over T_D (a state,
+``s_f' = (s_q - s_f)/T_D``, integrated exactly for s_q held over the period):
+
+    D' = L_r s_f tanh(s_f/zeta) - N D        (``robust_driver``)
+
+White noise sampled at period h passes with its standard deviation reduced by about
+sqrt(h/(2 T_D)) (0.1 for T_D = 50 ms at 1 kHz); a disturbance below 1/(2 pi T_D) (3 Hz)
+passes nearly unattenuated.  The robust torque itself, D tanh(s_q/zeta), is the paper's.
+Like the normalization this is outside the paper's proof: the cross term of eq. 47 that the
+robust bound's law cancels, D~ s_q tanh(s_q/zeta), is cancelled only up to s_q - s_f.
+
 Actuator limits (RAM): the command is clipped to ``tau_limit`` (the plant's limits; a
 value larger than any torque means none), the shaping and the torque filter use the clipped
 command (the torque actually applied), and while any joint is clipped the adaptation
@@ -210,6 +229,8 @@ def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     if opts.law == "default":
         B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
                        "theta_dk(theta_d, theta_k) (default law)"))
+        B.append(Block("T_D", 1, 1, "time constant of the filter of s_q that drives the robust "
+                       "bound's adaptation [s] (default law)"))
     if lower_filtered(gm, opts):
         B += [Block("b_max", 1, 1, "bound on the lower level's damped-inverse gain |(J2 N1)*|"),
               Block("v_max", 1, 1, "bound on the lower level's joint-velocity contribution [rad/s]"),
@@ -243,6 +264,9 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("started", 1, 1, "0 before the first step, then 1")]
     if lower_filtered(gm, opts):
         B.append(Block("v_f", n, 1, "filtered lower-level joint-velocity contribution [rad/s]"))
+    if opts.law == "default":
+        B.append(Block("s_f", n, 1, "filtered joint sliding vector driving the robust bound's "
+                       "adaptation [rad/s] (default law)"))
     return Layout(f"{gm.name}_{opts.tag}_state", B)
 
 
@@ -400,6 +424,12 @@ def consistent_coupling(gm, th_dk, th_d, th_k, rho):
     return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
 
 
+def robust_driver(s_q, s_f, h, T_D):
+    """One period of the filter s_f' = (s_q - s_f)/T_D, exact for s_q held over the period
+    (default law): the signal the robust bound's adaptation integrates."""
+    return s_q - ca.exp(-h / T_D) * (s_q - s_f)
+
+
 def _any(flags):
     """1 where any entry of a 0/1 SX column is 1, else 0."""
     out = ca.SX(0)
@@ -518,7 +548,11 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
 
         th_d_rate = ca.mtimes(s["P_d"], free * ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
         grad_dk = free * g["L_dk"] * ca.mtimes(Ybar.T, s_q)
-        grad_D = free * g["L_r"] * s_q * ca.tanh(s_q / g["zeta"])
+        if opts.law == "default":
+            s_f_new = robust_driver(s_q, s["s_f"], h, g["T_D"])
+            grad_D = free * g["L_r"] * s_f_new * ca.tanh(s_f_new / g["zeta"])
+        else:
+            grad_D = free * g["L_r"] * s_q * ca.tanh(s_q / g["zeta"])
         lam_fk = g["lambda_fk"]
         if opts.law == "paper":
             th_dk_new = th_dk + h * (grad_dk - g["S"] * th_dk)
@@ -550,7 +584,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
             "theta_d": th_d_new, "theta_k": th_k_new,
             "theta_dk": th_dk_new, "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
-            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new})
+            "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": ca.SX(1), "v_f": v_f_new,
+            **({"s_f": s_f_new} if opts.law == "default" else {})})
 
     diag = DL.pack_sx({"sigma": sigma, "damping": damp, "mu": mu, "xtilde": xt, "s_q": s_q,
                        "tau": tau, "qdr": qdr, "gain": info["gain"], "lower_norm": info["lower_norm"],

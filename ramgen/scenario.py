@@ -36,7 +36,7 @@ class Scenario:
     vision_every: int
     disturbance: dict
     trajectory: list           # per task row: (offset, [(amplitude, omega, phase), ...])
-    gains: dict                # name -> ndarray, per the gains layout (h excluded)
+    gains: dict                # name -> ndarray, per the gains layout (h excluded), of options.law
     estimates: dict            # theta_d, theta_k, theta_dk ("product" or array), D, P_d, P_k
     tau_max: float
     model: GeneratedModel = field(repr=False, default=None)
@@ -45,6 +45,20 @@ class Scenario:
     resolution_given: bool = True            # False: the resolution follows the law (its own)
     sensing: Sensing = field(default_factory=Sensing)
     tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
+    gain_table: dict = field(default_factory=dict, repr=False)  # [gains] as given (law tables aside)
+    law_gains: dict = field(default_factory=dict, repr=False)   # law -> its [gains.<law>] entries
+
+    def _gains_for(self, law: str) -> dict:
+        """This scenario's gains with the current law's [gains.<law>] entries swapped for
+        ``law``'s (entries set otherwise, by a sweep say, are kept)."""
+        out = dict(self.gains)
+        for key in self.law_gains.get(self.options.law, {}):
+            if key in self.gain_table:
+                out[key] = self.gain_table[key]
+            else:
+                out.pop(key, None)
+        out.update(self.law_gains.get(law, {}))
+        return out
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -70,6 +84,8 @@ class Scenario:
             opts = _options(self.source, kw.pop("scheme", opts.scheme), kw.pop("law", opts.law),
                             kw.pop("resolution", None) or keep)
             kw["resolution_given"] = given
+            if opts.law != self.options.law and self.law_gains:
+                kw["gains"] = self._gains_for(opts.law)
         for k, v in list(kw.items()):
             if v is None:
                 kw.pop(k)
@@ -193,6 +209,38 @@ def _check_gain_set(sc: Scenario):
             raise ScenarioError(sc.source, "gains.lambda_d", "lambda * h must be < 1")
 
 
+def _gains(src, where, table, known) -> dict:
+    """The gains of one table ([gains] or [gains.<law>]), each checked against its block."""
+    gains = {}
+    for key, v in table.items():
+        if key not in known or key in NOT_GAINS:
+            raise ScenarioError(src, f"{where}.{key}", "unknown gain")
+        b = known[key]
+        if b.rows == 1 and b.cols == 1:
+            if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
+                v = v[0]   # the per-row list of a one-row task set
+            val = _num(src, f"{where}.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
+            gains[key] = np.array([[val]])
+        elif b.cols == 1:
+            if isinstance(v, list):
+                if len(v) != b.rows:
+                    raise ScenarioError(src, f"{where}.{key}", f"must be a number or a list of {b.rows} numbers "
+                                        f"(one per row), got {len(v)}")
+                gains[key] = _vec(src, f"{where}.{key}", v, b.rows, positive=True).reshape(-1, 1)
+            else:
+                gains[key] = np.full((b.rows, 1), _num(src, f"{where}.{key}", v, positive=True))
+        else:
+            gains[key] = _matrix(src, f"{where}.{key}", v, b.rows, b.cols, spd=key in SPD_GAINS)
+    return gains
+
+
+def _law_gains(gain_table: dict, law_gains: dict, law: str) -> dict:
+    """The gains a law runs with: [gains], with the entries of [gains.<law>] replaced."""
+    out = dict(gain_table)
+    out.update(law_gains.get(law, {}))
+    return out
+
+
 GAIN_NONNEG = ("nu",)
 PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
 NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, estimates and [limits]
@@ -282,27 +330,16 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         trajectory.append((off, terms))
 
     graw = _table(src, data, "gains")
-    gains = {}
     known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
-    for key, v in graw.items():
-        if key not in known or key in NOT_GAINS:
-            raise ScenarioError(src, f"gains.{key}", "unknown gain")
-        b = known[key]
-        if b.rows == 1 and b.cols == 1:
-            if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
-                v = v[0]   # the per-row list of a one-row task set
-            val = _num(src, f"gains.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
-            gains[key] = np.array([[val]])
-        elif b.cols == 1:
-            if isinstance(v, list):
-                if len(v) != b.rows:
-                    raise ScenarioError(src, f"gains.{key}", f"must be a number or a list of {b.rows} numbers "
-                                        f"(one per row), got {len(v)}")
-                gains[key] = _vec(src, f"gains.{key}", v, b.rows, positive=True).reshape(-1, 1)
-            else:
-                gains[key] = np.full((b.rows, 1), _num(src, f"gains.{key}", v, positive=True))
-        else:
-            gains[key] = _matrix(src, f"gains.{key}", v, b.rows, b.cols, spd=key in SPD_GAINS)
+    gain_table = _gains(src, "gains", {k: v for k, v in graw.items() if k not in LAWS}, known)
+    law_gains = {}
+    for law in LAWS:
+        if law in graw:
+            if not isinstance(graw[law], dict):
+                raise ScenarioError(src, f"gains.{law}", f"must be a table ([gains.{law}]: the {law} law's "
+                                    "own values of gains given in [gains])")
+            law_gains[law] = _gains(src, f"gains.{law}", graw[law], known)
+    gains = _law_gains(gain_table, law_gains, opts.law)
 
     est = _table(src, data, "estimates")
     _keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))
@@ -339,7 +376,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
-                  tool=parse_tool(src, gm, plant.get("tool", {})))
+                  tool=parse_tool(src, gm, plant.get("tool", {})), gain_table=gain_table, law_gains=law_gains)
     _check_gain_set(sc)
     return sc
 

@@ -58,7 +58,7 @@ def initial_state(sc: Scenario) -> np.ndarray:
         vals.update(theta_dk=e["theta_dk"], D=e["D"], P_d=e["P_d"], P_k=e["P_k"],
                     y_d=np.zeros(n), W1=np.zeros((n, pd)), W2=np.zeros((n, pd)), x_f=np.zeros(m),
                     W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), regime=0.0,
-                    started=0.0, v_f=np.zeros(n))
+                    started=0.0, v_f=np.zeros(n), s_f=np.zeros(n))
     return SL.pack({b.name: vals[b.name] for b in SL.blocks})
 
 

@@ -230,3 +230,61 @@ def test_coupling_consistency_projection(gm):
             assert np.abs(u - v).max() <= 1e-12
             outside += 1
     assert inside > DRAWS // 10 and outside > DRAWS // 10
+
+
+# ---------------------------------------------------------------- the robust bound's driver
+
+def test_robust_driver_is_the_exact_filter():
+    """robust_driver is the exact one-period solution of s_f' = (s_q - s_f)/T_D for s_q held:
+    two half periods equal one period (forward Euler would not), it matches the closed form
+    of the linear ODE integrated by scipy to 1e-12, and its steady state is s_q."""
+    from scipy.integrate import solve_ivp
+
+    from ramgen.laws import robust_driver
+    sq, sf, h, T = ca.SX.sym("sq", 3), ca.SX.sym("sf", 3), ca.SX.sym("h"), ca.SX.sym("T")
+    f = ca.Function("drv", [sq, sf, h, T], [robust_driver(sq, sf, h, T)])
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        a, b = rng.normal(0, 1, 3), rng.normal(0, 1, 3)
+        hh, TT = 10 ** rng.uniform(-4, -2), 10 ** rng.uniform(-3, 0)
+        one = np.asarray(f(a, b, hh, TT)).ravel()
+        two = np.asarray(f(a, f(a, b, hh / 2, TT), hh / 2, TT)).ravel()
+        assert np.allclose(one, two, rtol=0, atol=1e-14)
+        ode = solve_ivp(lambda t, y: (a - y) / TT, (0, hh), b, rtol=1e-13, atol=1e-15).y[:, -1]
+        assert np.allclose(one, ode, rtol=0, atol=1e-11 * (1 + np.abs(b).max())), (one - ode)
+        assert np.allclose(np.asarray(f(a, a, hh, TT)).ravel(), a, rtol=0, atol=1e-15)
+
+
+def test_robust_bound_learns_from_the_filtered_sliding_vector(gm, scenario):
+    """Default law: D+ = exp(-N h) D + h L_r s_f+ tanh(s_f+/zeta) with s_f+ = robust_driver(s_q,
+    s_f); the paper law keeps D' = L_r s_q tanh(s_q/zeta) - N D and has no s_f."""
+    from ramgen.laws import build_step, input_layout
+    opts = LawOptions("ram", "default")
+    assert "s_f" in state_layout(gm, opts) and "T_D" in gains_layout(gm, opts)
+    assert "s_f" not in state_layout(gm, LawOptions("ram", "paper"))
+    assert "T_D" not in gains_layout(gm, LawOptions("ram", "paper"))
+    r = simulate(scenario.with_overrides(duration=0.5), progress=False)
+    g = scenario.gains
+    h, N, L, z, T = scenario.h, *(float(g[k][0, 0]) for k in ("N", "L_r", "zeta", "T_D"))
+    sq, sf, D = r.diag["s_q"], r.state["s_f"], r.state["D"]
+    sf_next = sq[:-1] - math.exp(-h / T) * (sq[:-1] - sf[:-1])
+    assert np.allclose(sf[1:], sf_next, rtol=1e-13, atol=1e-15)
+    want = math.exp(-N * h) * D[:-1] + h * L * sf_next * np.tanh(sf_next / z)
+    assert np.allclose(D[1:], want, rtol=1e-12, atol=1e-15)
+    assert np.abs(sf[1:] - sq[:-1]).max() > 1e-3        # the filter does something
+
+
+def test_robust_bound_does_not_drift_under_camera_noise(scenario):
+    """2 mm of camera noise: driven by the filtered s_q, D stays within 40 % of its value
+    without noise (measured +15 %, +11 %, +19 %); driven by s_q itself (T_D = h/100, the
+    filter a pass-through) it drifts (measured 11x, 67x, 240x: 757 N m on joint 3)."""
+    from ramgen.cbackend import simulate_c
+    from ramgen.sensing import Sensing
+    noisy = dataclasses.replace(scenario, sensing=Sensing(vision_noise=(2e-3,) * 3, seed=1))
+    clean = simulate_c(scenario).state["D"][-1]
+    filt = simulate_c(noisy).state["D"][-1]
+    raw_gains = dict(noisy.gains, T_D=np.array([[1e-5]]))
+    raw = simulate_c(dataclasses.replace(noisy, gains=raw_gains)).state["D"][-1]
+    print(f"\nD without noise {clean}, with 2 mm noise: filtered driver {filt}, unfiltered {raw}")
+    assert np.all(filt <= 1.4 * clean), (filt, clean)
+    assert np.all(raw >= 2.0 * clean), (raw, clean)

@@ -73,7 +73,7 @@ def _draw(rng, gm, opts: LawOptions, k: int):
             x_f=x + rng.normal(0, 0.01, m), W_k=ns.Yk(q, qd) + rng.normal(0, 0.1, (m, 6)),
             tau_prev=rng.normal(0, 5, n), shape=rng.normal(0, 1, n),
             regime=float(rng.integers(0, 2)), started=float(k % 2 if k < DRAWS - 2 else 1),
-            v_f=rng.normal(0, 0.5, n))
+            v_f=rng.normal(0, 0.5, n), s_f=rng.normal(0, 0.1, n))
         if k % 4 == 3:  # the previous command at an actuator limit (theta_k's freeze); just past
             # it, so that a shaping switch (tau_pre = tau_prev) is not a rounding-level tie
             vals["tau_prev"][rng.integers(0, n)] = 1.001 * TAU_LIMIT * rng.choice([-1, 1])

@@ -134,6 +134,49 @@ def test_lambda_fk_one_entry_list_only_for_one_row(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_law_gain_table_replaces_gains_for_its_law_only():
+    """[gains.paper] holds the paper law's own values: the paper law (and C-H, whose law is
+    the paper's) runs with them, the default law with [gains]; switching the law swaps them
+    and keeps every other entry."""
+    data = tomllib.loads(PAPER.read_text())
+    table, own = data["gains"], data["gains"]["paper"]
+    assert own and all(table[k] != v for k, v in own.items())
+    sc = load_scenario(PAPER)
+    paper, ch = sc.with_overrides(law="paper"), sc.with_overrides(scheme="ch")
+    for k, v in own.items():
+        assert sc.gains[k][0, 0] == table[k] and paper.gains[k][0, 0] == v and ch.gains[k][0, 0] == v
+    back = paper.with_overrides(law="default")
+    assert all(np.array_equal(back.gains[k], sc.gains[k]) for k in sc.gains) and back.gains.keys() == sc.gains.keys()
+    changed = replace(sc, gains=dict(sc.gains, Kp=3.0 * np.eye(3)))
+    assert np.array_equal(changed.with_overrides(law="paper").gains["Kp"], 3.0 * np.eye(3))
+    assert all(np.array_equal(paper.gains[k], sc.gains[k]) for k in sc.gains if k not in own)
+
+
+@pytest.mark.parametrize("text,field,msg", [
+    ("[gains.paper]\nL_r = 1.0\nfoo = 2.0\n", "gains.paper.foo", "unknown gain"),
+    ("[gains.paper]\nL_r = -1.0\n", "gains.paper.L_r", "must be > 0"),
+])
+def test_law_gain_table_checked_like_gains(tmp_path, text, field, msg):
+    src = PAPER.read_text()
+    start = src.index("[gains.paper]")
+    end = src.index("\n[", start + 1)
+    (tmp_path / "s.toml").write_text(src[:start] + text + src[end:])
+    line = one_line_error(ramgen("simulate", "--scenario", tmp_path / "s.toml", "--out", tmp_path / "o"))
+    assert f"{field}: {msg}" in line, line
+    assert not (tmp_path / "o").exists()
+
+
+def test_law_gain_entry_must_be_a_table(tmp_path):
+    src = PAPER.read_text()
+    start = src.index("[gains.paper]")
+    end = src.index("\n[", start + 1)
+    text = src[:start] + src[end:]
+    text = text.replace("alpha = 10.0", "paper = 1.0\nalpha = 10.0", 1)
+    (tmp_path / "s.toml").write_text(text)
+    line = one_line_error(ramgen("simulate", "--scenario", tmp_path / "s.toml", "--out", tmp_path / "o"))
+    assert "gains.paper: must be a table" in line, line
+
+
 def test_duplicated_task_refused(tmp_path):
     text = (ROOT / "robots" / "planar4.toml").read_text()
     text += '\n[[tasks]]\nname = "x3"\nkind = "squared_distance"\nfrom = "joint3"\nto = "tip"\n'
