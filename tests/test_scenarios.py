@@ -74,14 +74,14 @@ def test_default_law_holds_at_1khz():
     d1, p10 = run("ram", "default", 1000.0), run("ram", "paper", 10000.0)
     assert not d1.diverged
     ratio = rms_primary(d1) / rms_primary(p10)
-    assert np.all(ratio <= 1.25), ratio          # measured ~(0.97, 1.06)
-    assert np.nanmax(np.abs(d1.tau)) <= 100.0    # measured ~40 N m
+    assert np.all(ratio <= 1.25), ratio          # measured ~(0.43, 0.54)
+    assert np.nanmax(np.abs(d1.tau)) <= 100.0    # measured ~31 N m
 
 
 def test_default_law_rate_independent():
     d1, d10 = run("ram", "default", 1000.0), run("ram", "default", 10000.0)
     rel = np.abs(rms_primary(d1) - rms_primary(d10)) / rms_primary(d10)
-    assert np.all(rel <= 0.20), rel              # measured ~2 %
+    assert np.all(rel <= 0.20), rel              # measured ~0.2 %, 0.8 %
 
 
 @pytest.mark.parametrize("law,rate", [("default", 1000.0), ("paper", 10000.0)])
@@ -118,8 +118,8 @@ def test_shaped_torque_is_continuous():
     assert np.all(jump <= bound + 1e-12)
     assert np.all(jump <= 0.2 * np.abs(tau0) + np.abs(tau1 - tau0))
     # and nowhere along the run does the command jump by more than 5 N m in one period
-    # (measured max 2.5 N m, at t = 0.076 s in the start-up transient; the unshaped first
-    # step would be |tau(0)| = (5.6, 11.1, 7.0) N m, the shaped one is (0.61, 1.07, 0.61)).
+    # (measured max 1.2 N m, at t = 4.8 s in the singular window; the unshaped first
+    # step would be |tau(0)| = (5.4, 7.5, 1.7) N m, the shaped one is (0.68, 0.85, 0.10)).
     steps = np.abs(np.diff(r.tau, axis=0)).max()
     assert steps < 5.0, steps
 
