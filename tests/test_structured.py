@@ -177,5 +177,5 @@ def _chain_state(gm, opts, rng):
             "theta_dk": np.asarray(gm.f("theta_dk")(th_d, th_k)).ravel(), "D": np.full(n, 0.5),
             "P_d": np.eye(pd), "P_k": np.eye(pk), "y_d": np.zeros(n), "W1": np.zeros((n, pd)),
             "W2": np.zeros((n, pd)), "x_f": np.zeros(m), "W_k": np.zeros((m, pk)), "tau_prev": np.zeros(n),
-            "shape": np.zeros(n), "regime": 0.0, "started": 0.0, "v_f": np.zeros(n)}
+            "shape": np.zeros(n), "regime": 0.0, "started": 0.0, "v_f": np.zeros(n), "s_f": np.zeros(n)}
     return SL.pack({b.name: vals[b.name] for b in SL.blocks})
