@@ -10,7 +10,7 @@
 #ifndef PAPER_ARM_GAINS_H
 #define PAPER_ARM_GAINS_H
 
-/* The gains and initial estimates of scenarios/paper.toml (sha256 cc8649d93ffba216c0e9650ae940c2251bb8c6464a7204c8e337cb45a3f23a66),
+/* The gains and initial estimates of scenarios/paper.toml (sha256 f08545db8cb6866d7cdad5e65edeed557501d10423702a69fcfcca9e19d52db6),
  * for the C controllers of paper_arm, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
@@ -60,7 +60,7 @@ static inline void paper_arm_ram_gains_default(paper_arm_ram_gains *g) {
   g->T_D = 0.05;
   g->b_max = 25.0;
   g->v_max = 2.5;
-  g->T_v = 0.05;
+  g->T_v = 0.04;
   g->e_max = 0.05;
 }
 
