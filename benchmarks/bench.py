@@ -51,6 +51,7 @@ for p in (str(ROOT), str(HERE)):
 
 import casadi  # noqa: E402
 
+from ramgen.chains import chain_toml  # noqa: E402
 from ramgen.derive.robot import load_robot  # noqa: E402
 from ramgen.cbackend import library, simulate_c  # noqa: E402
 from ramgen.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
@@ -466,19 +467,6 @@ def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, ro
                  f"C {' '.join(CFLAGS)}, C++ {' '.join(CXXFLAGS)} (Pinocchio's algorithms run the wheel's "
                  f"precompiled code); Eigen {eigen}")
     return {k: float(np.median(v)) for k, v in T.items()}
-
-
-def chain_toml(n: int) -> str:
-    """robots/planar4.toml's pattern extended to n links: bent tool, in-plane gravity, tip
-    position with a squared-distance subtask (joint n-1 -> tip) from n = 3 on."""
-    links = "".join(f"[[links]]\nmass = {4.0 - 3.0 * i / n:.3f}\ninertia = {0.10 / (i + 1):.4f}\n"
-                    f"length = {0.40 - 0.2 * i / n:.3f}\ncom = {0.20 - 0.1 * i / n:.3f}\n\n" for i in range(n))
-    return (f'[robot]\nname = "chain{n}"\ndescription = "{n}-link planar chain (scaling benchmark)"\n'
-            f"gravity = [1.5, -9.0]\n\n{links}"
-            "[tool]\nmass = 0.5\ninertia = 0.004\nlength = 0.15\ncom = 0.06\ndeflection_deg = -20.0\n\n"
-            '[[tasks]]\nname = "x1"\nkind = "tip_position"\n\n'
-            + (f'[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint{n - 1}"\nto = "tip"\n'
-               if n >= 3 else ""))
 
 
 def measured_child(cmd, env=None):

@@ -1,0 +1,420 @@
+"""The sampled-loop check of a scenario's gains, and gains derived from the robot's inertia.
+
+The controller runs at period h with zero-order hold; its loops are continuous-time designs
+sampled at h.  Each loop is linearized along the desired motion and its discrete map over one
+period is checked for stability; the check reports, per loop, the critical period h_c (the
+loop is stable for h < h_c at every sample of the path) and per gain the largest value that
+holds at the scenario's h.
+
+Path samples
+------------
+The desired task trajectory is resolved kinematically with the robot file's (true)
+kinematics, the way the bounded resolution does it: q' = J1^+ (xd1' + a e1) + N1 v_f, v_f the
+first-order filter (T_v) of v = N1 A* (xd2' + a e2 - J2 J1^+ (xd1' + a e1)) saturated at
+v_max, A = J2 N1, A* its damped inverse with the Gaussian damping and the b_max floor,
+a = the scenario's alpha (the reference velocity the controller asks for, initial task error
+included), from the scenario's q(0), with steps dt = min(2 ms, duration/2000); gains the
+scenario omits take the paper's values here.  ``SAMPLES`` points of it, evenly spaced in
+time, give q, q' and q'' (central differences).  M, J, Y_d, Ybar and Y_k are evaluated there with the plant's theta_d
+(the robot file's, or the scenario's true tool) and the true theta_k: the check asks whether
+the loops hold on the plant the scenario simulates.
+
+The loops (s = qdr - qd, theta~ = theta - theta^)
+-------------------------------------------------
+1. **Joint loop** (gains Kp, Km1, Km2, alpha; refusal).  Within one period the torque is held,
+   so the velocity error obeys d qd_{k+1} = (I - h A) d qd_k with the torque's derivative in qd:
+
+       A = M^-1 (Kp + J1^T Km1 J1 + J2^T Km2 J2 + diag(D(0))/zeta) + alpha J1^+ J1
+
+   (the last term is Ybar theta_dk = M G xdot with G = -alpha J1^+ [I 0]; mu = 1, the worst
+   case; Coriolis terms neglected, O(|qd|)).  |1 - h l| < 1 for every eigenvalue l of A is
+   h < h_c = min_l 2 Re(l)/|l|^2; for a scalar Kp = k I that is k h / l_min(M) < 2 when Kp
+   dominates.  Beyond it the torque alternates sign every period and grows geometrically (the
+   measured failure of the paper's gains on light chains: Kp = 20 on a chain whose l_min(M)
+   is 0.008 kg m^2 gives h l = 2.5 at 1 kHz, growth 1.5-1.65 per period, |tau| > 1e4 N m
+   within 26 ms).
+2. **Task loop** (alpha; refusal).  With qd ~ qdr the task error obeys
+   e_{k+1} = e_k - alpha h e_{k-d}, d the vision delay in periods (latency + vision_every - 1),
+   stable for alpha h < 2 sin(pi / (2 (2d + 1))) (2 without delay).
+3. **theta_d loop** (Rd, k0_d; refusal).  s_{k+1} = (I - hA) s_k + h M^-1 Y theta~_k,
+   theta~_{k+1} = theta~_k - h P (Y^T s_k + W^T Rd W theta~_k), with Y = W = Y_d(q, qd, qdd) of
+   the path (the filtered regressors follow the slow path).  The gain: with P0 =
+   max(|P_d(0)|_2, k0_d/sqrt(p_d)) (the bounded-gain forgetting keeps |P|_F < k0_d), the paper
+   law's forward-Euler BGF may hold P = P0 I; the default law propagates P in information form,
+   P^-1 <- e^(-lambda h) P^-1 + h W^T Rd W, so the P it uses has h l_max(P W^T Rd W) < 1
+   whatever Rd and k0_d are: the check takes P = (I/P0 + h W^T Rd W)^-1.  Its spectral radius
+   must stay <= 1 (modes of eigenvalue 1 -- parameters the path does not excite -- are
+   neutral).
+4. **theta_dk loop** (L_dk, nu; refusal).  The coupling law as seen by s: with
+   u = Ybar theta~_dk, u_{k+1} = u_k - h c L_dk Ybar Ybar^T s_k, c = 1/(1 + nu |Ybar|_F^2)
+   (the paper law: c = 1), s_{k+1} = (I - hA) s_k + h M^-1 u_k; G as in 1.  Without the
+   normalization the loop gain grows like |Ybar|^2; with it, L_dk Ybar Ybar^T c <= L_dk / nu.
+5. **theta_k loop** (Rk, k0_k; refusal).  Forward Euler of theta_k' = -P_k (2 alpha Y1^T Km1 Y1 +
+   W_k^T Rk W_k) theta~_k (the tracking term with x~ ~ Y_k1 theta~_k, quasi-static): stable for
+   h l_max(P_k (...)) < 2, W_k = Y_k(q, qd) and P_k as in 3.
+6. **Robust-bound adaptation** (L_r; warning).  Once D/zeta is past the joint loop's bound the
+   tanh term chatters at the sampling rate with |s| = h D / (2 l_min(M)) (the relay's 2-cycle),
+   and D' = L_r |s| - N D grows exponentially when L_r h / (2 l_min(M)) > N: the bound is
+   L_r < 2 N l_min(M) / h (a describing-function argument, hence a warning).
+7. **Filters** (lambda_f, lambda_fk, T_v, T_shape).  The default law integrates them exactly
+   (stable for every h): a bandwidth beyond 1/h is only warned about (the filter then passes
+   nothing it was meant to smooth).  The paper law uses forward Euler: lambda h < 2 and
+   h < 2 T_v are refusals.  lambda_d h < 1 and lambda_k h < 1 are checked on load.
+
+A loop is *refused* when h >= h_c (margin h_c/h <= 1) and *warned* about when the margin is
+below 2.  The rate that holds is 1/h_c; with margin 2, 2/h_c.
+
+Derived defaults
+----------------
+Gains the scenario omits are derived (``derive_gains``), each from the robot's inertia along
+the path and the rate, for every robot:
+
+* Kp = w_J Mbar, Mbar the mean of M(q) over the path samples (inertia-shaped: M^-1 Kp ~ w_J I
+  in every direction), w_J = min(W_J, the largest w with joint-loop margin >= 4 at h);
+  W_J = 5 alpha (the joint loop five times faster than the task loop);
+* Km1 = 0.025 w_J lbar1, Km2 = 0.005 w_J lbar2 (the paper's ratios Km/Kp at its w_J),
+  lbar the smallest eigenvalue of the mean task-space inertia (J M^-1 J^T)^-1 of each level;
+* alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
+* nu = the smallest nu >= 5e-5 with theta_dk margin >= 4, by bisection;
+* Rd, Rk: the paper's 5 and 0.8 scaled down until their loops have margin >= 4;
+* L_r = min(1, 0.25 * 2 N l_min(M) / h);
+* lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
+* k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F);
+* the rest (zeta, S, N, lambda_d, lambda_k, lambda_max, eps, Delta, rho_dk, b_max, v_max, e_max)
+  are the paper scenario's values: they set shapes and geometric sizes, not rates.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .laws import LAMBDA_B_C
+
+SAMPLES = 60
+WARN_MARGIN = 2.0
+DERIVE_MARGIN = 4.0
+PAPER = {"alpha": 10.0, "Km1": 0.5, "Km2": 0.1, "Rd": 5.0, "Rk": 0.8, "lambda_f": 2.0, "lambda_fk": 20.0,
+         "L_dk": 1.2, "S": 0.1, "L_r": 1.0, "N": 0.1, "zeta": 0.01, "lambda_d": 1.0, "lambda_k": 5.0,
+         "k0_d": 20.0, "k0_k": 10.0, "lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "T_shape": 0.01,
+         "nu": 5e-5, "rho_dk": 0.4, "b_max": 25.0, "v_max": 2.5, "e_max": 0.05, "T_v": 0.05}
+
+
+@dataclass
+class Path:
+    """Samples of the desired motion, resolved kinematically, with the model there."""
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    M: list = field(default_factory=list)
+    J: list = field(default_factory=list)
+    Yd: list = field(default_factory=list)
+    Yk: list = field(default_factory=list)
+    m1: int = 0
+
+
+def plant_theta_d(sc) -> np.ndarray:
+    gm = sc.model
+    th = gm.theta_d if sc.plant_theta_d is None else np.asarray(sc.plant_theta_d, float)
+    if sc.tool:
+        from .physical import derived, physical_values
+        th = th + (derived(gm, {**physical_values(gm), **sc.tool})["theta_d"] - gm.theta_d)
+    return th
+
+
+def path_samples(sc, count: int = SAMPLES) -> Path:
+    """q, qd, qdd along the desired motion (module docstring) and M, J, Y_d, Y_k there."""
+    gm = sc.model
+    m1 = gm.tasks[0]["dim"]
+    th_d, th_k, th_kb = plant_theta_d(sc), gm.theta_k, gm.theta_kb
+    dt = min(2e-3, sc.duration / 2000)
+    steps = max(2, int(math.ceil(sc.duration / dt)))
+    tt = np.arange(steps + 1) * dt
+    xd, xv, _ = sc.desired(tt)
+    fJ, fx = gm.f("J"), gm.f("x")
+    pick = lambda key: _scalar(sc.gains, key) if key in sc.gains else PAPER[key]
+    alpha = min(pick("alpha"), 0.25 / dt)
+    lam_max, eps, b_max, v_max = pick("lambda_max"), pick("eps"), pick("b_max"), pick("v_max")
+    decay = math.exp(-dt / pick("T_v"))
+    q = np.array(sc.q0, float)
+    v_f = np.zeros(gm.n)
+    Q = np.empty((steps + 1, gm.n))
+    for k in range(steps + 1):
+        Q[k] = q
+        if k == steps:
+            break
+        J = np.asarray(fJ(q, th_k))
+        r = xv[k] + alpha * (xd[k] - np.asarray(fx(q, th_kb)).ravel())
+        J1 = J[:m1]
+        J1p = np.linalg.pinv(J1)
+        v1 = J1p @ r[:m1]
+        if gm.m > m1:
+            N1 = np.eye(gm.n) - J1p @ J1
+            U, sig, Vt = np.linalg.svd(J[m1:] @ N1, full_matrices=False)
+            lam2 = (lam_max * np.exp(-(sig / eps) ** 2)) ** 2
+            u2 = (sig * b_max / 2) ** 2
+            lam2 = lam2 + np.where(u2 < 1, LAMBDA_B_C / b_max ** 2 * (1 - u2) ** 2, 0.0)
+            v = N1 @ (Vt.T @ ((sig / (sig ** 2 + lam2)) * (U.T @ (r[m1:] - J[m1:] @ v1))))
+            nv = float(np.linalg.norm(v))
+            if nv > v_max / 2:
+                v = v * (v_max / 2) * (1 + math.tanh((nv - v_max / 2) / (v_max / 2))) / nv
+            v_f = v - decay * (v - v_f)
+            v1 = v1 + N1 @ v_f
+        q = q + dt * v1
+    QD = np.gradient(Q, dt, axis=0)
+    QDD = np.gradient(QD, dt, axis=0)
+    idx = np.unique(np.linspace(0, steps, count).round().astype(int))
+    P = Path(t=tt[idx], q=Q[idx], qd=QD[idx], qdd=QDD[idx], m1=m1)
+    for k in range(len(idx)):
+        qk, vk, ak = P.q[k], P.qd[k], P.qdd[k]
+        P.M.append(gm.eval("M", qk, th_d))
+        P.J.append(np.asarray(fJ(qk, th_k)))
+        P.Yd.append(gm.eval("Yd", qk, vk, ak))
+        P.Yk.append(gm.eval("Yk", qk, vk))
+    return P
+
+
+# ---------------------------------------------------------------------------- the loops
+
+def _g(gains, key):
+    v = gains[key]
+    return np.atleast_2d(np.asarray(v, float))
+
+
+def _scalar(gains, key):
+    return float(_g(gains, key)[0, 0])
+
+
+def joint_matrix(P: Path, k: int, gains: dict, D0, n: int) -> np.ndarray:
+    """A of the joint loop at path sample k (module docstring, item 1)."""
+    M, J, m1 = P.M[k], P.J[k], P.m1
+    B = _g(gains, "Kp") + J[:m1].T @ _g(gains, "Km1") @ J[:m1]
+    if J.shape[0] > m1 and "Km2" in gains:
+        B = B + J[m1:].T @ _g(gains, "Km2") @ J[m1:]
+    B = B + np.diag(np.asarray(D0, float)) / _scalar(gains, "zeta")
+    J1p = np.linalg.pinv(J[:m1])
+    return np.linalg.solve(M, B) + _scalar(gains, "alpha") * (J1p @ J[:m1])
+
+
+def joint_hcrit(P: Path, gains: dict, D0, n: int) -> tuple[float, int]:
+    """h_c of the joint loop and the path sample where it is smallest."""
+    best, where = math.inf, 0
+    for k in range(len(P.t)):
+        lam = np.linalg.eigvals(joint_matrix(P, k, gains, D0, n))
+        if np.any(lam.real <= 0):
+            return 0.0, k
+        hc = float(np.min(2 * lam.real / np.abs(lam) ** 2))
+        if hc < best:
+            best, where = hc, k
+    return best, where
+
+
+def _radius(Amat) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(Amat))))
+
+
+def _stable(Amat) -> bool:
+    return _radius(Amat) <= 1 + 1e-9
+
+
+def _hcrit_by_bisection(stable_at, h0: float) -> float:
+    """The largest h with stable_at(h) (assumed monotone), to 0.5 %, searched around h0."""
+    lo, hi = 0.0, h0
+    while stable_at(hi):
+        lo, hi = hi, hi * 2
+        if hi > 1e3 * h0:
+            return math.inf
+    while hi - lo > 5e-3 * hi:
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if stable_at(mid) else (lo, mid)
+    return lo
+
+
+def _iso(P0, k0, p):
+    return max(float(np.linalg.norm(P0, 2)), k0 / math.sqrt(p))
+
+
+def effective_gain(P0: float, W, R, h: float, law: str) -> np.ndarray:
+    """The adaptation gain P the theta update uses: P0 I for the paper law (forward Euler of
+    the BGF); for the default law the information-form update P^-1 = P0^-1 I + h W^T R W of
+    one period (module docstring, item 3), which keeps h l_max(P W^T R W) < 1."""
+    p = W.shape[1]
+    if law == "paper":
+        return P0 * np.eye(p)
+    return np.linalg.inv(np.eye(p) / P0 + h * (W.T @ R @ W))
+
+
+def theta_d_map(P: Path, k: int, gains, D0, n, Pd, h, law="default"):
+    A = joint_matrix(P, k, gains, D0, n)
+    M, Y = P.M[k], P.Yd[k]
+    Rd = _g(gains, "Rd")
+    p = Y.shape[1]
+    Pe = effective_gain(Pd, Y, Rd, h, law)
+    top = np.hstack([np.eye(n) - h * A, h * np.linalg.solve(M, Y)])
+    bot = np.hstack([-h * Pe @ Y.T, np.eye(p) - h * Pe @ (Y.T @ Rd @ Y)])
+    return np.vstack([top, bot])
+
+
+def theta_dk_map(P: Path, k: int, gains, D0, n, Ybar, h, law):
+    A = joint_matrix(P, k, gains, D0, n)
+    c = 1.0 if law == "paper" else 1.0 / (1.0 + _scalar(gains, "nu") * float(np.sum(Ybar ** 2)))
+    L = _scalar(gains, "L_dk")
+    top = np.hstack([np.eye(n) - h * A, h * np.linalg.inv(P.M[k])])
+    bot = np.hstack([-h * c * L * (Ybar @ Ybar.T), np.eye(n)])
+    return np.vstack([top, bot])
+
+
+def ybar_samples(gm, P: Path, gains) -> list:
+    """Ybar(q, qd, G) along the path, G = -alpha J1^+ [I 0] (module docstring, item 1)."""
+    out = []
+    alpha = _scalar(gains, "alpha")
+    for k in range(len(P.t)):
+        J = P.J[k]
+        G = np.zeros((gm.n, gm.m))
+        G[:, :P.m1] = -alpha * np.linalg.pinv(J[:P.m1])
+        out.append(np.asarray(gm.f("Ybar")(P.q[k], P.qd[k], G)))
+    return out
+
+
+@dataclass
+class Finding:
+    loop: str
+    gain: str            # the gain named in the message
+    value: float
+    bound: float         # largest value of the gain that holds at h (others fixed); inf: none
+    h_crit: float        # the loop is stable for h < h_crit
+    h: float
+    severity: str        # "ok" | "warn" | "refuse"
+    t_worst: float = 0.0
+    note: str = ""
+
+    @property
+    def margin(self) -> float:
+        return self.h_crit / self.h if self.h > 0 else math.inf
+
+    def message(self, src: str) -> str:
+        rate = 1 / self.h_crit if self.h_crit > 0 else math.inf
+        rate_s = "no rate" if not math.isfinite(rate) else f"a rate >= {rate:.4g} Hz ({2 * rate:.4g} Hz for margin 2)"
+        rel = ">" if self.gain.startswith("T_") else "<"
+        bound = "no value" if self.bound <= 0 else f"{self.gain} {rel} {self.bound:.4g}"
+        what = "unstable" if self.severity == "refuse" else f"margin {self.margin:.2f} < {WARN_MARGIN:g}"
+        return (f"{src}: gains.{self.gain} = {self.value:.4g}: the sampled {self.loop} loop is {what} at "
+                f"{1 / self.h:.4g} Hz (h_c = {self.h_crit:.4g} s, worst at t = {self.t_worst:.3g} s of the path); "
+                f"it holds with {bound} or {rate_s}{self.note}")
+
+
+def _severity(hc, h, refusing=True):
+    if hc <= h:
+        return "refuse" if refusing else "warn"
+    return "warn" if hc < WARN_MARGIN * h else "ok"
+
+
+def _scale_bound(gains, key, holds, value):
+    """The largest c * value of gains[key] with holds(gains'), by bisection on c (0 if none)."""
+    base = _g(gains, key)
+
+    def ok(c):
+        g2 = dict(gains)
+        g2[key] = base * c
+        return holds(g2)
+    if not ok(1e-9):
+        return 0.0
+    c = _hcrit_by_bisection(ok, 1.0)
+    return c * value
+
+
+def check(sc, P: Path | None = None) -> list[Finding]:
+    """The findings of every loop (module docstring), worst-first per loop."""
+    gm, g, h = sc.model, sc.gains, sc.h
+    if sc.options.scheme != "ram":
+        return []
+    P = P or path_samples(sc)
+    n = gm.n
+    D0 = sc.estimates["D"]
+    out = []
+    times = P.t
+
+    # 1. joint loop
+    hc, kw = joint_hcrit(P, g, D0, n)
+    kp = float(np.linalg.norm(_g(g, "Kp"), 2))
+    bound = kp
+    if hc <= WARN_MARGIN * h:
+        bound = _scale_bound(g, "Kp", lambda g2: joint_hcrit(P, g2, D0, n)[0] > h, kp)
+    out.append(Finding("joint", "Kp", kp, bound, hc, h, _severity(hc, h), times[kw],
+                       f" (h l_max(M^-1 K) = {2 * h / hc if hc > 0 else math.inf:.3g} > 2 is unstable; "
+                       f"l_min(M) = {min(np.linalg.eigvalsh(M).min() for M in P.M):.4g} kg m^2)"))
+    # 2. task loop
+    d = sc.sensing.vision_latency + sc.vision_every - 1
+    alpha = _scalar(g, "alpha")
+    hc = 2 * math.sin(math.pi / (2 * (2 * d + 1))) / alpha
+    out.append(Finding("task", "alpha", alpha, alpha * hc / h, hc, h, _severity(hc, h), 0.0,
+                       f" (vision delay {d} periods)"))
+    # 3. theta_d loop
+    Pd = _iso(sc.estimates["P_d"], _scalar(g, "k0_d"), len(gm.theta_d))
+
+    def theta_d_holds(gg, hh):
+        return all(_stable(theta_d_map(P, k, gg, D0, n, Pd, hh, sc.options.law)) for k in range(len(P.t)))
+    hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
+    rd = float(np.linalg.norm(_g(g, "Rd"), 2))
+    bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
+    out.append(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), 0.0,
+                       f" (with |P_d| <= {Pd:.3g}, from k0_d)"))
+    # 4. theta_dk loop
+    Yb = ybar_samples(gm, P, g)
+
+    def theta_dk_holds(gg, hh):
+        return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], hh, sc.options.law)) for k in range(len(P.t)))
+    hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
+    ldk = _scalar(g, "L_dk")
+    bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
+    out.append(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), 0.0,
+                       f" (nu = {_scalar(g, 'nu'):.3g})"))
+    # 5. theta_k loop
+    Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
+    lk = 0.0
+    for k in range(len(P.t)):
+        Y = P.Yk[k]
+        H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + Y.T @ _g(g, "Rk") @ Y
+        Pe = effective_gain(Pk, Y, _g(g, "Rk"), h, sc.options.law)
+        lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
+    hc = 2 / lk if lk > 0 else math.inf
+    rk = float(np.linalg.norm(_g(g, "Rk"), 2))
+    out.append(Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, _severity(hc, h), 0.0,
+                       f" (with |P_k| <= {Pk:.3g}, from k0_k)"))
+    # 6. robust bound
+    lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
+    lr, nN = _scalar(g, "L_r"), _scalar(g, "N")
+    hc = 2 * nN * lmin / lr
+    out.append(Finding("robust-bound adaptation", "L_r", lr, lr * hc / h, hc, h, _severity(hc, h, refusing=False),
+                       0.0, f" (D chatters and grows when L_r h / (2 l_min(M)) > N = {nN:g})"))
+    # 7. filters
+    paper = sc.options.law == "paper"
+    for key, rate in (("lambda_f", _scalar(g, "lambda_f")), ("lambda_fk", float(np.max(_g(g, "lambda_fk")))),
+                      ("T_v", 1 / _scalar(g, "T_v") if "T_v" in g else None),
+                      ("T_shape", 1 / _scalar(g, "T_shape"))):
+        if rate is None:
+            continue
+        euler = paper and key != "T_shape"
+        hc = (2 if euler else 1) / rate
+        val = 1 / rate if key.startswith("T_") else rate
+        bound = val * (h / hc if key.startswith("T_") else hc / h)
+        out.append(Finding("filter" if not key.startswith("T_") else "time-constant", key, val, bound, hc, h,
+                           _severity(hc, h, refusing=euler), 0.0,
+                           " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
+    return out
+
+
+def problems(findings) -> tuple[list, list]:
+    return ([f for f in findings if f.severity == "refuse"], [f for f in findings if f.severity == "warn"])
+
+
+def table(findings) -> str:
+    rows = ["loop | gain | value | holds below | h_c [s] | margin h_c/h | rate that holds [Hz] | verdict"]
+    for f in findings:
+        rows.append(" | ".join([f.loop, f.gain, f"{f.value:.4g}",
+                                "-" if not math.isfinite(f.bound) else f"{f.bound:.4g}",
+                                f"{f.h_crit:.4g}", f"{f.margin:.3g}",
+                                f"{1 / f.h_crit:.4g}" if f.h_crit > 0 else "none", f.severity]))
+    return "\n".join(rows)
