@@ -26,3 +26,38 @@ def chain_toml(n: int, scale: float = 1.0) -> str:
             '[[tasks]]\nname = "x1"\nkind = "tip_position"\n\n'
             + (f'[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint{n - 1}"\nto = "tip"\n'
                if n >= 3 else ""))
+
+
+def chain_scenario(gm, *, duration: float = 10.0, rate: float = 1000.0, amplitude: float = 0.15,
+                   gains: dict | None = None) -> dict:
+    """A figure-eight for the chain's tip (the paper's shape: x = c_x + A cos(0.2 pi t),
+    y = c_y + A sin(0.4 pi t), starting where the tip is at q(0)), the subtask held at its
+    initial value, a disturbance of the paper's kind on every joint (viscous, Coulomb, bias and
+    a 1 Hz torque, halving joint by joint outward), 50 % theta_d and 120 % theta_k initial
+    estimates.  ``gains`` (a [gains] table) is omitted by default: every gain is derived.
+    Returns the scenario as a dict for ``scenario_from_dict``."""
+    import numpy as np
+    n = gm.n
+    q0 = np.array(chain_pose(n))
+    x0 = gm.eval("x", q0, gm.theta_kb)
+    traj = [{"offset": float(x0[0]) - amplitude, "terms": [{"amplitude": amplitude, "frequency_hz": 0.1,
+                                                             "phase_deg": 90.0}]},
+            {"offset": float(x0[1]), "terms": [{"amplitude": amplitude, "frequency_hz": 0.2}]}]
+    traj += [{"offset": float(v)} for v in x0[2:]]
+    half = [0.5 ** i for i in range(n)]
+    return {"scenario": {"robot": gm.name, "duration": duration, "rate": rate, "scheme": "ram", "law": "default"},
+            "initial": {"q": [float(v) for v in q0], "qd": [0.0] * n},
+            "plant": {"substep": 1e-4},
+            "disturbance": {"viscous": [0.75 * f for f in half], "coulomb": [0.1 * f for f in half],
+                            "bias": [0.5 * f for f in half], "amplitude": [2.0 * f for f in half],
+                            "frequency_hz": 1.0},
+            "trajectory": traj,
+            "gains": dict(gains or {}),
+            "estimates": {"theta_d_scale": 0.5, "theta_k": [float(v) for v in gm.theta_k * 1.2],
+                          "theta_dk": "product", "D": [0.0] * n, "P_d": 2.5, "P_k": 1.5},
+            "limits": {"tau_max": 1e4}}
+
+
+def chain_pose(n: int) -> list:
+    """The start pose of ``chain_scenario``: bent, away from the chain's singularities."""
+    return [0.5] + [0.8] * (n - 1)

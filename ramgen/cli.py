@@ -88,6 +88,16 @@ def _parser() -> argparse.ArgumentParser:
                        help="folder of generated models (default: $RAMGEN_GENERATED, else the shipped ones)")
         p.add_argument("--out", type=Path, default=Path(out), help=f"output folder (default: {out})")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--force", action="store_true",
+                       help="run even when the sampled-loop gain check refuses the gains (it then warns)")
+    p = sub.add_parser("check-gains", help="the sampled-loop check of a scenario's gains at its rate",
+                       description="the sampled-loop check of a scenario's gains at its rate: one row per "
+                       "loop, exit 2 when a loop is unstable at the control period")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML file")
+    p.add_argument("--rate", type=_finite_positive("--rate"), default=None, help="control rate [Hz]")
+    p.add_argument("--law", default=None, help="paper | default (default: the scenario's)")
+    p.add_argument("--generated", type=Path, default=None, metavar="DIR", help="folder of generated models")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the findings as JSON")
     p = sub.add_parser("generate", help="derive robots' models and C controllers (SymPy -> CasADi -> C99)",
                        description="derive robots' models and C controllers (SymPy -> CasADi -> C99)")
     p.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
@@ -121,6 +131,8 @@ def save_result(r, folder: Path, prefix: str = ""):
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]
                        + [f"{r.diag[c][k, 0]:.9g}" for c in ("sigma", "damping", "mu")])
     metrics = compute_metrics(r)
+    if r.scenario.derived:
+        metrics["gains_derived"] = {k: np.asarray(r.scenario.gains[k]).tolist() for k in r.scenario.derived}
     (folder / f"{prefix}metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return metrics
 
@@ -175,11 +187,70 @@ def _run(sc, args, scheme=None):
     if args.law:
         kw["law"] = args.law
     sc = sc.with_overrides(**kw)
+    gate_gains(sc, force=args.force)
     every = storage_plan(sc, args.save_every)
     if args.backend == "c":
         from .cbackend import simulate_c
         return simulate_c(sc, progress=not args.no_progress, save_every=every)
     return simulate(sc, progress=not args.no_progress, save_every=every)
+
+
+def _gain_lines(sc):
+    from .gaincheck import check, problems
+    refused, warned = problems(check(sc))
+    return [f.message(sc.source) for f in refused], [f.message(sc.source) for f in warned]
+
+
+def gate_gains(sc, force: bool = False):
+    """The sampled-loop check before a run: warnings to stderr; an unstable loop refuses the
+    run in one line (exit 2) unless ``--force`` or ``[scenario] gain_check = "warn"``."""
+    if sc.derived:
+        print(f"{sc.source}: derived gains ({sc.options.tag} at {sc.rate:g} Hz): "
+              + ", ".join(f"{k} = {_short(sc.gains[k])}" for k in sc.derived), file=sys.stderr)
+    if sc.gain_check == "off" or sc.options.scheme != "ram":
+        return
+    refused, warned = _gain_lines(sc)
+    if refused and not force and sc.gain_check == "refuse":
+        more = f" (and {len(refused) - 1} more loops)" if len(refused) > 1 else ""
+        raise UsageError(refused[0] + more + "; --force or [scenario] gain_check = \"warn\" runs it anyway")
+    for line in refused + warned:
+        print(f"warning: {line}", file=sys.stderr)
+
+
+def _short(v) -> str:
+    a = np.asarray(v, float)
+    if a.size == 1:
+        return f"{a.item():.4g}"
+    if a.ndim == 2 and a.shape[0] == a.shape[1] and np.allclose(a, np.diag(np.diag(a))):
+        a = np.diag(a)
+    return "[" + ", ".join(f"{x:.4g}" for x in a.ravel()[:6]) + (", ...]" if a.size > 6 else "]")
+
+
+def cmd_check_gains(args) -> int:
+    """ramgen check-gains: the table of every loop; exit 2 when one is unstable."""
+    from .gaincheck import check, problems, table
+    from .scenario import load_scenario
+    sc = load_scenario(args.scenario)
+    kw = {"rate": args.rate}
+    if args.law:
+        kw["law"] = args.law
+    sc = sc.with_overrides(**kw)
+    if sc.options.scheme != "ram":
+        raise UsageError(f"{args.scenario}: scenario.scheme: the gain check covers the RAM controller")
+    findings = check(sc)
+    if sc.derived:
+        print("derived: " + ", ".join(f"{k} = {_short(sc.gains[k])}" for k in sc.derived))
+    print(f"{sc.source}: {sc.options.tag} at {sc.rate:g} Hz (h = {sc.h:g} s)")
+    print(table(findings))
+    if args.json:
+        rows = [{"loop": f.loop, "gain": f.gain, "value": f.value, "bound": f.bound if math.isfinite(f.bound) else None,
+                 "h_crit": f.h_crit if math.isfinite(f.h_crit) else None, "margin": f.margin if math.isfinite(f.margin) else None,
+                 "severity": f.severity} for f in findings]
+        args.json.write_text(json.dumps({"scenario": str(sc.source), "rate": sc.rate, "findings": rows}, indent=2) + "\n")
+    refused, warned = problems(findings)
+    for f in refused + warned:
+        print(("error: " if f.severity == "refuse" else "warning: ") + f.message(sc.source), file=sys.stderr)
+    return 2 if refused else 0
 
 
 def storage_plan(sc, save_every: int | None) -> int:
@@ -262,10 +333,14 @@ def main(argv=None) -> int:
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate, compare, sweep or generate")
+            raise UsageError("ramgen: choose a command: simulate, compare, check-gains, sweep or generate")
         if args.command == "generate":
             return cmd_generate(args)
         set_generated(getattr(args, "generated", None))
+        if args.command == "check-gains":
+            if args.law not in (None, "paper", "default"):
+                raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")
+            return cmd_check_gains(args)
         if getattr(args, "scheme", None) not in (None, "ram", "ch"):
             raise UsageError(f"ramgen simulate: --scheme: unknown scheme {args.scheme!r} (known: ram, ch)")
         if args.law not in (None, "paper", "default"):

@@ -287,7 +287,7 @@ class Finding:
     h_crit: float        # the loop is stable for h < h_crit
     h: float
     severity: str        # "ok" | "warn" | "refuse"
-    t_worst: float = 0.0
+    t_worst: float | None = None   # the path time of the worst sample (joint loop)
     note: str = ""
 
     @property
@@ -301,7 +301,8 @@ class Finding:
         bound = "no value" if self.bound <= 0 else f"{self.gain} {rel} {self.bound:.4g}"
         what = "unstable" if self.severity == "refuse" else f"margin {self.margin:.2f} < {WARN_MARGIN:g}"
         return (f"{src}: gains.{self.gain} = {self.value:.4g}: the sampled {self.loop} loop is {what} at "
-                f"{1 / self.h:.4g} Hz (h_c = {self.h_crit:.4g} s, worst at t = {self.t_worst:.3g} s of the path); "
+                f"{1 / self.h:.4g} Hz (h_c = {self.h_crit:.4g} s"
+                + ("" if self.t_worst is None else f", worst at t = {self.t_worst:.3g} s of the path") + "); "
                 f"it holds with {bound} or {rate_s}{self.note}")
 
 
@@ -325,8 +326,8 @@ def _scale_bound(gains, key, holds, value):
     return c * value
 
 
-def check(sc, P: Path | None = None) -> list[Finding]:
-    """The findings of every loop (module docstring), worst-first per loop."""
+def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
+    """The findings of every loop (module docstring), or of the loops named in ``loops``."""
     gm, g, h = sc.model, sc.gains, sc.h
     if sc.options.scheme != "ram":
         return []
@@ -342,14 +343,14 @@ def check(sc, P: Path | None = None) -> list[Finding]:
     bound = kp
     if hc <= WARN_MARGIN * h:
         bound = _scale_bound(g, "Kp", lambda g2: joint_hcrit(P, g2, D0, n)[0] > h, kp)
-    out.append(Finding("joint", "Kp", kp, bound, hc, h, _severity(hc, h), times[kw],
+    out.append(Finding("joint", "Kp", kp, bound, hc, h, _severity(hc, h), float(times[kw]),
                        f" (h l_max(M^-1 K) = {2 * h / hc if hc > 0 else math.inf:.3g} > 2 is unstable; "
                        f"l_min(M) = {min(np.linalg.eigvalsh(M).min() for M in P.M):.4g} kg m^2)"))
     # 2. task loop
     d = sc.sensing.vision_latency + sc.vision_every - 1
     alpha = _scalar(g, "alpha")
     hc = 2 * math.sin(math.pi / (2 * (2 * d + 1))) / alpha
-    out.append(Finding("task", "alpha", alpha, alpha * hc / h, hc, h, _severity(hc, h), 0.0,
+    out.append(Finding("task", "alpha", alpha, alpha * hc / h, hc, h, _severity(hc, h), None,
                        f" (vision delay {d} periods)"))
     # 3. theta_d loop
     Pd = _iso(sc.estimates["P_d"], _scalar(g, "k0_d"), len(gm.theta_d))
@@ -359,7 +360,7 @@ def check(sc, P: Path | None = None) -> list[Finding]:
     hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
     rd = float(np.linalg.norm(_g(g, "Rd"), 2))
     bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
-    out.append(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), 0.0,
+    out.append(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
                        f" (with |P_d| <= {Pd:.3g}, from k0_d)"))
     # 4. theta_dk loop
     Yb = ybar_samples(gm, P, g)
@@ -369,7 +370,7 @@ def check(sc, P: Path | None = None) -> list[Finding]:
     hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
     ldk = _scalar(g, "L_dk")
     bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
-    out.append(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), 0.0,
+    out.append(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
                        f" (nu = {_scalar(g, 'nu'):.3g})"))
     # 5. theta_k loop
     Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
@@ -381,14 +382,14 @@ def check(sc, P: Path | None = None) -> list[Finding]:
         lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
     hc = 2 / lk if lk > 0 else math.inf
     rk = float(np.linalg.norm(_g(g, "Rk"), 2))
-    out.append(Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, _severity(hc, h), 0.0,
+    out.append(Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, _severity(hc, h), None,
                        f" (with |P_k| <= {Pk:.3g}, from k0_k)"))
     # 6. robust bound
     lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
     lr, nN = _scalar(g, "L_r"), _scalar(g, "N")
     hc = 2 * nN * lmin / lr
     out.append(Finding("robust-bound adaptation", "L_r", lr, lr * hc / h, hc, h, _severity(hc, h, refusing=False),
-                       0.0, f" (D chatters and grows when L_r h / (2 l_min(M)) > N = {nN:g})"))
+                       None, f" (D chatters and grows when L_r h / (2 l_min(M)) > N = {nN:g})"))
     # 7. filters
     paper = sc.options.law == "paper"
     for key, rate in (("lambda_f", _scalar(g, "lambda_f")), ("lambda_fk", float(np.max(_g(g, "lambda_fk")))),
@@ -401,9 +402,9 @@ def check(sc, P: Path | None = None) -> list[Finding]:
         val = 1 / rate if key.startswith("T_") else rate
         bound = val * (h / hc if key.startswith("T_") else hc / h)
         out.append(Finding("filter" if not key.startswith("T_") else "time-constant", key, val, bound, hc, h,
-                           _severity(hc, h, refusing=euler), 0.0,
+                           _severity(hc, h, refusing=euler), None,
                            " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
-    return out
+    return [f for f in out if loops is None or f.loop in loops]
 
 
 def problems(findings) -> tuple[list, list]:
@@ -418,3 +419,96 @@ def table(findings) -> str:
                                 f"{f.h_crit:.4g}", f"{f.margin:.3g}",
                                 f"{1 / f.h_crit:.4g}" if f.h_crit > 0 else "none", f.severity]))
     return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------- derived defaults
+
+def _mean_task_inertia_min(P: Path, rows: slice) -> float:
+    L = np.mean([np.linalg.inv(J[rows] @ np.linalg.solve(M, J[rows].T)) for M, J in zip(P.M, P.J)], axis=0)
+    return float(np.linalg.eigvalsh((L + L.T) / 2).min())
+
+
+def derive_gains(sc, missing) -> dict:
+    """Values for the gains named in ``missing`` (module docstring, "Derived defaults"); the
+    scenario's other gains are kept.  Returns name -> array in the gains layout's shape."""
+    gm, h = sc.model, sc.h
+    n, m = gm.n, gm.m
+    missing = [k for k in missing]
+    g = dict(sc.gains)
+    out = {}
+
+    def put(key, val):
+        if key in missing:
+            arr = np.atleast_2d(np.asarray(val, float))
+            out[key] = g[key] = arr if arr.shape != (1, m) else arr.T
+
+    for key, val in PAPER.items():
+        if key not in ("alpha", "Km1", "Km2", "Rd", "Rk", "lambda_f", "lambda_fk", "L_r", "k0_d", "k0_k",
+                       "T_shape", "nu", "T_v"):
+            put(key, val)
+    put("lambda_f", min(PAPER["lambda_f"], 0.1 / h))
+    put("lambda_fk", np.full((m, 1), min(PAPER["lambda_fk"], 0.1 / h)))
+    put("T_shape", max(PAPER["T_shape"], 10 * h))
+    put("k0_d", max(PAPER["k0_d"], 3 * float(np.linalg.norm(sc.estimates["P_d"]))))
+    put("k0_k", max(PAPER["k0_k"], 3 * float(np.linalg.norm(sc.estimates["P_k"]))))
+    put("alpha", min(PAPER["alpha"], 0.5 / h))
+    alpha = _scalar(g, "alpha")
+    put("T_v", 1 / (2 * alpha))
+    # the path with the task gains now known; the inertia along it
+    sc_g = _with_gains(sc, g)
+    P = path_samples(sc_g)
+    m1 = P.m1
+    Mbar = np.mean(P.M, axis=0)
+    Mbar = (Mbar + Mbar.T) / 2
+    lam1 = _mean_task_inertia_min(P, slice(0, m1))
+    lam2 = _mean_task_inertia_min(P, slice(m1, m)) if m > m1 else 0.0
+    D0 = sc.estimates["D"]
+
+    def joint_set(w):
+        gg = dict(g)
+        if "Kp" in missing:
+            gg["Kp"] = w * Mbar
+        if "Km1" in missing:
+            gg["Km1"] = 0.025 * w * lam1 * np.eye(m1)
+        if "Km2" in missing and m > m1:
+            gg["Km2"] = 0.005 * w * lam2 * np.eye(m - m1)
+        return gg
+    if any(k in missing for k in ("Kp", "Km1", "Km2")):
+        w_bw = 5 * alpha
+        holds = lambda w: joint_hcrit(P, joint_set(w), D0, n)[0] >= DERIVE_MARGIN * h
+        w = w_bw if holds(w_bw) else _hcrit_by_bisection(holds, w_bw)
+        for key, val in joint_set(w).items():
+            if key in ("Kp", "Km1", "Km2") and key in missing:
+                put(key, val)
+    lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
+    nN = _scalar(g, "N")
+    put("L_r", min(PAPER["L_r"], 2 * nN * lmin / (DERIVE_MARGIN * h)))
+    if "nu" in missing:
+        put("nu", PAPER["nu"])
+        Yb = ybar_samples(gm, P, g)
+
+        def dk_holds(nu):
+            gg = dict(g, nu=np.array([[nu]]))
+            return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], DERIVE_MARGIN * h, sc.options.law))
+                       for k in range(len(P.t)))
+        nu = PAPER["nu"]
+        while not dk_holds(nu) and nu < 1e6:
+            nu *= 2
+        put("nu", nu)
+    put("Rd", PAPER["Rd"] * np.eye(n))
+    put("Rk", PAPER["Rk"] * np.eye(m))
+    for key, loop in (("Rd", "theta_d adaptation"), ("Rk", "theta_k adaptation")):
+        if key in missing:
+            val = PAPER[key]
+            for _ in range(40):
+                f = next(x for x in check(_with_gains(sc, g), P, loops=(loop,)) if x.loop == loop)
+                if f.margin >= DERIVE_MARGIN:
+                    break
+                val /= 2
+                put(key, val * np.eye(n if key == "Rd" else m))
+    return out
+
+
+def _with_gains(sc, gains):
+    from dataclasses import replace
+    return replace(sc, gains=gains)

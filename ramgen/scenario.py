@@ -45,6 +45,8 @@ class Scenario:
     resolution_given: bool = True            # False: the resolution follows the law (its own)
     sensing: Sensing = field(default_factory=Sensing)
     tool: dict = field(default_factory=dict)   # plant.tool: the true tool, where it differs from the robot file
+    derived: tuple = ()                      # gains the file omits, derived (ramgen.gaincheck.derive_gains)
+    gain_check: str = "refuse"               # the sampled-loop check before a run: refuse | warn | off
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -78,6 +80,8 @@ class Scenario:
         if "duration" in kw and not (math.isfinite(kw["duration"]) and kw["duration"] > 0):
             raise ScenarioError(self.source, "--duration", f"must be > 0, got {kw['duration']!r}")
         out = replace(self, options=opts, **kw)
+        if out.derived and ("rate" in kw or "scheme" in kw or "law" in kw):
+            out = _derive_missing(out, out.derived)   # derived for the new rate / variant
         if out.steps < 1:
             raise ScenarioError(self.source, "--duration", f"shorter than one control period (1/{out.rate:g} s)")
         _check_gain_set(out)
@@ -194,6 +198,7 @@ def _check_gain_set(sc: Scenario):
 
 
 GAIN_NONNEG = ("nu",)
+GAIN_CHECK = ("refuse", "warn", "off")
 PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
 NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, estimates and [limits]
 
@@ -202,7 +207,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
     loading generated/<robot> again (sweeps build many scenarios of one robot)."""
     head = _table(src, data, "scenario")
-    _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution"))
+    _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution", "gain_check"))
     robot = _get(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
@@ -222,6 +227,9 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                     None if res is None else str(res))
     if int(round(duration * rate)) < 1:
         raise ScenarioError(src, "scenario.duration", f"shorter than one control period (1/{rate:g} s)")
+    gain_check = _get(src, head, "scenario", "gain_check", "refuse")
+    if gain_check not in GAIN_CHECK:
+        raise ScenarioError(src, "scenario.gain_check", f"must be one of {', '.join(GAIN_CHECK)}, got {gain_check!r}")
 
     ini = _table(src, data, "initial")
     _keys(src, "initial", ini, ("q", "q_deg", "qd"))
@@ -339,9 +347,23 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
-                  tool=parse_tool(src, gm, plant.get("tool", {})))
+                  tool=parse_tool(src, gm, plant.get("tool", {})), gain_check=gain_check)
+    layout = gains_layout(gm, sc.options)
+    missing = tuple(b.name for b in layout.blocks if b.name not in NOT_GAINS and b.name not in gains)
+    if missing:
+        sc = _derive_missing(sc, missing)
     _check_gain_set(sc)
     return sc
+
+
+def _derive_missing(sc: Scenario, names) -> Scenario:
+    """The scenario with the gains ``names`` derived from the robot's inertia and the rate."""
+    from .gaincheck import derive_gains
+    keep = {k: v for k, v in sc.gains.items() if k not in names}
+    need = tuple(b.name for b in gains_layout(sc.model, sc.options).blocks
+                 if b.name not in NOT_GAINS and b.name not in keep)
+    base = replace(sc, gains=keep)
+    return replace(sc, gains={**keep, **derive_gains(base, need)}, derived=need)
 
 
 def load_scenario(path: str | Path, model: GeneratedModel | None = None) -> Scenario:

@@ -43,7 +43,6 @@ def test_compare_writes_table(tmp_path):
 
 
 BAD = [
-    ("missing gain", ("Kp = 20.0 ", "# Kp removed "), "gains.Kp"),
     ("negative gain", ("alpha = 10.0", "alpha = -10.0"), "gains.alpha"),
     ("zero gain", ("L_dk = 1.2", "L_dk = 0.0"), "gains.L_dk"),
     ("wrong matrix size", ("Kp = 20.0 ", "Kp = [[20.0, 0.0], [0.0, 20.0]] "), "gains.Kp"),

@@ -1,0 +1,276 @@
+"""The sampled-loop gain check (ramgen/gaincheck.py): its linearization against the controller's
+own derivative, its verdict against closed-loop runs, the derived defaults on planar chains,
+and the command line."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ramgen import gaincheck
+from ramgen.chains import chain_scenario, chain_toml
+from ramgen.laws import LawOptions, input_layout, state_layout
+from ramgen.model import load_model
+from ramgen.scenario import scenario_from_dict
+from ramgen.simulate import controller_function, gains_vector, initial_state, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = (ROOT / "scenarios/paper.toml").read_text()
+PAPER_GAINS = __import__("tomllib").loads(PAPER)["gains"]
+
+
+@pytest.fixture(scope="module")
+def planar4():
+    return load_model("planar4")
+
+
+def planar4_scenario(gm, gains=None, duration=10.0, rate=1000.0):
+    return scenario_from_dict(chain_scenario(gm, duration=duration, rate=rate, gains=gains), "<planar4>", gm)
+
+
+def paper_gains(m, **over):
+    return dict(PAPER_GAINS, lambda_fk=[20.0] * m, **over)
+
+
+def one_sample(sc, q):
+    gm = sc.model
+    P = gaincheck.Path(t=np.zeros(1), q=q[None], qd=np.zeros((1, gm.n)), qdd=np.zeros((1, gm.n)),
+                       m1=gm.tasks[0]["dim"])
+    P.M.append(gm.eval("M", q, gaincheck.plant_theta_d(sc)))
+    P.J.append(gm.eval("J", q, gm.theta_k))
+    return P
+
+
+def test_joint_loop_is_the_steps_derivative(planar4):
+    """The joint loop's A: d tau / d qd of the controller step (CasADi AD, the step's own graph)
+    equals -M A at a state with exact estimates, zero task error and qd = 0 (where the Coriolis
+    and adaptation terms vanish), for random poses, with D > 0 so the robust term's slope
+    D/zeta is in it."""
+    gm = planar4
+    sc = planar4_scenario(gm, gains=paper_gains(gm.m))
+    opts = sc.options
+    step = controller_function(gm, opts)
+    SL, IL = state_layout(gm, opts), input_layout(gm)
+    rng = np.random.default_rng(8)
+    checked = 0
+    D = rng.uniform(0.1, 1.0, gm.n)
+    for _ in range(40):
+        q = np.array(sc.q0) + rng.uniform(-0.4, 0.4, gm.n)
+        x = gm.eval("x", q, gm.theta_kb)
+        st = SL.unpack(initial_state(sc))
+        vals = {b.name: np.asarray(st[b.name]) for b in SL.blocks}
+        vals.update(theta_d=gm.theta_d, theta_k=gm.theta_k, theta_dk=gm.theta_dk, D=D, started=1.0,
+                    x_f=x)
+        s0 = SL.pack(vals)
+        zi = ca.SX.sym("in", IL.size)
+        tau = step(s0, zi, gains_vector(sc))[2][diag_tau(gm)]
+        qd_slice = IL.slice("qd")
+        dtau = ca.Function("d", [zi], [ca.jacobian(tau, zi)[:, qd_slice.start:qd_slice.stop]])
+        u = IL.pack({"t": 0.0, "q": q, "qd": np.zeros(gm.n), "x": x, "xd": x, "xd_dot": np.zeros(gm.m),
+                     "xd_ddot": np.zeros(gm.m)})
+        diag = np.asarray(step(s0, u, gains_vector(sc))[2]).ravel()
+        if diag[diag_mu(gm)] != 1.0:   # mu = 1 is the check's worst case; skip damped poses
+            continue
+        P = one_sample(sc, q)
+        A = gaincheck.joint_matrix(P, 0, sc.gains, D, gm.n)
+        got = np.asarray(dtau(u))
+        want = -P.M[0] @ A
+        assert np.allclose(got, want, rtol=1e-10, atol=1e-10 * np.abs(want).max()), (got, want)
+        checked += 1
+    assert checked >= 20
+
+
+def diag_tau(gm):
+    from ramgen.laws import diag_layout
+    s = diag_layout(gm).slice("tau")
+    return slice(s.start, s.stop)
+
+
+def diag_mu(gm):
+    from ramgen.laws import diag_layout
+    return diag_layout(gm).slice("mu").start
+
+
+def test_critical_period_is_where_the_sampled_map_loses_stability(planar4):
+    """h_c = min 2 Re(l)/|l|^2 over the eigenvalues l of A: the spectral radius of I - h A
+    crosses 1 there."""
+    gm = planar4
+    sc = planar4_scenario(gm, gains=paper_gains(gm.m))
+    P = gaincheck.path_samples(sc, 12)
+    D0 = np.zeros(gm.n)
+    hc, k = gaincheck.joint_hcrit(P, sc.gains, D0, gm.n)
+    A = gaincheck.joint_matrix(P, k, sc.gains, D0, gm.n)
+    rad = lambda h: np.abs(np.linalg.eigvals(np.eye(gm.n) - h * A)).max()
+    assert rad(hc * (1 - 1e-6)) < 1 < rad(hc * (1 + 1e-6))
+    for j in range(len(P.t)):   # and it is the smallest over the samples
+        Aj = gaincheck.joint_matrix(P, j, sc.gains, D0, gm.n)
+        assert np.abs(np.linalg.eigvals(np.eye(gm.n) - hc * (1 - 1e-6) * Aj)).max() < 1
+
+
+def lighter(sc, scale):
+    """The same scenario on a plant whose masses and inertias are all times ``scale``
+    (theta_d is linear in them)."""
+    return replace(sc, plant_theta_d=scale * sc.model.theta_d)
+
+
+def test_verdict_agrees_with_the_closed_loop(planar4):
+    """Kp just inside the joint loop's bound tracks; well outside it diverges (and the check
+    refuses it); the 0.5x-inertia planar4 with the paper's Kp = 20 is refused and diverges at
+    1 kHz, and holds at the rate the check names for margin 2."""
+    gm = planar4
+    base = lighter(planar4_scenario(gm, gains=paper_gains(gm.m), duration=1.0), 0.5)
+    f = {x.gain: x for x in gaincheck.check(base)}["Kp"]
+    assert f.severity == "refuse" and f.bound < 20.0
+    r = simulate(base, progress=False)
+    assert r.diverged, "the check refused Kp = 20 but the run held"
+    fast = base.with_overrides(rate=float(np.ceil(2 / f.h_crit / 100) * 100))
+    assert {x.gain: x for x in gaincheck.check(fast)}["Kp"].severity == "ok"
+    r = simulate(fast, progress=False)
+    assert not r.diverged
+    for c, diverges in ((0.8, False), (1.4, True)):
+        gains = dict(base.gains, Kp=c * f.bound * np.eye(gm.n))
+        sc = replace(base, gains=gains)
+        verdict = {x.gain: x for x in gaincheck.check(sc)}["Kp"]
+        assert (verdict.severity == "refuse") == diverges, (c, verdict)
+        r = simulate(sc, progress=False)
+        assert r.diverged == diverges, (c, f.bound, r.diverged_at)
+
+
+def test_paper_scenario_passes_at_1khz(scenario):
+    findings = gaincheck.check(scenario)
+    refused, _ = gaincheck.problems(findings)
+    assert not refused, [x.message("paper") for x in refused]
+    joint = next(x for x in findings if x.loop == "joint")
+    assert joint.margin > 4
+
+
+@pytest.fixture(scope="module")
+def chains(tmp_path_factory):
+    """Generated planar chains (the scaling benchmark's pattern), on demand."""
+    out = tmp_path_factory.mktemp("chains")
+    made = {}
+
+    def get(n):
+        if n not in made:
+            src = out / f"chain{n}.toml"
+            src.write_text(chain_toml(n))
+            env = dict(os.environ, PYTHONHASHSEED="0")
+            p = subprocess.run([sys.executable, "-m", "ramgen.derive", "--out", str(out / "gen"), str(src)],
+                               env=env, capture_output=True, text=True, timeout=600)
+            assert p.returncode == 0, p.stderr
+            made[n] = load_model(f"chain{n}", out / "gen")
+        return made[n]
+    return get
+
+
+def derived_run(gm, rate=1000.0):
+    from ramgen.cbackend import simulate_c
+    sc = scenario_from_dict(chain_scenario(gm, duration=10.0, rate=rate), f"<chain{gm.n}>", gm)
+    assert set(sc.derived) >= {"Kp", "Km1", "alpha", "nu", "L_r"}
+    refused, _ = gaincheck.problems(gaincheck.check(sc))
+    assert not refused, [x.message(gm.name) for x in refused]
+    r = simulate_c(sc)
+    assert not r.diverged, (gm.name, r.diverged_at, r.divergence_reason)
+    e = (r.xd - r.x)[r.t >= 1.0, :2]
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    assert np.all(rms < 3e-3), (gm.name, rms)
+    return sc, r, rms
+
+
+def test_derived_defaults_hold_on_chain3(chains):
+    """The 3-link chain, every gain derived, at 1 kHz on the figure-eight with the disturbance:
+    no divergence, RMS tip error after 1 s below 3 mm (measured: README table)."""
+    derived_run(chains(3))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [4, 5, 6, 7])
+def test_derived_defaults_hold_on_longer_chains(chains, n):
+    derived_run(chains(n))
+
+
+def test_derived_gains_follow_the_rate(planar4):
+    """At 100 Hz the derived Kp is limited by the rate (joint margin 4), at 1 kHz by the
+    bandwidth 5 alpha; an override of the rate derives them again."""
+    gm = planar4
+    sc = planar4_scenario(gm)
+    slow = sc.with_overrides(rate=100.0)
+    kp1, kp01 = np.linalg.norm(sc.gains["Kp"]), np.linalg.norm(slow.gains["Kp"])
+    assert kp01 < kp1
+    j1 = next(x for x in gaincheck.check(sc) if x.loop == "joint")
+    j01 = next(x for x in gaincheck.check(slow) if x.loop == "joint")
+    assert j1.margin > gaincheck.DERIVE_MARGIN
+    assert j01.margin == pytest.approx(gaincheck.DERIVE_MARGIN, rel=0.02)
+    given = planar4_scenario(gm, gains={"Kp": 7.0}).with_overrides(rate=100.0)
+    assert "Kp" not in given.derived and np.allclose(given.gains["Kp"], 7.0 * np.eye(gm.n))
+
+
+# ------------------------------------------------------------------ command line
+
+def ramgen(*args):
+    return subprocess.run([sys.executable, "-m", "ramgen", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+
+
+def test_check_gains_command(tmp_path):
+    p = ramgen("check-gains", "--json", tmp_path / "c.json")
+    assert p.returncode == 0, p.stderr
+    assert "joint | Kp | 20" in p.stdout
+    rows = json.loads((tmp_path / "c.json").read_text())["findings"]
+    assert {r["loop"] for r in rows} >= {"joint", "task", "theta_d adaptation", "theta_dk adaptation"}
+    assert all(r["severity"] != "refuse" for r in rows)
+
+
+def test_refusal_one_line_exit_2_nothing_written(tmp_path):
+    bad = tmp_path / "stiff.toml"
+    bad.write_text(PAPER.replace("Kp = 20.0 ", "Kp = 400.0 ", 1))
+    out = tmp_path / "out"
+    p = ramgen("simulate", "--scenario", bad, "--duration", "0.05", "--out", out, "--no-progress")
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "gains.Kp = 400" in lines[0] and "Hz" in lines[0] and str(bad) in lines[0], p.stderr
+    assert "Traceback" not in p.stderr and not out.exists()
+    p = ramgen("check-gains", "--scenario", bad)
+    assert p.returncode == 2 and "gains.Kp = 400" in p.stderr
+    p = ramgen("simulate", "--scenario", bad, "--duration", "0.05", "--out", out, "--no-progress", "--force")
+    assert p.returncode in (0, 3), p.stderr
+    assert "warning:" in p.stderr and (out / "metrics.json").exists()
+    warn = tmp_path / "warn.toml"
+    warn.write_text(PAPER.replace("Kp = 20.0 ", "Kp = 400.0 ", 1).replace('law = "default"',
+                                                                          'law = "default"\ngain_check = "warn"', 1))
+    p = ramgen("simulate", "--scenario", warn, "--duration", "0.05", "--out", tmp_path / "o2", "--no-progress")
+    assert p.returncode in (0, 3) and "warning:" in p.stderr
+
+
+@pytest.mark.parametrize("edit,field", [
+    (('law = "default"', 'law = "default"\ngain_check = "maybe"'), "scenario.gain_check"),
+    (("Kp = 20.0 ", "Kp = -1.0 "), "gains.Kp"),
+])
+def test_bad_input_one_line(tmp_path, edit, field):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PAPER.replace(*edit, 1))
+    for cmd in ("check-gains", "simulate"):
+        p = ramgen(cmd, "--scenario", bad, *(("--out", tmp_path / "o") if cmd == "simulate" else ()))
+        assert p.returncode == 2
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and field in lines[0] and "Traceback" not in p.stderr, p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_omitted_gains_are_derived_and_stated(tmp_path):
+    sc = tmp_path / "nokp.toml"
+    sc.write_text(PAPER.replace("Kp = 20.0 ", "# Kp derived ", 1).replace("nu = 5e-5 ", "# nu derived ", 1))
+    out = tmp_path / "out"
+    p = ramgen("simulate", "--scenario", sc, "--duration", "0.2", "--out", out, "--no-progress")
+    assert p.returncode == 0, p.stderr
+    assert "derived gains" in p.stderr and "Kp = [" in p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["gains_derived"]) == {"Kp", "nu"}
+    assert np.array(m["gains_derived"]["Kp"]).shape == (3, 3)
