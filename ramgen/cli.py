@@ -187,8 +187,8 @@ def _run(sc, args, scheme=None):
     if args.law:
         kw["law"] = args.law
     sc = sc.with_overrides(**kw)
-    gate_gains(sc, force=args.force)
     every = storage_plan(sc, args.save_every)
+    gate_gains(sc, force=args.force)
     if args.backend == "c":
         from .cbackend import simulate_c
         return simulate_c(sc, progress=not args.no_progress, save_every=every)
@@ -196,9 +196,11 @@ def _run(sc, args, scheme=None):
 
 
 def _gain_lines(sc):
+    """Messages of the refused loops (the smallest margin first) and of the warned ones."""
     from .gaincheck import check, problems
     refused, warned = problems(check(sc))
-    return [f.message(sc.source) for f in refused], [f.message(sc.source) for f in warned]
+    refused = sorted(refused, key=lambda f: f.margin)
+    return [f.message(sc.source) for f in refused], [f.message(sc.source) for f in warned], refused
 
 
 def gate_gains(sc, force: bool = False):
@@ -209,9 +211,9 @@ def gate_gains(sc, force: bool = False):
               + ", ".join(f"{k} = {_short(sc.gains[k])}" for k in sc.derived), file=sys.stderr)
     if sc.gain_check == "off" or sc.options.scheme != "ram":
         return
-    refused, warned = _gain_lines(sc)
+    refused, warned, found = _gain_lines(sc)
     if refused and not force and sc.gain_check == "refuse":
-        more = f" (and {len(refused) - 1} more loops)" if len(refused) > 1 else ""
+        more = (" (also unstable: " + ", ".join(f"gains.{f.gain}" for f in found[1:]) + ")") if len(found) > 1 else ""
         raise UsageError(refused[0] + more + "; --force or [scenario] gain_check = \"warn\" runs it anyway")
     for line in refused + warned:
         print(f"warning: {line}", file=sys.stderr)

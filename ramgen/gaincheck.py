@@ -13,11 +13,14 @@ kinematics, the way the bounded resolution does it: q' = J1^+ (xd1' + a e1) + N1
 first-order filter (T_v) of v = N1 A* (xd2' + a e2 - J2 J1^+ (xd1' + a e1)) saturated at
 v_max, A = J2 N1, A* its damped inverse with the Gaussian damping and the b_max floor,
 a = the scenario's alpha (the reference velocity the controller asks for, initial task error
-included), from the scenario's q(0), with steps dt = min(2 ms, duration/2000); gains the
-scenario omits take the paper's values here.  ``SAMPLES`` points of it, evenly spaced in
-time, give q, q' and q'' (central differences).  M, J, Y_d, Ybar and Y_k are evaluated there with the plant's theta_d
-(the robot file's, or the scenario's true tool) and the true theta_k: the check asks whether
-the loops hold on the plant the scenario simulates.
+included), from the scenario's q(0), over the run's first min(duration, 30 s), with steps
+dt = min(2 ms, that/2000); gains the scenario omits take the paper's values here.
+``SAMPLES`` points of it, evenly spaced in time, give q, q' and q'' (central differences).
+M, J, Y_d, Ybar and Y_k are evaluated there with the plant's theta_d (the robot file's, or
+the scenario's true theta_d and tool) and the true theta_k: the check asks whether the loops
+hold on the plant the scenario simulates.  The controller's filtered regressors W_d
+(lambda_f, from Y_a and Y_b) and W_k (lambda_fk, from Y_k) are run along the whole path with
+the controller's own exact filters and read at the samples.
 
 The loops (s = qdr - qd, theta~ = theta - theta^)
 -------------------------------------------------
@@ -29,16 +32,20 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    (the last term is Ybar theta_dk = M G xdot with G = -alpha J1^+ [I 0]; mu = 1, the worst
    case; Coriolis terms neglected, O(|qd|)).  |1 - h l| < 1 for every eigenvalue l of A is
    h < h_c = min_l 2 Re(l)/|l|^2; for a scalar Kp = k I that is k h / l_min(M) < 2 when Kp
-   dominates.  Beyond it the torque alternates sign every period and grows geometrically (the
-   measured failure of the paper's gains on light chains: Kp = 20 on a chain whose l_min(M)
-   is 0.008 kg m^2 gives h l = 2.5 at 1 kHz, growth 1.5-1.65 per period, |tau| > 1e4 N m
-   within 26 ms).
+   dominates.  The robust term's slope D/zeta grows as D is learnt and takes part of the
+   margin: the finding states the D (on every joint) up to which the loop stays stable
+   (measured: the 6-link chain with the paper's gains sits at margin 1.0004 with D = 0; its
+   distal D reached 0.1 N m, margin 0.7 with D(t), and it diverged at 1.98 s).  Beyond h_c the
+   torque alternates sign every period and grows geometrically: the
+   measured failure of the paper's gains (Kp = 20) on light chains at 1 kHz (planar4 with
+   0.8x its masses and inertias: margin 0.97, diverged at 0.109 s; 0.6x: 0.73, 0.019 s; 1.0x
+   and 1.2x, margins 1.21 and 1.45, track -- tests/test_gaincheck.py).
 2. **Task loop** (alpha; refusal).  With qd ~ qdr the task error obeys
    e_{k+1} = e_k - alpha h e_{k-d}, d the vision delay in periods (latency + vision_every - 1),
    stable for alpha h < 2 sin(pi / (2 (2d + 1))) (2 without delay).
 3. **theta_d loop** (Rd, k0_d; refusal).  s_{k+1} = (I - hA) s_k + h M^-1 Y theta~_k,
-   theta~_{k+1} = theta~_k - h P (Y^T s_k + W^T Rd W theta~_k), with Y = W = Y_d(q, qd, qdd) of
-   the path (the filtered regressors follow the slow path).  The gain: with P0 =
+   theta~_{k+1} = theta~_k - h P (Y^T s_k + W^T Rd W theta~_k), with Y = Y_d(q, qd, qdd) of the
+   path (Y_dr with qdr ~ qd) and W = W_d, the filtered regressor.  The gain: with P0 =
    max(|P_d(0)|_2, k0_d/sqrt(p_d)) (the bounded-gain forgetting keeps |P|_F < k0_d), the paper
    law's forward-Euler BGF may hold P = P0 I; the default law propagates P in information form,
    P^-1 <- e^(-lambda h) P^-1 + h W^T Rd W, so the P it uses has h l_max(P W^T Rd W) < 1
@@ -51,7 +58,8 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    normalization the loop gain grows like |Ybar|^2; with it, L_dk Ybar Ybar^T c <= L_dk / nu.
 5. **theta_k loop** (Rk, k0_k; refusal).  Forward Euler of theta_k' = -P_k (2 alpha Y1^T Km1 Y1 +
    W_k^T Rk W_k) theta~_k (the tracking term with x~ ~ Y_k1 theta~_k, quasi-static): stable for
-   h l_max(P_k (...)) < 2, W_k = Y_k(q, qd) and P_k as in 3.
+   h l_max(P_k (...)) < 2, Y_k1 the primary rows of Y_k(q, qd), W_k the filtered Y_k, and P_k
+   as in 3 (information form in the default law).
 6. **Robust-bound adaptation** (L_r; warning).  Once D/zeta is past the joint loop's bound the
    tanh term chatters at the sampling rate with |s| = h D / (2 l_min(M)) (the relay's 2-cycle),
    and D' = L_r |s| - N D grows exponentially when L_r h / (2 l_min(M)) > N: the bound is
@@ -62,7 +70,10 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    h < 2 T_v are refusals.  lambda_d h < 1 and lambda_k h < 1 are checked on load.
 
 A loop is *refused* when h >= h_c (margin h_c/h <= 1) and *warned* about when the margin is
-below 2.  The rate that holds is 1/h_c; with margin 2, 2/h_c.
+below 2.  The rate that holds is 1/h_c; with margin 2, 2/h_c.  The maps of 3 and 4 contain the
+joint loop: where their h_c is the joint loop's (within 2 %) the joint loop's finding names
+the gain and theirs is not repeated.  The gain bound of 1, 3 and 4 is found by bisection on
+the scale of that gain (others fixed); for 2, 5, 6 and 7 the loop is linear in gain * h.
 
 Derived defaults
 ----------------
@@ -75,7 +86,7 @@ the path and the rate, for every robot:
 * Km1 = 0.025 w_J lbar1, Km2 = 0.005 w_J lbar2 (the paper's ratios Km/Kp at its w_J),
   lbar the smallest eigenvalue of the mean task-space inertia (J M^-1 J^T)^-1 of each level;
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
-* nu = the smallest nu >= 5e-5 with theta_dk margin >= 4, by bisection;
+* nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
 * Rd, Rk: the paper's 5 and 0.8 scaled down until their loops have margin >= 4;
 * L_r = min(1, 0.25 * 2 N l_min(M) / h);
 * lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
@@ -93,6 +104,7 @@ import numpy as np
 from .laws import LAMBDA_B_C
 
 SAMPLES = 60
+PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run when shorter)
 WARN_MARGIN = 2.0
 DERIVE_MARGIN = 4.0
 PAPER = {"alpha": 10.0, "Km1": 0.5, "Km2": 0.1, "Rd": 5.0, "Rk": 0.8, "lambda_f": 2.0, "lambda_fk": 20.0,
@@ -112,6 +124,8 @@ class Path:
     J: list = field(default_factory=list)
     Yd: list = field(default_factory=list)
     Yk: list = field(default_factory=list)
+    Wd: list = field(default_factory=list)   # the filtered regressor of the theta_d prediction error
+    Wk: list = field(default_factory=list)   # the filtered kinematic regressor
     m1: int = 0
 
 
@@ -129,8 +143,9 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     gm = sc.model
     m1 = gm.tasks[0]["dim"]
     th_d, th_k, th_kb = plant_theta_d(sc), gm.theta_k, gm.theta_kb
-    dt = min(2e-3, sc.duration / 2000)
-    steps = max(2, int(math.ceil(sc.duration / dt)))
+    span = min(sc.duration, PATH_SPAN)
+    dt = min(2e-3, span / 2000)
+    steps = max(2, int(math.ceil(span / dt)))
     tt = np.arange(steps + 1) * dt
     xd, xv, _ = sc.desired(tt)
     fJ, fx = gm.f("J"), gm.f("x")
@@ -167,6 +182,22 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     QDD = np.gradient(QD, dt, axis=0)
     idx = np.unique(np.linspace(0, steps, count).round().astype(int))
     P = Path(t=tt[idx], q=Q[idx], qd=QD[idx], qdd=QDD[idx], m1=m1)
+    # the controller's filtered regressors along the whole path (its filters, exact over dt)
+    N = steps + 1
+    Ya, Yb, Yk = (_mapped(gm, f, Q, QD) for f in ("Ya", "Yb", "Yk"))
+    a_f = math.exp(-pick("lambda_f") * dt)
+    lam_fk = np.asarray(sc.gains["lambda_fk"], float).ravel() if "lambda_fk" in sc.gains \
+        else np.full(gm.m, PAPER["lambda_fk"])
+    a_k = np.exp(-lam_fk * dt)[:, None]
+    W1, W2, Wk = Ya[0].copy(), np.zeros_like(Yb[0]), np.zeros_like(Yk[0])
+    keep = set(idx.tolist())
+    for j in range(N):
+        if j in keep:
+            P.Wd.append(pick("lambda_f") * (Ya[j] - W1) + W2)
+            P.Wk.append(Wk.copy())
+        W1 = a_f * W1 + (1 - a_f) * Ya[j]
+        W2 = a_f * W2 + (1 - a_f) * Yb[j]
+        Wk = a_k * Wk + (1 - a_k) * Yk[j]
     for k in range(len(idx)):
         qk, vk, ak = P.q[k], P.qd[k], P.qdd[k]
         P.M.append(gm.eval("M", qk, th_d))
@@ -174,6 +205,14 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
         P.Yd.append(gm.eval("Yd", qk, vk, ak))
         P.Yk.append(gm.eval("Yk", qk, vk))
     return P
+
+
+def _mapped(gm, name, Q, QD) -> np.ndarray:
+    """The regressor ``name``(q, qd) at every row of Q, QD: array (rows, r, c)."""
+    f = gm.f(name)
+    r, c = f.size_out(0)
+    out = np.asarray(f.map(Q.shape[0])(Q.T, QD.T))       # r x (c * rows), one column block per row
+    return out.reshape(r, Q.shape[0], c).transpose(1, 0, 2)
 
 
 # ---------------------------------------------------------------------------- the loops
@@ -209,6 +248,17 @@ def joint_hcrit(P: Path, gains: dict, D0, n: int) -> tuple[float, int]:
         if hc < best:
             best, where = hc, k
     return best, where
+
+
+def robust_room(P: Path, gains: dict, D0, n: int, h: float) -> float:
+    """The largest D (the same on every joint, on top of D(0)) with the joint loop stable at h:
+    the robust term D tanh(s/zeta) has slope D/zeta, which adds to the joint loop's gain as the
+    bound D is learnt (module docstring, item 1)."""
+    D0 = np.asarray(D0, float)
+    if joint_hcrit(P, gains, D0, n)[0] <= h:
+        return 0.0
+    ok = lambda d: joint_hcrit(P, gains, D0 + d, n)[0] > h
+    return _hcrit_by_bisection(ok, 0.01 * _scalar(gains, "zeta") / h)
 
 
 def _radius(Amat) -> float:
@@ -248,12 +298,12 @@ def effective_gain(P0: float, W, R, h: float, law: str) -> np.ndarray:
 
 def theta_d_map(P: Path, k: int, gains, D0, n, Pd, h, law="default"):
     A = joint_matrix(P, k, gains, D0, n)
-    M, Y = P.M[k], P.Yd[k]
+    M, Y, W = P.M[k], P.Yd[k], P.Wd[k]
     Rd = _g(gains, "Rd")
     p = Y.shape[1]
-    Pe = effective_gain(Pd, Y, Rd, h, law)
+    Pe = effective_gain(Pd, W, Rd, h, law)
     top = np.hstack([np.eye(n) - h * A, h * np.linalg.solve(M, Y)])
-    bot = np.hstack([-h * Pe @ Y.T, np.eye(p) - h * Pe @ (Y.T @ Rd @ Y)])
+    bot = np.hstack([-h * Pe @ Y.T, np.eye(p) - h * Pe @ (W.T @ Rd @ W)])
     return np.vstack([top, bot])
 
 
@@ -339,13 +389,16 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
 
     # 1. joint loop
     hc, kw = joint_hcrit(P, g, D0, n)
+    hc_joint = hc
     kp = float(np.linalg.norm(_g(g, "Kp"), 2))
     bound = kp
     if hc <= WARN_MARGIN * h:
         bound = _scale_bound(g, "Kp", lambda g2: joint_hcrit(P, g2, D0, n)[0] > h, kp)
+    d_room = robust_room(P, g, D0, n, h)
     out.append(Finding("joint", "Kp", kp, bound, hc, h, _severity(hc, h), float(times[kw]),
-                       f" (h l_max(M^-1 K) = {2 * h / hc if hc > 0 else math.inf:.3g} > 2 is unstable; "
-                       f"l_min(M) = {min(np.linalg.eigvalsh(M).min() for M in P.M):.4g} kg m^2)"))
+                       f" (h l_max(M^-1 K) = {2 * h / hc if hc > 0 else math.inf:.3g}, unstable above 2; "
+                       f"l_min(M) = {min(np.linalg.eigvalsh(M).min() for M in P.M):.4g} kg m^2; the robust "
+                       f"term's slope D/zeta keeps it stable up to D = {d_room:.3g} N m)"))
     # 2. task loop
     d = sc.sensing.vision_latency + sc.vision_every - 1
     alpha = _scalar(g, "alpha")
@@ -360,8 +413,8 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
     rd = float(np.linalg.norm(_g(g, "Rd"), 2))
     bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
-    out.append(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
-                       f" (with |P_d| <= {Pd:.3g}, from k0_d)"))
+    out.append(_adaptation(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
+                                   f" (with |P_d| <= {Pd:.3g}, from k0_d)"), hc_joint))
     # 4. theta_dk loop
     Yb = ybar_samples(gm, P, g)
 
@@ -370,15 +423,15 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
     ldk = _scalar(g, "L_dk")
     bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
-    out.append(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
-                       f" (nu = {_scalar(g, 'nu'):.3g})"))
+    out.append(_adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
+                                   f" (nu = {_scalar(g, 'nu'):.3g})"), hc_joint))
     # 5. theta_k loop
     Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
     lk = 0.0
     for k in range(len(P.t)):
-        Y = P.Yk[k]
-        H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + Y.T @ _g(g, "Rk") @ Y
-        Pe = effective_gain(Pk, Y, _g(g, "Rk"), h, sc.options.law)
+        Y, W = P.Yk[k], P.Wk[k]
+        H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + W.T @ _g(g, "Rk") @ W
+        Pe = effective_gain(Pk, W, _g(g, "Rk"), h, sc.options.law)
         lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
     hc = 2 / lk if lk > 0 else math.inf
     rk = float(np.linalg.norm(_g(g, "Rk"), 2))
@@ -405,6 +458,15 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
                            _severity(hc, h, refusing=euler), None,
                            " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
     return [f for f in out if loops is None or f.loop in loops]
+
+
+def _adaptation(f: Finding, hc_joint: float) -> Finding:
+    """An adaptation loop whose h_c is the joint loop's (its map contains the joint loop) adds
+    nothing: the joint loop's finding names the gain."""
+    if f.h_crit >= 0.98 * hc_joint and f.severity != "ok":
+        f.severity, f.bound = "ok", f.value
+        f.note += " (limited by the joint loop)"
+    return f
 
 
 def problems(findings) -> tuple[list, list]:

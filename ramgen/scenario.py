@@ -81,7 +81,7 @@ class Scenario:
             raise ScenarioError(self.source, "--duration", f"must be > 0, got {kw['duration']!r}")
         out = replace(self, options=opts, **kw)
         if out.derived and ("rate" in kw or "scheme" in kw or "law" in kw):
-            out = _derive_missing(out, out.derived)   # derived for the new rate / variant
+            out = derive_missing(out, out.derived)   # derived for the new rate / variant
         if out.steps < 1:
             raise ScenarioError(self.source, "--duration", f"shorter than one control period (1/{out.rate:g} s)")
         _check_gain_set(out)
@@ -351,12 +351,12 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     layout = gains_layout(gm, sc.options)
     missing = tuple(b.name for b in layout.blocks if b.name not in NOT_GAINS and b.name not in gains)
     if missing:
-        sc = _derive_missing(sc, missing)
+        sc = derive_missing(sc, missing)
     _check_gain_set(sc)
     return sc
 
 
-def _derive_missing(sc: Scenario, names) -> Scenario:
+def derive_missing(sc: Scenario, names) -> Scenario:
     """The scenario with the gains ``names`` derived from the robot's inertia and the rate."""
     from .gaincheck import derive_gains
     keep = {k: v for k, v in sc.gains.items() if k not in names}

@@ -112,6 +112,10 @@ def test_critical_period_is_where_the_sampled_map_loses_stability(planar4):
     for j in range(len(P.t)):   # and it is the smallest over the samples
         Aj = gaincheck.joint_matrix(P, j, sc.gains, D0, gm.n)
         assert np.abs(np.linalg.eigvals(np.eye(gm.n) - hc * (1 - 1e-6) * Aj)).max() < 1
+    # the robust term's room: the joint loop holds with D just below it, not just above
+    room = gaincheck.robust_room(P, sc.gains, D0, gm.n, sc.h)
+    assert gaincheck.joint_hcrit(P, sc.gains, D0 + 0.99 * room, gm.n)[0] > sc.h
+    assert gaincheck.joint_hcrit(P, sc.gains, D0 + 1.01 * room, gm.n)[0] < sc.h
 
 
 def lighter(sc, scale):
@@ -141,6 +145,19 @@ def test_verdict_agrees_with_the_closed_loop(planar4):
         assert (verdict.severity == "refuse") == diverges, (c, verdict)
         r = simulate(sc, progress=False)
         assert r.diverged == diverges, (c, f.bound, r.diverged_at)
+
+
+@pytest.mark.parametrize("scale", [0.6, 0.8, 1.0, 1.2])
+def test_verdict_on_lighter_planar4_with_the_paper_gains(scale):
+    """The paper's gains on planar4 (tests/test_other_robots.py's circle) at 1 kHz on plants of
+    0.6 ... 1.2x the masses and inertias: the check refuses exactly the runs that diverge
+    (measured: margin 0.73 and 0.97 diverge at 0.019 and 0.109 s; 1.21 and 1.45 track)."""
+    from test_other_robots import scenario as other_scenario
+    sc = lighter(other_scenario("planar4", [0.3, 0.6, 0.5, 0.4], duration=2.0), scale)
+    refused, _ = gaincheck.problems(gaincheck.check(sc))
+    r = simulate(sc, progress=False)
+    assert bool(refused) == r.diverged, (scale, [x.message("planar4") for x in refused], r.diverged_at)
+    assert r.diverged == (scale < 1.0)
 
 
 def test_paper_scenario_passes_at_1khz(scenario):

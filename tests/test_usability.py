@@ -186,10 +186,15 @@ def test_chunked_decimated_runs_equal_the_full_rate_run(monkeypatch):
 @needs_cc
 def test_diverged_run_exits_3_with_results(tmp_path):
     """The paper's laws at 1 kHz diverge near 4.6 s: results are written, exit 3, the
-    cut windows carry their real end, the figures are drawn."""
+    cut windows carry their real end, the figures are drawn.  (The gain check refuses them
+    at 1 kHz -- the coupling loop needs ~9 kHz -- so the run is forced.)"""
     out = tmp_path / "div"
     p = ramgen("simulate", "--law", "paper", "--backend", "c", "--duration", "6", "--out", out, "--no-progress")
+    assert p.returncode == 2 and "unstable" in p.stderr and "gains.L_dk" in p.stderr and not out.exists(), p.stderr
+    p = ramgen("simulate", "--law", "paper", "--backend", "c", "--duration", "6", "--out", out, "--no-progress",
+               "--force")
     assert p.returncode == 3, p.stderr
+    assert "warning:" in p.stderr and "theta_dk adaptation" in p.stderr
     line = p.stderr.strip().splitlines()[-1]
     assert re.search(r"ram_paper diverged at t = 4\.\d{4} s \(.+\); results up to then are written", line), line
     m = json.loads((out / "metrics.json").read_text())
