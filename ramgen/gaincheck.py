@@ -87,7 +87,9 @@ the path and the rate, for every robot:
   lbar the smallest eigenvalue of the mean task-space inertia (J M^-1 J^T)^-1 of each level;
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
-* Rd, Rk: the paper's 5 and 0.8 scaled down until their loops have margin >= 4;
+* Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
+  raises it (in the default law the theta_d loop's margin is set by its tracking coupling
+  Y_dr P Y_dr^T through M^-1, which Rd does not lower: then Rd stays 5);
 * L_r = min(1, 0.25 * 2 N l_min(M) / h);
 * lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
 * k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F);
@@ -561,13 +563,18 @@ def derive_gains(sc, missing) -> dict:
     put("Rk", PAPER["Rk"] * np.eye(m))
     for key, loop in (("Rd", "theta_d adaptation"), ("Rk", "theta_k adaptation")):
         if key in missing:
+            dim = n if key == "Rd" else m
             val = PAPER[key]
-            for _ in range(40):
-                f = next(x for x in check(_with_gains(sc, g), P, loops=(loop,)) if x.loop == loop)
-                if f.margin >= DERIVE_MARGIN:
+            margin = next(x for x in check(_with_gains(sc, g), P, loops=(loop,))).margin
+            for _ in range(20):   # halve while that raises the margin (it may not: item 3)
+                if margin >= DERIVE_MARGIN:
                     break
-                val /= 2
-                put(key, val * np.eye(n if key == "Rd" else m))
+                put(key, val / 2 * np.eye(dim))
+                new = next(x for x in check(_with_gains(sc, g), P, loops=(loop,))).margin
+                if new <= 1.01 * margin:
+                    put(key, val * np.eye(dim))
+                    break
+                val, margin = val / 2, new
     return out
 
 
