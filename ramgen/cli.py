@@ -200,7 +200,12 @@ def _gain_lines(sc):
     from .gaincheck import check, problems
     refused, warned = problems(check(sc))
     refused = sorted(refused, key=lambda f: f.margin)
-    return [f.message(sc.source) for f in refused], [f.message(sc.source) for f in warned], refused
+    path = [f for f in warned if f.loop == "path"]
+    msgs = [f.message(sc.source) for f in refused]
+    if msgs and path:   # the refusal's one line says why its samples may be unreliable
+        msgs[0] += (f"; note: the desired motion is not reachable ({path[0].value:.3g} m off at "
+                    f"t = {path[0].t_worst:.3g} s), the samples there are unreliable")
+    return msgs, [f.message(sc.source) for f in warned], refused
 
 
 def gate_gains(sc, force: bool = False):

@@ -24,6 +24,10 @@ the controller's own exact filters and read at the samples.
 
 The loops (s = qdr - qd, theta~ = theta - theta^)
 -------------------------------------------------
+0. **Path** (warning).  When the kinematic path stays more than REACH_TOL = 1 cm from the
+   desired primary task after its first second, the motion leaves the workspace or crosses a
+   singularity of the primary task: the samples there (huge qd, qdd) make every finding
+   unreliable, and the check says so first.
 1. **Joint loop** (gains Kp, Km1, Km2, alpha; refusal).  Within one period the torque is held,
    so the velocity error obeys d qd_{k+1} = (I - h A) d qd_k with the torque's derivative in qd:
 
@@ -108,6 +112,7 @@ from .laws import LAMBDA_B_C
 SAMPLES = 60
 PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run when shorter)
 WARN_MARGIN = 2.0
+REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
 DERIVE_MARGIN = 4.0
 PAPER = {"alpha": 10.0, "Km1": 0.5, "Km2": 0.1, "Rd": 5.0, "Rk": 0.8, "lambda_f": 2.0, "lambda_fk": 20.0,
          "L_dk": 1.2, "S": 0.1, "L_r": 1.0, "N": 0.1, "zeta": 0.01, "lambda_d": 1.0, "lambda_k": 5.0,
@@ -252,6 +257,18 @@ def joint_hcrit(P: Path, gains: dict, D0, n: int) -> tuple[float, int]:
     return best, where
 
 
+def path_error(gm, P: Path, sc) -> tuple[float, float]:
+    """The largest primary-task error [m] of the kinematic path after its first second (or
+    after half the run), and when."""
+    xd, _, _ = sc.desired(P.t)
+    late = P.t >= min(1.0, sc.duration / 2)
+    err = [float(np.linalg.norm(gm.eval("x", q, gm.theta_kb)[:P.m1] - xd[k, :P.m1]))
+           for k, q in enumerate(P.q)]
+    err = np.where(late, err, 0.0)
+    k = int(np.argmax(err))
+    return float(err[k]), float(P.t[k])
+
+
 def robust_room(P: Path, gains: dict, D0, n: int, h: float) -> float:
     """The largest D (the same on every joint, on top of D(0)) with the joint loop stable at h:
     the robust term D tanh(s/zeta) has slope D/zeta, which adds to the joint loop's gain as the
@@ -347,6 +364,9 @@ class Finding:
         return self.h_crit / self.h if self.h > 0 else math.inf
 
     def message(self, src: str) -> str:
+        if self.loop == "path":
+            return (f"{src}: trajectory: the desired motion is not reachable: the kinematic path is "
+                    f"{self.value:.3g} m from the primary task at t = {self.t_worst:.3g} s{self.note}")
         rate = 1 / self.h_crit if self.h_crit > 0 else math.inf
         rate_s = "no rate" if not math.isfinite(rate) else f"a rate >= {rate:.4g} Hz ({2 * rate:.4g} Hz for margin 2)"
         rel = ">" if self.gain.startswith("T_") else "<"
@@ -389,6 +409,13 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     out = []
     times = P.t
 
+    # 0. the path itself: a desired motion the arm cannot follow makes every sample unreliable
+    reach = path_error(gm, P, sc)
+    if reach[0] > REACH_TOL:
+        out.append(Finding("path", "trajectory", reach[0], REACH_TOL, math.inf, h, "warn", reach[1],
+                           " (the kinematic resolution of the desired primary task stays this far [m] from it: "
+                           "the motion leaves the workspace or crosses a singularity of the primary task, and "
+                           "the loops' findings there are unreliable)"))
     # 1. joint loop
     hc, kw = joint_hcrit(P, g, D0, n)
     hc_joint = hc

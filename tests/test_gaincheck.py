@@ -160,6 +160,18 @@ def test_verdict_on_lighter_planar4_with_the_paper_gains(scale):
     assert r.diverged == (scale < 1.0)
 
 
+def test_unreachable_motion_is_flagged():
+    """planar2 (two links) cannot follow the 0.15 m figure-eight from its pose: the check says
+    so first (a warning), instead of only blaming the loops its singular samples upset."""
+    gm = load_model("planar2")
+    sc = scenario_from_dict(chain_scenario(gm), "<planar2>", gm)
+    f = gaincheck.check(sc)
+    assert f[0].loop == "path" and f[0].severity == "warn" and f[0].value > 0.05
+    assert "not reachable" in f[0].message("planar2")
+    reachable = scenario_from_dict(chain_scenario(gm, amplitude=0.03), "<planar2>", gm)
+    assert all(x.loop != "path" for x in gaincheck.check(reachable))
+
+
 def test_paper_scenario_passes_at_1khz(scenario):
     findings = gaincheck.check(scenario)
     refused, _ = gaincheck.problems(findings)
