@@ -239,8 +239,12 @@ def joint_matrix(P: Path, k: int, gains: dict, D0, n: int) -> np.ndarray:
     """A of the joint loop at path sample k (module docstring, item 1)."""
     M, J, m1 = P.M[k], P.J[k], P.m1
     B = _g(gains, "Kp") + J[:m1].T @ _g(gains, "Km1") @ J[:m1]
-    if J.shape[0] > m1 and "Km2" in gains:
-        B = B + J[m1:].T @ _g(gains, "Km2") @ J[m1:]
+    off, i = m1, 2
+    while J.shape[0] > off and f"Km{i}" in gains:   # each lower level's rows, its own Km_i
+        K = np.atleast_2d(_g(gains, f"Km{i}"))
+        Ji = J[off:off + K.shape[0]]
+        B = B + Ji.T @ K @ Ji
+        off, i = off + K.shape[0], i + 1
     B = B + np.diag(np.asarray(D0, float)) / _scalar(gains, "zeta")
     J1p = np.linalg.pinv(J[:m1])
     return np.linalg.solve(M, B) + _scalar(gains, "alpha") * (J1p @ J[:m1])

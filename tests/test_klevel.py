@@ -153,3 +153,11 @@ def test_structured_step_equals_unrolled_on_three_levels(sc5, opts):
         st = np.asarray(out[0]).ravel()
         compared += 1
     assert compared >= 30, compared
+
+
+def test_sampled_loop_check_takes_every_level(sc5):
+    """The gain check's joint loop sums J_i^T K_mi J_i over the three levels: it runs on the
+    shipped planar5 scenario and refuses nothing at 1 kHz."""
+    from ramgen.gaincheck import check, problems
+    refusals, _ = problems(check(sc5))
+    assert not refusals, refusals
