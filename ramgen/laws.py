@@ -175,6 +175,7 @@ def controller_support(gm: GeneratedModel) -> str | None:
         _split_tasks(gm)
     except ValueError as exc:
         return str(exc)
+<<<<<<< HEAD
     if "urdf" in gm.manifest and not SPATIAL_CONTROLLERS:
         return (f"{gm.name}: the controllers of a URDF arm are not generated yet (their C is not yet "
                 "under the checks of the planar robots' controllers; ramgen.laws.SPATIAL_CONTROLLERS)")
@@ -187,6 +188,11 @@ def controller_support(gm: GeneratedModel) -> str | None:
 SPATIAL_CONTROLLERS = False
 
 
+=======
+    return None
+
+
+>>>>>>> e5c72ed (The Panda's controllers (structured steps) with a third level, the elbow's height; scenarios/panda_weld.toml: a seam with a corner, the torch axis vertical, the elbow held, the level-3 algorithmic singularity on the first leg (3.7-7.8 s), the Panda's torque limits)
 def _split_tasks(gm: GeneratedModel) -> list[int]:
     """Rows per priority level: each task of the robot file one level, in priority order."""
     rows = [int(t["dim"]) for t in gm.tasks]
