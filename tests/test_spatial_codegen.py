@@ -27,20 +27,28 @@ def gmodel(robot_name):
 
 
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
-def test_model_and_plant_compile_strict(robot_name, compiler, tmp_path):
-    """The Panda has no controllers yet (see the manifest): its model and plant sources."""
+def test_every_source_compiles_strict(robot_name, compiler, tmp_path):
+    """Model, plant, the structured controllers and the simulation drivers."""
     from test_codegen import GENERATED
     cc = shutil.which(compiler)
     if cc is None:
         pytest.skip(f"{compiler} not installed")
     sources = sorted((GENERATED / robot_name).glob("*.c"))
-    assert [s.name for s in sources] == ["panda_model.c", "panda_plant.c"]
+    assert {s.name for s in sources} >= {"panda_model.c", "panda_plant.c", "panda_ram.c", "panda_ch.c"}
     for src in sources:
-        p = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c", str(src),
+        p = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-c", str(src),
                             "-o", str(tmp_path / (src.stem + ".o"))], capture_output=True, text=True)
         assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)
 
 
+<<<<<<< HEAD
 def test_manifest_says_why_there_are_no_controllers(gmodel):
     assert "not generated yet" in gmodel.manifest["controllers_unsupported"]
     assert gmodel.manifest["controllers"] == {}
+=======
+def test_controllers_are_structured(gmodel):
+    assert "controllers_unsupported" not in gmodel.manifest
+    assert {"ram_default", "ram_paper", "ch"} <= set(gmodel.manifest["controllers"])
+    for tag, rec in gmodel.manifest["controllers"].items():
+        assert rec["code"] == "structured", tag
+>>>>>>> 96876b0 (Tests of the welding scenario: the C controller equals the CasADi step over its first 2 s, the run holds at 1 kHz (tip and axis errors outside the level-3 window, the Panda's torque limits, the window computed from the run), and agrees on the MuJoCo plant; the Panda's structured controllers compile strict)

@@ -1,0 +1,65 @@
+"""The welding scenario (scenarios/panda_weld.toml): the Panda with an unknown torch, three
+priority levels, an algorithmic singularity between levels 2 and 3, at 1 kHz."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ramgen.cbackend import simulate_c
+from ramgen.scenario import load_scenario
+from ramgen.simulate import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+WELD = ROOT / "scenarios/panda_weld.toml"
+
+
+@pytest.fixture(scope="module")
+def weld():
+    return load_scenario(WELD)
+
+
+@pytest.fixture(scope="module")
+def run_c(weld):
+    return simulate_c(weld)
+
+
+def test_c_controller_equals_casadi_on_the_weld_run(weld, run_c):
+    """The first 2 s (the CasADi step of the Panda takes ~4 ms in Python): same kernels, the
+    closed loops agree to round-off at every period."""
+    rp = simulate(weld.with_overrides(duration=2.0), progress=False)
+    k = len(rp.t)
+    assert np.max(np.abs(run_c.tau[:k] - rp.tau)) <= 1e-9
+    assert np.max(np.abs(run_c.q[:k] - rp.q)) <= 1e-9
+
+
+def test_weld_run_holds(weld, run_c):
+    r = run_c
+    assert not r.diverged
+    lim = weld.tau_limit_vector
+    assert np.all(np.nanmax(np.abs(r.tau), axis=0) <= lim + 1e-9)
+    sigma3 = r.diag["sigma"][:, 1]
+    eps = float(weld.gains["eps"][0, 0])
+    window = sigma3 < eps
+    # the seam's first leg brings the elbow to the top of its swivel circle: level 3 meets
+    # an algorithmic singularity (computed here from the run, not typed in)
+    assert window.any() and sigma3.min() < 0.25 * eps
+    e = r.xd - r.x
+    after = (r.t > 1.0) & ~window
+    tip = np.sqrt(np.mean(np.sum(e[after, :3] ** 2, axis=1)))
+    assert tip <= 2e-3, tip
+    # the axis rows are the x, y components of a unit vector: small errors are angles [rad]
+    axis = np.degrees(np.sqrt(np.mean(np.sum(e[after, 3:5] ** 2, axis=1))))
+    assert axis <= 1.0, axis
+
+
+def test_weld_run_on_mujoco_agrees(weld, run_c):
+    """The same closed loop on the independent engine (robot written as MJCF from the URDF,
+    the torch a welded body): both RK4 at the same sub-step, so the runs agree to round-off
+    amplified by the loop (measured 1e-13 rad)."""
+    from ramgen.mujoco_plant import simulate_mujoco
+    rm = simulate_mujoco(weld.with_overrides(engine="mujoco"), progress=False, backend="c")
+    assert not rm.diverged
+    assert np.max(np.abs(rm.q - run_c.q)) <= 1e-8
+    assert np.max(np.abs(rm.tau - run_c.tau)) <= 1e-6
