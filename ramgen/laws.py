@@ -431,13 +431,21 @@ def coupling_regressor(gm: GeneratedModel, q, Yk, G):
     the entries' columns picked from the P_i (merged entries share one column)."""
     n = gm.n
     coupling = gm.manifest["coupling"]
-    dM = gm.f("dM")(q)
+    dM = _sparse_slices(gm)(q)
     W = ca.mtimes(G, Yk)
     pk = len(gm.theta_k)
     slices = sorted({int(i) for e in coupling for i, _ in e["pairs"]})
     pos = {i: k for k, i in enumerate(slices)}
     P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
     return P[:, [pos[int(e["pairs"][0][0])] * pk + int(e["pairs"][0][1]) for e in coupling]]
+
+
+def _sparse_slices(gm: GeneratedModel) -> ca.Function:
+    """The dM/dtheta_d slices with their structural zeros dropped (most parameters move a few
+    entries of M only), so that the products dM_i W loop over the nonzeros alone."""
+    f = gm.f("dM")
+    q = ca.SX.sym("q", gm.n)
+    return ca.Function(f"{gm.name}_dM_sparse", [q], [ca.sparsify(f(q))], ["q"], ["dM"])
 
 
 def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = None) -> ca.Function:
