@@ -63,3 +63,23 @@ def test_weld_run_on_mujoco_agrees(weld, run_c):
     assert not rm.diverged
     assert np.max(np.abs(rm.q - run_c.q)) <= 1e-8
     assert np.max(np.abs(rm.tau - run_c.tau)) <= 1e-6
+
+
+def test_panda_example_matches_the_c_backend(run_c, tmp_path):
+    """examples/panda_weld: gains and estimates from panda_gains.h, the seam in C; its
+    torques equal the closed loop of the C backend (same kernels; the seam's arithmetic
+    written out in C agrees to round-off, measured 6e-13 N m over the 10 s run)."""
+    import shutil
+    import subprocess
+    if shutil.which("make") is None or shutil.which("cc") is None:
+        pytest.skip("make or cc missing")
+    b = subprocess.run(["make", "-C", str(ROOT / "examples" / "panda_weld"), f"BUILD={tmp_path}"],
+                       capture_output=True, text=True)
+    assert b.returncode == 0, b.stderr[-2000:]
+    out = tmp_path / "tau.txt"
+    r = subprocess.run([str(tmp_path / "panda_weld"), "--duration", "2", "--tau", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    tau = np.loadtxt(out)
+    assert tau.shape == (2000, 7)
+    assert np.max(np.abs(tau - run_c.tau[:2000])) <= 1e-9

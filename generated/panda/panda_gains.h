@@ -10,7 +10,7 @@
 #ifndef PANDA_GAINS_H
 #define PANDA_GAINS_H
 
-/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 69807ae062ae7e56ad98fcc5424745ec60f24106c00ead4a2f10f2e92125e560),
+/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 0da9076090717c4aa039eac311ab45f3a6043020fc6b4ff74a646b952eb20877),
  * for the C controllers of panda, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
@@ -30,7 +30,7 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   g->alpha = 10.0;
   static const double Kp[49] = {20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0};
   memcpy(g->Kp, Kp, sizeof Kp);
-  static const double Km1[9] = {0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5};
+  static const double Km1[9] = {1.2, 0.0, 0.0, 0.0, 1.2, 0.0, 0.0, 0.0, 1.2};
   memcpy(g->Km1, Km1, sizeof Km1);
   static const double Km2[4] = {0.05, 0.0, 0.0, 0.05};
   memcpy(g->Km2, Km2, sizeof Km2);
@@ -48,9 +48,9 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   memcpy(g->lambda_fk, lambda_fk, sizeof lambda_fk);
   g->L_dk = 1.2;
   g->S = 0.1;
-  g->L_r = 1.0;
+  g->L_r = 10.0;
   g->N = 0.1;
-  g->zeta = 0.01;
+  g->zeta = 0.02;
   g->lambda_d = 1.0;
   g->k0_d = 30.0;
   g->lambda_k = 5.0;
@@ -82,7 +82,7 @@ static inline void panda_ram_paper_gains_default(panda_ram_paper_gains *g) {
   g->alpha = 10.0;
   static const double Kp[49] = {20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0};
   memcpy(g->Kp, Kp, sizeof Kp);
-  static const double Km1[9] = {0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5};
+  static const double Km1[9] = {1.2, 0.0, 0.0, 0.0, 1.2, 0.0, 0.0, 0.0, 1.2};
   memcpy(g->Km1, Km1, sizeof Km1);
   static const double Km2[4] = {0.05, 0.0, 0.0, 0.05};
   memcpy(g->Km2, Km2, sizeof Km2);
@@ -100,9 +100,9 @@ static inline void panda_ram_paper_gains_default(panda_ram_paper_gains *g) {
   memcpy(g->lambda_fk, lambda_fk, sizeof lambda_fk);
   g->L_dk = 1.2;
   g->S = 0.1;
-  g->L_r = 1.0;
+  g->L_r = 10.0;
   g->N = 0.1;
-  g->zeta = 0.01;
+  g->zeta = 0.02;
   g->lambda_d = 1.0;
   g->k0_d = 30.0;
   g->lambda_k = 5.0;
@@ -129,7 +129,7 @@ static inline void panda_ch_gains_default(panda_ch_gains *g) {
   g->alpha = 10.0;
   static const double Kp[49] = {20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0};
   memcpy(g->Kp, Kp, sizeof Kp);
-  static const double Km1[9] = {0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5};
+  static const double Km1[9] = {1.2, 0.0, 0.0, 0.0, 1.2, 0.0, 0.0, 0.0, 1.2};
   memcpy(g->Km1, Km1, sizeof Km1);
   g->lambda_max = 0.1;
   g->eps = 0.04;
