@@ -175,24 +175,9 @@ def controller_support(gm: GeneratedModel) -> str | None:
         _split_tasks(gm)
     except ValueError as exc:
         return str(exc)
-<<<<<<< HEAD
-    if "urdf" in gm.manifest and not SPATIAL_CONTROLLERS:
-        return (f"{gm.name}: the controllers of a URDF arm are not generated yet (their C is not yet "
-                "under the checks of the planar robots' controllers; ramgen.laws.SPATIAL_CONTROLLERS)")
     return None
 
 
-# Whether `make generate` builds the controllers of URDF arms: their task stacks are
-# supported and their structured steps build (the Panda's: 0.54 MB of C per law), but their
-# C is not yet under the strict-compile, sanitizer and C == CasADi checks.
-SPATIAL_CONTROLLERS = False
-
-
-=======
-    return None
-
-
->>>>>>> e5c72ed (The Panda's controllers (structured steps) with a third level, the elbow's height; scenarios/panda_weld.toml: a seam with a corner, the torch axis vertical, the elbow held, the level-3 algorithmic singularity on the first leg (3.7-7.8 s), the Panda's torque limits)
 def _split_tasks(gm: GeneratedModel) -> list[int]:
     """Rows per priority level: each task of the robot file one level, in priority order."""
     rows = [int(t["dim"]) for t in gm.tasks]

@@ -41,14 +41,8 @@ def test_every_source_compiles_strict(robot_name, compiler, tmp_path):
         assert p.returncode == 0 and p.stderr == "", (src.name, p.stderr)
 
 
-<<<<<<< HEAD
-def test_manifest_says_why_there_are_no_controllers(gmodel):
-    assert "not generated yet" in gmodel.manifest["controllers_unsupported"]
-    assert gmodel.manifest["controllers"] == {}
-=======
 def test_controllers_are_structured(gmodel):
     assert "controllers_unsupported" not in gmodel.manifest
     assert {"ram_default", "ram_paper", "ch"} <= set(gmodel.manifest["controllers"])
     for tag, rec in gmodel.manifest["controllers"].items():
         assert rec["code"] == "structured", tag
->>>>>>> 96876b0 (Tests of the welding scenario: the C controller equals the CasADi step over its first 2 s, the run holds at 1 kHz (tip and axis errors outside the level-3 window, the Panda's torque limits, the window computed from the run), and agrees on the MuJoCo plant; the Panda's structured controllers compile strict)
