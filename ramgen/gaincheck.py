@@ -88,8 +88,9 @@ the path and the rate, for every robot:
 * Kp = w_J Mbar, Mbar the mean of M(q) over the path samples (inertia-shaped: M^-1 Kp ~ w_J I
   in every direction), w_J = min(W_J, the largest w with joint-loop margin >= 4 at h);
   W_J = 5 alpha (the joint loop five times faster than the task loop);
-* Km1 = 0.025 w_J lbar1, Km2 = 0.005 w_J lbar2 (the paper's ratios Km/Kp at its w_J),
-  lbar the smallest eigenvalue of the mean task-space inertia (J M^-1 J^T)^-1 of each level;
+* Km1 = 0.025 w_J lbar1, Km_i = 0.005 w_J lbar_i for every lower level i (the paper's ratios
+  Km/Kp at its w_J), lbar the smallest eigenvalue of the mean task-space inertia
+  (J M^-1 J^T)^-1 of each level;
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
 * Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
@@ -119,7 +120,7 @@ PAPER = {"alpha": 10.0, "Km1": 0.5, "Km2": 0.1, "Rd": 5.0, "Rk": 0.8, "lambda_f"
          "L_dk": 1.2, "S": 0.1, "L_r": 1.0, "N": 0.1, "zeta": 0.01, "lambda_d": 1.0, "lambda_k": 5.0,
          "k0_d": 20.0, "k0_k": 10.0, "lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "T_shape": 0.01,
          "nu": 5e-5, "rho_dk": 0.4, "b_max": 25.0, "v_max": 2.5, "e_max": 0.05, "T_v": 0.05,
-         "T_D": 0.05}
+         "T_D": 0.05, "sigma_r": 0.01}
 
 
 @dataclass
@@ -547,7 +548,7 @@ def derive_gains(sc, missing) -> dict:
             out[key] = g[key] = arr if arr.shape != (1, m) else arr.T
 
     for key, val in PAPER.items():
-        if key not in ("alpha", "Km1", "Km2", "Rd", "Rk", "lambda_f", "lambda_fk", "L_r", "k0_d", "k0_k",
+        if key not in ("alpha", "Km1", "Km2", "Km3", "Rd", "Rk", "lambda_f", "lambda_fk", "L_r", "k0_d", "k0_k",
                        "T_shape", "nu", "T_v"):
             put(key, val)
     put("lambda_f", min(PAPER["lambda_f"], 0.1 / h))
@@ -564,25 +565,27 @@ def derive_gains(sc, missing) -> dict:
     m1 = P.m1
     Mbar = np.mean(P.M, axis=0)
     Mbar = (Mbar + Mbar.T) / 2
-    lam1 = _mean_task_inertia_min(P, slice(0, m1))
-    lam2 = _mean_task_inertia_min(P, slice(m1, m)) if m > m1 else 0.0
+    # each level's rows and the smallest eigenvalue of its mean task-space inertia
+    dims = [int(t["dim"]) for t in gm.tasks]
+    offs = np.cumsum([0] + dims)
+    lam = [_mean_task_inertia_min(P, slice(offs[i], offs[i + 1])) for i in range(len(dims))]
+    km_keys = [f"Km{i + 1}" for i in range(len(dims))]
     D0 = sc.estimates["D"]
 
     def joint_set(w):
         gg = dict(g)
         if "Kp" in missing:
             gg["Kp"] = w * Mbar
-        if "Km1" in missing:
-            gg["Km1"] = 0.025 * w * lam1 * np.eye(m1)
-        if "Km2" in missing and m > m1:
-            gg["Km2"] = 0.005 * w * lam2 * np.eye(m - m1)
+        for i, key in enumerate(km_keys):   # Km1: 0.025 w lbar1; every lower level 0.005 w lbar_i
+            if key in missing:
+                gg[key] = (0.025 if i == 0 else 0.005) * w * lam[i] * np.eye(dims[i])
         return gg
-    if any(k in missing for k in ("Kp", "Km1", "Km2")):
+    if any(k in missing for k in ["Kp"] + km_keys):
         w_bw = 5 * alpha
         holds = lambda w: joint_hcrit(P, joint_set(w), D0, n)[0] >= DERIVE_MARGIN * h
         w = w_bw if holds(w_bw) else _hcrit_by_bisection(holds, w_bw)
         for key, val in joint_set(w).items():
-            if key in ("Kp", "Km1", "Km2") and key in missing:
+            if key in ["Kp"] + km_keys and key in missing:
                 put(key, val)
     lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
     nN = _scalar(g, "N")

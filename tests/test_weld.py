@@ -83,3 +83,24 @@ def test_panda_example_matches_the_c_backend(run_c, tmp_path):
     tau = np.loadtxt(out)
     assert tau.shape == (2000, 7)
     assert np.max(np.abs(tau - run_c.tau[:2000])) <= 1e-9
+
+
+def test_weld_holds_with_derived_default_gains():
+    """The welding scenario with no [gains] at all: every gain derived from the Panda's inertia
+    along the seam and the rate (ramgen.gaincheck.derive_gains; Km_i per level); the check
+    passes and the run holds at 1 kHz (measured: tip RMS 0.48, 0.49, 0.53 mm after 1 s)."""
+    import tomllib
+    from ramgen import gaincheck
+    from ramgen.scenario import scenario_from_dict
+    d = tomllib.loads(WELD.read_text())
+    d["gains"] = {}
+    sc = scenario_from_dict(d, "<weld, derived gains>")
+    assert {"Kp", "Km1", "Km2", "Km3"} <= set(sc.derived)
+    refused, _ = gaincheck.problems(gaincheck.check(sc))
+    assert not refused
+    r = simulate_c(sc)
+    assert not r.diverged
+    assert np.all(np.nanmax(np.abs(r.tau), axis=0) <= sc.tau_limit_vector + 1e-9)
+    e = r.xd - r.x
+    after = r.t > 1.0
+    assert np.sqrt(np.mean(np.sum(e[after, :3] ** 2, axis=1))) <= 2e-3
