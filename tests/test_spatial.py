@@ -173,21 +173,30 @@ def _tool_axis(robot):
 
 
 def test_task_maps_and_jacobians_match_pinocchio(robot, pin_arm, gm):
+    """Every task row against Pinocchio's frame placements and frame Jacobians: the tool's
+    position and axis, and a position task on a link frame (the Panda's elbow)."""
     model, data, fid = pin_arm
     a = _tool_axis(robot)
-    rows = [t.rows for t in robot.tasks]
     for q, qd, _, _ in states(N_STATES):
         pin.forwardKinematics(model, data, q)
         pin.updateFramePlacements(model, data)
-        oMf = data.oMf[fid]
-        d = oMf.rotation @ a
-        want_x = np.concatenate([oMf.translation[list(rows[0])], d[list(rows[1])]])
-        assert rel_err(gm.eval("x", q, gm.theta_kb), want_x) < REL_TOL
-        Jf = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-        Jd = -pin.skew(d) @ Jf[3:]
-        want_J = np.vstack([Jf[:3][list(rows[0])], Jd[list(rows[1])]])
+        want_x, want_J = [], []
+        for t in robot.tasks:
+            f = fid if t.frame == "tool" else model.getFrameId(t.frame)
+            oMf = data.oMf[f]
+            Jf = pin.computeFrameJacobian(model, data, q, f, pin.LOCAL_WORLD_ALIGNED)
+            if t.kind == "position":
+                want_x.append(oMf.translation[list(t.rows)])
+                want_J.append(Jf[:3][list(t.rows)])
+            elif t.kind == "axis":
+                d = oMf.rotation @ a
+                want_x.append(d[list(t.rows)])
+                want_J.append((-pin.skew(d) @ Jf[3:])[list(t.rows)])
+            else:
+                raise AssertionError(f"no Pinocchio reference for task kind {t.kind}")
+        assert rel_err(gm.eval("x", q, gm.theta_kb), np.concatenate(want_x)) < REL_TOL
         J = gm.eval("J", q, gm.theta_k)
-        assert rel_err(J, want_J) < REL_TOL
+        assert rel_err(J, np.vstack(want_J)) < REL_TOL
         assert rel_err(gm.eval("Yk", q, qd) @ gm.theta_k, J @ qd) < REL_TOL
 
 
@@ -284,7 +293,7 @@ TOML_MUTATIONS = [
     ('kind = "axis"', 'kind = "orientation"', "tasks[1].kind"),
     ('kind = "axis"\nframe = "tool"\nrows = ["x", "y"]', 'kind = "joint"\njoint = "panda_joint9"', "tasks[1].joint"),
     ('rows = ["x", "y"]', 'rows = ["x", "y"]\njoint = "panda_joint4"', "tasks[1].joint"),
-    ('rows = ["x", "y"]', 'rows = ["x", "y"]\n\n[[tasks]]\nname = "x3"\nkind = "position"\nframe = "panda_link4"',
+    ('rows = ["z"]', 'rows = ["z"]\n\n[[tasks]]\nname = "x4"\nkind = "position"\nframe = "panda_link4"',
      "tasks: total task dimension exceeds the 7 joints"),
 ]
 

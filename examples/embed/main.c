@@ -96,7 +96,7 @@ static const paper_arm_ram_gains GAINS = {
     .tau_limit = {1e300, 1e300, 1e300},         /* actuator limits [N m]: none */
     .b_max = 25.0,                              /* bound on the subtask's damped-inverse gain */
     .v_max = 2.5,                               /* bound on the subtask's joint velocity [rad/s] */
-    .T_v = 0.05,                                /* subtask contribution filter [s] */
+    .T_v = 0.04,                                /* subtask contribution filter [s] */
     .e_max = 0.05,                              /* clamp of the primary task error in xdot_r [m] */
 };
 
