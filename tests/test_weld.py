@@ -26,12 +26,12 @@ def run_c(weld):
 
 
 def test_c_controller_equals_casadi_on_the_weld_run(weld, run_c):
-    """The first 2 s (the CasADi step of the Panda takes ~4 ms in Python): same kernels, the
-    closed loops agree to round-off at every period."""
-    rp = simulate(weld.with_overrides(duration=2.0), progress=False)
-    k = len(rp.t)
-    assert np.max(np.abs(run_c.tau[:k] - rp.tau)) <= 1e-9
-    assert np.max(np.abs(run_c.q[:k] - rp.q)) <= 1e-9
+    """The whole 10 s run (the CasADi backend evaluates the Panda's structured step in ~1 ms):
+    same kernels, the closed loops agree to round-off at every period (measured: bit for bit)."""
+    rp = simulate(weld, progress=False)
+    assert len(rp.t) == len(run_c.t)
+    assert np.max(np.abs(run_c.tau - rp.tau)) <= 1e-9
+    assert np.max(np.abs(run_c.q - rp.q)) <= 1e-9
 
 
 def test_weld_run_holds(weld, run_c):
