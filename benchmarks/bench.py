@@ -67,6 +67,7 @@ VARIANT = ("ram", "default", "bounded")   # the variant of the generated paper_a
 T_MID = 2.0                           # s: the mid-run state of section 1
 REPLAY = 1000                         # recorded periods from T_MID on (the "replay" rows)
 TARGET_STEP_US = 2.0                  # C step median, timed in C
+TARGET_PANDA_STEP_US = 20.0           # the Panda's C step median, timed in C (issue 8)
 TARGET_SPEEDUP = 100.0                # NumPy step / C step
 TARGET_SIM_1K_MS = 100.0              # C backend, 10 s at 1 kHz
 
@@ -306,6 +307,42 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
              f"N m; non-OK status: {sum(c_status)} in C, {bad} via ctypes")
     results["step_c"] = base
     results["step_numpy"] = float(np.median(S["numpy"]))
+
+
+def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
+    """The Panda's structured RAM step (three levels, the welding scenario) timed in C beside
+    the paper arm's: state and inputs of t = T_MID s of a simulate() run of panda_weld."""
+    sc = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
+    gm = sc.model
+    rec = mid_run(sc)
+    gen = gm.folder
+    tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.tasks)} levels), welding scenario, "
+              f"t = {T_MID:g} s")
+    exe = tmp / "step_bench_panda"
+    pick = ['-DRAM_HEADER="panda_ram.h"', "-DRAM_PREFIX=panda_ram", "-DRAM_MACRO=PANDA_RAM"]
+    p = run_cmd([CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / "panda_ram.c",
+                 gen / "panda_model.c", "-lm"])
+    if p.returncode != 0:
+        raise RuntimeError("compiling step_bench.c for the Panda failed:\n" + p.stderr)
+    data = tmp / "step_data_panda.bin"
+    np.concatenate([rec["st0"], rec["g"], rec["inp"].ravel()]).astype("<f8").tofile(data)
+    S = {"restore": [], "replay": []}
+    calls = max(50, reps["c_calls"] // 20)
+    for r in range(max(3, reps["step_rounds"] // 2)):
+        out = run_cmd([exe, data, len(rec["inp"]), max(2, reps["c_batches"] // 4), calls])
+        if out.returncode != 0:
+            raise RuntimeError(f"step_bench (Panda) failed: {out.stderr}")
+        for ln in out.stdout.splitlines():
+            w = ln.split()
+            if w and w[0] in S:
+                S[w[0]].append(float(w[1]) * 1e-9)
+        log(f"section 1b: round {r + 1}")
+    base = results.get("step_c")
+    tab.row("Panda C timed in C: mid-run state, restored before every call", S["restore"], base,
+            "paper arm C-in-C" if base else "", f"{len(S['restore'])} batches x {calls} calls")
+    tab.row(f"Panda C timed in C: replay of {len(rec['inp'])} recorded periods", S["replay"], base,
+            "paper arm C-in-C" if base else "", f"{len(S['replay'])} batches")
+    results["step_c_panda"] = float(np.median(S["restore"]))
 
 
 # ----------------------------------------------------------------------------- section 2
@@ -684,6 +721,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="ramgen-bench-") as td:
         tmp = Path(td)
         section_step(tab, tmp, gm, rec, reps, results)
+        section_panda_step(tab, tmp, reps, results)
         section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
         section_sim(tab, sc, reps, results)
         section_spatial(tab, tmp, reps)
@@ -692,6 +730,9 @@ def main(argv=None) -> int:
     c_us = results["step_c"] * 1e6
     speed = results["step_numpy"] / results["step_c"]
     tab.target("C step median, timed in C", f"{c_us:.3f} us", f"<= {TARGET_STEP_US:g} us", c_us <= TARGET_STEP_US)
+    p_us = results["step_c_panda"] * 1e6
+    tab.target("Panda C step median (structured, three levels), timed in C", f"{p_us:.1f} us",
+               f"<= {TARGET_PANDA_STEP_US:g} us", p_us <= TARGET_PANDA_STEP_US)
     tab.target("NumPy step / C step (timed in C)", f"{speed:.0f}x", f">= {TARGET_SPEEDUP:g}x", speed >= TARGET_SPEEDUP)
     perf_ms, wall_ms = results["sim_c_1k_perf"] * 1e3, results["sim_c_1k_wall"] * 1e3
     tab.target("C backend, 10 s at 1 kHz (perf_counter; wall_time)",
