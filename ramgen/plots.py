@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import matplotlib
 
 matplotlib.use("Agg")
@@ -67,17 +68,26 @@ def _mark(ax, runs: list[Result]):
 
 
 def _rows(gm):
-    """(title, axis label, unit) of every task row."""
+    """(title, axis label, unit, column, scale) of every task row: the error plotted is
+    scale * (x_d - x)[:, column] (spatial positions in mm, axis components in degrees, the
+    small-angle reading of a unit axis' components)."""
     out = []
     for t in gm.tasks:
+        c = int(t["row"])
         if t["kind"] == "tip_position":
-            out += [(f"task {t['name']} (tip position), x axis", f"x̃ ({t['name']})", "m"),
-                    (f"task {t['name']} (tip position), y axis", f"ỹ ({t['name']})", "m")]
+            out += [(f"task {t['name']} (tip position), x axis", f"x̃ ({t['name']})", "m", c, 1.0),
+                    (f"task {t['name']} (tip position), y axis", f"ỹ ({t['name']})", "m", c + 1, 1.0)]
         elif t["kind"] == "joint":
-            out += [(f"task {t['name']} (angle of {t['frame_from']})", f"x̃ ({t['name']})", "rad")]
+            out += [(f"task {t['name']} (angle of {t['frame_from']})", f"x̃ ({t['name']})", "rad", c, 1.0)]
+        elif t["kind"] == "position":
+            out += [(f"task {t['name']} (position of {t['frame_to']}), row {i}", f"x̃ ({t['name']}_{i})", "mm",
+                     c + i, 1e3) for i in range(int(t["dim"]))]
+        elif t["kind"] == "axis":
+            out += [(f"task {t['name']} (axis of {t['frame_to']}), component {i}", f"x̃ ({t['name']}_{i})", "deg",
+                     c + i, 180 / np.pi) for i in range(int(t["dim"]))]
         else:
             what = f"squared distance {t['frame_from']} → {t['frame_to']}"
-            out += [(f"task {t['name']} ({what})", f"x̃ ({t['name']})", "m²")]
+            out += [(f"task {t['name']} ({what})", f"x̃ ({t['name']})", "m²", c, 1.0)]
     return out
 
 
@@ -92,11 +102,11 @@ def fig5(runs: list[Result], path: Path):
     nrow = -(-panels // ncol)
     fig, axs = plt.subplots(nrow, ncol, figsize=(6 * ncol, 4 * nrow), squeeze=False)
     letters = "abcdefghijklmnop"
-    for i, (title, ylab, unit) in enumerate(rows):
+    for i, (title, ylab, unit, col, scale) in enumerate(rows):
         ax = axs.flat[i]
         _mark(ax, runs)
         for r in runs:
-            ax.plot(r.t, r.xd[:, i] - r.x[:, i], label=_label(r), **STYLE[r.scenario.options.scheme])
+            ax.plot(r.t, scale * (r.xd[:, col] - r.x[:, col]), label=_label(r), **STYLE[r.scenario.options.scheme])
         ax.set_title(f"({letters[i]}) error of {title}")
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{ylab} [{unit}]")
