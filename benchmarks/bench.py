@@ -597,7 +597,7 @@ def section_scaling(tab: Table, tmp: Path, reps: dict, max_n: int = 9):
         tab.target("7-link chain: RAM controller C (structured step)",
                    "-" if size is None else f"{size / 1e6:.2f} MB", "<= 1 MB", size is not None and size <= 1e6)
     tab.note("C:C++ = generated C / Pinocchio C++ in one compiled loop (model_bench.cpp); RAM C compiled "
-             "only up to 4 MB; the Panda has no controllers yet (manifest: controllers_unsupported)")
+             "only up to 4 MB; RAM ops of structured steps count every multiply-add of their dense products")
 
 
 def section_spatial(tab: Table, tmp: Path, reps: dict):
