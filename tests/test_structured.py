@@ -17,7 +17,8 @@ from ramgen.derive.emit import op_counts
 from ramgen.laws import (LawOptions, build_step, diag_layout, input_layout, state_layout,
                          structured_code)
 from ramgen.model import load_model
-from ramgen.scenario import load_scenario
+from ramgen.chains import chain_scenario, chain_toml
+from ramgen.scenario import load_scenario, scenario_from_dict
 from ramgen.simulate import gains_vector, initial_state
 
 from test_cbackend import _random_inputs as _inputs
@@ -77,8 +78,6 @@ STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 def chain5(tmp_path_factory):
     """A 5-link chain (planar4's pattern: tool, gravity, tip + squared distance), generated
     into a temporary folder; the generator builds its controllers structured."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench import chain_toml
     tmp = tmp_path_factory.mktemp("chain5")
     (tmp / "chain5.toml").write_text(chain_toml(5))
     r = subprocess.run([sys.executable, "-m", "ramgen.derive", "--out", str(tmp / "gen"), str(tmp / "chain5.toml")],
@@ -123,16 +122,17 @@ def test_structured_c_equals_casadi(chain5, tag, tmp_path, rng):
             "ch": LawOptions("ch")}[tag]
     f = chain5.f(f"{opts.tag}_step")
     assert f.is_a("MXFunction")
-    sc = other_arm_scenario("planar4", [0.3, 0.6, 0.5, 0.4])
+    # the chain's figure-eight scenario (gains derived from its inertia), this variant
+    sc = scenario_from_dict(chain_scenario(chain5, duration=1.0), "<chain5>", chain5).with_overrides(
+        scheme=opts.scheme, law=opts.law)
     SL, DL = state_layout(chain5, opts), diag_layout(chain5)
-    # gains: the 4-link test scenario's values, repacked for five joints
-    g = _chain_gains(chain5, opts, sc)
+    g = gains_vector(sc)
     D = ctypes.POINTER(ctypes.c_double)
     ptr = lambda a: a.ctypes.data_as(D)  # noqa: E731
     checked = 0
     for k in range(300):
         if k % 20 == 0:   # random inputs drive the paper's Euler laws away within tens of periods
-            st = _chain_state(chain5, opts, rng)
+            st = initial_state(sc)
         u = _inputs(chain5, rng, k)
         s_ref, tau_ref, dg_ref = (np.asarray(v).ravel() for v in f(st, u, g))
         s_c, tau, dg = st.copy(), np.zeros(chain5.n), np.zeros(DL.size)
@@ -146,36 +146,3 @@ def test_structured_c_equals_casadi(chain5, tag, tmp_path, rng):
     assert checked >= 100   # measured: 167 (paper law) to 300 of 300 periods finite
     assert SL.size == st.size
 
-
-def _chain_gains(gm, opts, sc):
-    from ramgen.laws import gains_layout
-    GL = gains_layout(gm, opts)
-    src = dict(sc.gains)
-    vals = {}
-    for b in GL.blocks:
-        if b.name == "h":
-            vals[b.name] = 1e-3
-        elif b.name == "tau_limit":
-            vals[b.name] = np.full(gm.n, 1e300)
-        elif b.name in ("Kp", "Rd"):
-            vals[b.name] = np.eye(gm.n) * float(np.asarray(src[b.name]).reshape(-1)[0])
-        elif b.name == "lambda_fk":
-            vals[b.name] = np.full(gm.m, 20.0)
-        elif b.name in ("Gamma_d", "Gamma_k"):
-            vals[b.name] = np.eye(b.rows)
-        else:
-            v = np.asarray(src[b.name], dtype=float)
-            vals[b.name] = v if v.size == b.size else np.eye(b.rows) * float(v.reshape(-1)[0])
-    return GL.pack(vals)
-
-
-def _chain_state(gm, opts, rng):
-    SL = state_layout(gm, opts)
-    n, m, pd, pk = gm.n, gm.m, len(gm.theta_d), len(gm.theta_k)
-    th_d, th_k = gm.theta_d * rng.uniform(0.6, 1.4, pd), gm.theta_k * rng.uniform(0.8, 1.2, pk)
-    vals = {"theta_d": th_d, "theta_k": th_k,
-            "theta_dk": np.asarray(gm.f("theta_dk")(th_d, th_k)).ravel(), "D": np.full(n, 0.5),
-            "P_d": np.eye(pd), "P_k": np.eye(pk), "y_d": np.zeros(n), "W1": np.zeros((n, pd)),
-            "W2": np.zeros((n, pd)), "x_f": np.zeros(m), "W_k": np.zeros((m, pk)), "tau_prev": np.zeros(n),
-            "shape": np.zeros(n), "regime": 0.0, "started": 0.0, "v_f": np.zeros(n), "s_f": np.zeros(n)}
-    return SL.pack({b.name: vals[b.name] for b in SL.blocks})
