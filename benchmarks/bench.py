@@ -204,21 +204,27 @@ def _vp(a: np.ndarray) -> int:
 
 # ----------------------------------------------------------------------------- section 1
 
+def build_step_bench(tmp: Path, gm, rec: dict, tag: str) -> tuple[Path, Path]:
+    """step_bench.c compiled against <robot>_ram.c, and its data file (the recorded state,
+    gains and inputs of ``rec``): (executable, data)."""
+    gen, robot = gm.folder, gm.name
+    exe = tmp / f"step_bench_{tag}"
+    pick = [f'-DRAM_HEADER="{robot}_ram.h"', f"-DRAM_PREFIX={robot}_ram", f"-DRAM_MACRO={robot.upper()}_RAM"]
+    p = run_cmd([CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{robot}_ram.c",
+                 gen / f"{robot}_model.c", "-lm"])
+    if p.returncode != 0:
+        raise RuntimeError(f"compiling step_bench.c for {robot} failed:\n" + p.stderr)
+    data = tmp / f"step_data_{tag}.bin"
+    np.concatenate([rec["st0"], rec["g"], rec["inp"].ravel()]).astype("<f8").tofile(data)
+    return exe, data
+
+
 def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict):
-    gen = gm.folder
     st0, g, inp_all, P = rec["st0"], rec["g"], rec["inp"], len(rec["inp"])
     inp = np.ascontiguousarray(inp_all[0])
     tab.title(f"1. controller step: {ROBOT} RAM {'/'.join(VARIANT[1:])}, paper-scenario gains, "
               f"state and inputs of t = {T_MID:g} s of a simulate() run")
-    exe = tmp / "step_bench"
-    pick = [f'-DRAM_HEADER="{ROBOT}_ram.h"', f"-DRAM_PREFIX={ROBOT}_ram", f"-DRAM_MACRO={ROBOT.upper()}_RAM"]
-    cmd = [CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{ROBOT}_ram.c",
-           gen / f"{ROBOT}_model.c", "-lm"]
-    p = run_cmd(cmd)
-    if p.returncode != 0:
-        raise RuntimeError("compiling step_bench.c failed:\n" + p.stderr)
-    data = tmp / "step_data.bin"
-    np.concatenate([st0, g, inp_all.ravel()]).astype("<f8").tofile(data)
+    exe, data = build_step_bench(tmp, gm, rec, ROBOT)
 
     # ctypes: the state evolves in place over the recorded periods (restored per batch, untimed)
     lib = library(gm)
@@ -315,17 +321,9 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     sc = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
     gm = sc.model
     rec = mid_run(sc)
-    gen = gm.folder
     tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.tasks)} levels), welding scenario, "
               f"t = {T_MID:g} s")
-    exe = tmp / "step_bench_panda"
-    pick = ['-DRAM_HEADER="panda_ram.h"', "-DRAM_PREFIX=panda_ram", "-DRAM_MACRO=PANDA_RAM"]
-    p = run_cmd([CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / "panda_ram.c",
-                 gen / "panda_model.c", "-lm"])
-    if p.returncode != 0:
-        raise RuntimeError("compiling step_bench.c for the Panda failed:\n" + p.stderr)
-    data = tmp / "step_data_panda.bin"
-    np.concatenate([rec["st0"], rec["g"], rec["inp"].ravel()]).astype("<f8").tofile(data)
+    exe, data = build_step_bench(tmp, gm, rec, "panda")
     S = {"restore": [], "replay": []}
     calls = max(50, reps["c_calls"] // 20)
     for r in range(max(3, reps["step_rounds"] // 2)):
