@@ -137,7 +137,141 @@ def casadi_c(prefix: str, functions: list[ca.Function]) -> str:
                                    "main": False, "casadi_real": "double", "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    return silence_unused(cg.dump())
+    return specialize_products(scalar_gathers(silence_unused(cg.dump())))
+
+
+_GATHER1 = re.compile(r"for \(rr=\(&(w\d+)\), cs=(w\w*)\+(\d+); cs!=\2\+(\d+); cs\+=1\) \*rr\+\+ = \*cs;")
+
+
+def scalar_gathers(code: str) -> str:
+    """A one-entry gather ``for (rr=(&w1), cs=w2+k; cs!=w2+k+1; cs+=1) *rr++ = *cs;`` as the
+    assignment ``w1 = w2[k];`` it is (gcc's -Wmaybe-uninitialized does not see a scalar set
+    through a pointer loop)."""
+    def sub(m):
+        dst, src, a, b = m.group(1), m.group(2), int(m.group(3)), int(m.group(4))
+        return f"{dst} = {src}[{a}];" if b == a + 1 else m.group(0)
+    return _GATHER1.sub(sub, code)
+
+
+_DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\w+|\(&\w+\)), (\d+), "
+                         r"(\w+|\(&\w+\)), 0\);")
+
+
+def _dense_kernel(name: str, r: int, k: int, c: int) -> str:
+    """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
+    A column of z takes four columns of x per pass (one load and store of z per four
+    multiply-adds; the last one to three together), over a fixed, even trip count (the last odd row apart), which gcc and clang
+    vectorize at -O2.  Every entry of z gets its products added one by one in the order of
+    CasADi's own kernel (k ascending), so the results are bit for bit those of
+    casadi_mtimes_dense."""
+    even, k4 = r - r % 2, k - k % 4
+
+    def rows(terms: list[str], ind: str) -> str:
+        expr = lambda j: "(" * (len(terms) - 1) + f"zi[{j}]" + "".join(
+            f" + x{t}[{j}] * b{t}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
+        out = f"{ind}for (j = 0; j < {even}; ++j) zi[j] = {expr('j')};\n" if even else ""
+        if r % 2:
+            out += f"{ind}zi[{r - 1}] = {expr(str(r - 1))};\n"
+        return out
+
+    body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
+    casadi_real* RAMGEN_RESTRICT z) {{
+  casadi_int i, j, k;
+  for (i = 0; i < {c}; ++i) {{
+    casadi_real* zi = z + i * {r};
+    const casadi_real* yi = y + i * {k};
+"""
+    if k4:
+        body += f"""    for (k = 0; k < {k4}; k += 4) {{
+      const casadi_real *x0 = x + k * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
+      const casadi_real b0 = yi[k], b1 = yi[k + 1], b2 = yi[k + 2], b3 = yi[k + 3];
+{rows(["0", "1", "2", "3"], "      ")}    }}
+"""
+    if k % 4:
+        t = [str(u) for u in range(k % 4)]
+        xs = ", ".join(f"*x{u} = x + {(k4 + int(u)) * r}" for u in t)
+        bs = ", ".join(f"b{u} = yi[{k4 + int(u)}]" for u in t)
+        body += f"""    {{
+      const casadi_real {xs};
+      const casadi_real {bs};
+{rows(t, "      ")}    }}
+"""
+    return body + "  }\n  (void)j;\n  (void)k;\n}\n"
+
+
+_ELEMENTWISE = re.compile(r"^( +)for \(i=0, rr=(w\w+)(?:, cr=(w\w+))?(?:, cs=(w\w+))?; i<(\d+); \+\+i\) ([^{};]+);$",
+                          re.M)
+_ELEMENT_REFS = (("rr", re.compile(r"\(\*rr\+\+\)|\*rr\+\+")), ("cr", re.compile(r"\(\*cr\+\+\)|\*cr\+\+")),
+                 ("cs", re.compile(r"\(\*cs\+\+\)|\*cs\+\+|\bcs\[i\]")))
+
+
+def _indexed_loop(m) -> str:
+    """One of CasADi's elementwise loops over n >= 16 entries, ``for (i=0, rr=w1, cs=w2; i<n;
+    ++i) (*rr++) += (*cs++);`` and the like, as an indexed loop over restrict pointers with an
+    even trip count (and the last entry of an odd n after it): the same operations on the
+    same entries, which gcc and clang vectorize at -O2 (with the walking pointers they cannot
+    rule out that the output overlaps an input).  Operands that are one work vector (an
+    in-place operation) share one pointer."""
+    ind, names, n, body = m.group(1), {"rr": m.group(2), "cr": m.group(3), "cs": m.group(4)}, int(m.group(5)), m.group(6)
+    if n < 16:
+        return m.group(0)
+    var = {}
+    for key, pat in _ELEMENT_REFS:
+        if names[key] is None and pat.search(body):
+            return m.group(0)
+        if names[key] is not None:
+            var.setdefault(names[key], f"p{len(var)}")
+    for key, pat in _ELEMENT_REFS:
+        if names[key] is not None:
+            body = pat.sub(f"{var[names[key]]}[i]", body)
+    if re.search(r"\b(rr|cr|cs)\b", body):
+        return m.group(0)
+    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {w};"
+                    for w, v in var.items())
+    even = n - n % 2
+    tail = f" i = {even}; {body};" if n % 2 else ""
+    return f"{ind}{{ {decl} for (i = 0; i < {even}; ++i) {body};{tail} }}"
+
+
+_COPY_CALL = re.compile(r"casadi_copy\((w\w+), (\d+), ([^;()]+(?:\[\d+\])?(?:\+\d+)?)\);")
+
+
+def specialize_products(code: str) -> str:
+    """Each dense product call casadi_mtimes_dense(x, r, k, y, c, z, 0) of CasADi's C with
+    literal sizes becomes a call of a kernel for those sizes (``_dense_kernel``; the generic
+    kernel's loop order, row-strided dot products, neither vectorizes nor pipelines).  The
+    operands are distinct work vectors (an MX product writes z, reads x and y), which the
+    kernels' restrict qualifiers state; a call whose z is x or y is left as it is.  A copy of
+    32 or more entries out of a work vector, casadi_copy(w, n, y), likewise becomes a copy of n
+    entries (a loop the compiler turns into a block move)."""
+    kernels = {}
+
+    def sub(m):
+        x, r, k, y, c, z = m.groups()
+        if z in (x, y):
+            return m.group(0)
+        name = f"casadi_mtimes_dense_{r}x{k}x{c}"
+        kernels[name] = _dense_kernel(name, int(r), int(k), int(c))
+        return f"{name}({x}, {y}, {z});"
+
+    def copy(m):
+        x, n, y = m.group(1), int(m.group(2)), m.group(3)
+        if n < 32 or x == y:
+            return m.group(0)
+        name = f"casadi_copy_{n}"
+        kernels[name] = (f"static void {name}(const casadi_real* RAMGEN_RESTRICT x, casadi_real* RAMGEN_RESTRICT y) {{\n"
+                         f"  casadi_int i;\n  if (y) for (i = 0; i < {n}; ++i) y[i] = x[i];\n}}\n")
+        return f"{name}({x}, {y});"
+
+    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, code))
+    out, loops = _ELEMENTWISE.subn(_indexed_loop, out)
+    if not kernels and not loops:
+        return out
+    at = out.index("\nCASADI_SYMBOL_EXPORT ")
+    block = ("\n/* dense products with literal sizes (ramgen derive/emit.py, specialize_products) */\n"
+             "#ifdef __cplusplus\n#define RAMGEN_RESTRICT __restrict\n#else\n#define RAMGEN_RESTRICT restrict\n"
+             "#endif\n\n" + "\n".join(kernels[k] for k in sorted(kernels)))
+    return out[:at] + block + out[at:]
 
 
 def function_record(spec: FunctionSpec, kernel: str) -> dict:

@@ -364,12 +364,25 @@ def damping_floor(sigma, b_max):
     return damping_floor_sq(sigma ** 2, b_max, LAMBDA_B_C)
 
 
+def sumsqr(x):
+    """|x|_F^2.  SX, and short MX: ca.sumsqr.  A long MX vector or matrix (structured steps):
+    the squares as an R x C matrix (R a divisor of the size, at most 48) times a ones vector,
+    then the R partial sums added: CasADi's own sum is one serial chain of additions, which
+    runs at an addition's latency; the product's rows are independent and vectorize."""
+    N = x.numel()
+    R = max((r for r in range(8, 49) if N % r == 0), default=0) if isinstance(x, ca.MX) and N >= 64 else 0
+    if not R:
+        return ca.sumsqr(x)
+    X = ca.reshape(x * x, R, N // R)
+    return ca.mtimes(ca.MX.ones(1, R), ca.mtimes(X, ca.MX.ones(N // R, 1)))
+
+
 def consistent_coupling(gm, th_dk, th_d, th_k, rho):
     """theta_dk projected onto the ball |theta_dk - P| <= rho |P| around the product
     P = theta_dk(theta_d, theta_k) of the other two estimates (default law)."""
     P = gm.f("theta_dk")(th_d, th_k)
     dev = th_dk - P
-    nd2, r = ca.sumsqr(dev), rho * ca.sqrt(ca.sumsqr(P))
+    nd2, r = sumsqr(dev), rho * ca.sqrt(sumsqr(P))
     return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
 
 
@@ -387,17 +400,67 @@ def _any(flags):
     return ca.if_else(out, 1, 0)
 
 
-def _bgf(P, W, R, lam0, k0, h, law):
-    """One period of the bounded-gain-forgetting gain P' = lambda P - P W^T R W P."""
-    nrm = ca.sqrt(ca.sumsqr(P))
+def _bgf(P, W, R, lam0, k0, h, law, structured=False):
+    """One period of the bounded-gain-forgetting gain P' = lambda P - P W^T R W P.
+
+    Default law: the exact information-form period P' = (P - PW S^-1 PW^T)/c, PW = P W^T,
+    S = (c/h) R^-1 + W PW, c = exp(-lambda h), symmetrized.  Structured, the same period
+    as P' = P/c - B B^T with B = PW L^-T / sqrt(c), S = L L^T (Cholesky, an SX Function of R
+    and W PW): B B^T is symmetric bit for bit (each entry's products and their order are those
+    of its mirror), so a symmetric P stays symmetric exactly, with no pass that symmetrizes it
+    (P(0) is: the C API's init symmetrizes what it is given)."""
+    nrm = ca.sqrt(sumsqr(P) if structured else ca.sumsqr(P))
     lam = lam0 * (1 - nrm / k0)
     if law == "paper":
         return P + h * (lam * P - ca.mtimes([P, W.T, R, W, P]))
     c = ca.exp(-lam * h)
     PW = ca.mtimes(P, W.T)
+    if structured:     # 1/c and 1/sqrt(c) as exponentials: multiplications, not divisions
+        LiT = _bgf_factor(R.size1())(R, ca.mtimes(W, PW), c / h)
+        B = ca.mtimes(PW, LiT)
+        sc = ca.exp(lam * h / 2)
+        return ca.mac(B * (-sc), (B * sc).T, P * ca.exp(lam * h))
     inner = (c / h) * _sym_inv(R) + ca.mtimes(W, PW)
     Pn = (P - ca.mtimes([PW, _sym_inv(inner), PW.T])) / c
     return (Pn + Pn.T) / 2
+
+
+def _chol_lower(A):
+    """Cholesky factor L (A = L L^T) of a symmetric positive definite SX matrix, from its
+    lower triangle."""
+    r = A.size1()
+    L = [[ca.SX(0)] * r for _ in range(r)]
+    for j in range(r):
+        d = A[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0))
+        L[j][j] = ca.sqrt(d)
+        for i in range(j + 1, r):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    return L
+
+
+def _tri_inv_lower(L):
+    """Inverse of a lower-triangular SX matrix given as rows (forward substitution)."""
+    r = len(L)
+    X = [[ca.SX(0)] * r for _ in range(r)]
+    for j in range(r):
+        X[j][j] = 1 / L[j][j]
+        for i in range(j + 1, r):
+            X[i][j] = -sum((L[i][k] * X[k][j] for k in range(j, i)), ca.SX(0)) / L[i][i]
+    return X
+
+
+def _rows(X) -> ca.SX:
+    return ca.vertcat(*[ca.horzcat(*row) for row in X])
+
+
+def _bgf_factor(r: int) -> ca.Function:
+    """L^-T of S = a R^-1 + Q = L L^T (R, S symmetric positive definite, r x r), with R^-1
+    from R's own Cholesky factor: the structured BGF period's only factorization."""
+    R, Q, a = ca.SX.sym("R", r, r), ca.SX.sym("Q", r, r), ca.SX.sym("a")
+    Ri = _rows(_tri_inv_lower(_chol_lower(R)))
+    S = a * ca.mtimes(Ri.T, Ri) + Q
+    Li = _rows(_tri_inv_lower(_chol_lower(S)))
+    return ca.Function(f"bgf_factor_{r}", [R, Q, a], [Li.T], ["R", "Q", "a"], ["LiT"])
 
 
 def structured_code(gm: GeneratedModel) -> bool:
@@ -423,6 +486,67 @@ def coupling_regressor(gm: GeneratedModel, q, Yk, G):
     pos = {i: k for k, i in enumerate(slices)}
     P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
     return P[:, [pos[int(e["pairs"][0][0])] * pk + int(e["pairs"][0][1]) for e in coupling]]
+
+
+def coupling_grid(gm: GeneratedModel) -> list[int] | None:
+    """The slices I when the coupling entries are exactly the grid I x {0..p_k-1}, slice-major
+    (one pair each, none merged: a spatial arm whose every mass-matrix parameter meets every
+    kinematic column); else None."""
+    pk = len(gm.theta_k)
+    pairs = [tuple(int(v) for v in e["pairs"][0]) for e in gm.manifest["coupling"]]
+    if any(len(e["pairs"]) != 1 for e in gm.manifest["coupling"]) or len(pairs) % pk:
+        return None
+    slices = [pairs[k * pk][0] for k in range(len(pairs) // pk)]
+    return slices if pairs == [(i, j) for i in slices for j in range(pk)] else None
+
+
+def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool):
+    """(Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2) of the coupling regressor Ybar_dr(q, qd, G).
+
+    Unrolled, or structured without the grid structure: from Ybar itself.  On a grid
+    (``coupling_grid``: column (i, j) of Ybar is dM_i W e_j, W = G Y_k) Ybar is never formed:
+    with Theta = theta_dk as a p_k x |I| matrix and dM_I = [dM_i]_{i in I} (n x n|I|),
+      Ybar theta_dk = dM_I vec(W Theta),
+      Ybar^T s_q    = vec(W^T [dM_i s_q]_i)      (dM_i symmetric: [dM_i s_q]_i from s_q^T dM_I),
+      |Ybar|_F^2    = sum_i |dM_i W|_F^2 = <dM_I dM_I^T, W W^T>,
+    about 2 n p_k |I| multiply-adds for the products instead of the n p_k nnz(dM) of forming
+    Ybar and 3 n p_k |I| of using it."""
+    grid = coupling_grid(gm) if structured else None
+    if grid is None:
+        Ybar = coupling_regressor(gm, q, Yk, G) if structured else gm.f("Ybar")(q, qd, G)
+        return ca.mtimes(Ybar, th_dk), ca.mtimes(Ybar.T, s_q), ca.sumsqr(Ybar)
+    n, pk, nI = gm.n, len(gm.theta_k), len(grid)
+    dM = _sparse_slices(gm)(q)
+    dM_I = ca.horzcat(*[dM[:, i * n:(i + 1) * n] for i in grid])
+    W = ca.mtimes(G, Yk)
+    tau_c, sdM = _dM_products(gm, dM_I.sparsity())(dM_I, ca.vec(ca.mtimes(W, ca.reshape(th_dk, pk, nI))), s_q)
+    U = ca.reshape(sdM, n, nI)
+    grad = ca.vec(ca.mtimes(W.T, U))
+    nrm2 = ca.dot(_gram(gm, dM_I.sparsity())(dM_I), ca.mtimes(W, W.T))
+    return tau_c, grad, nrm2
+
+
+def _dM_products(gm: GeneratedModel, sp: ca.Sparsity) -> ca.Function:
+    """(A v, s^T A) for A of sparsity sp (the stacked dM slices), straight-line SX over A's
+    nonzeros (see ``_gram``)."""
+    A = ca.SX.sym("A", sp)
+    v, s = ca.SX.sym("v", sp.size2()), ca.SX.sym("s", sp.size1())
+    return ca.Function(f"{gm.name}_dM_products", [A, v, s],
+                       [ca.densify(ca.mtimes(A, v)), ca.densify(ca.mtimes(s.T, A))],
+                       ["A", "v", "s"], ["Av", "sA"])
+
+
+def _gram(gm: GeneratedModel, sp: ca.Sparsity) -> ca.Function:
+    """A A^T for A of sparsity sp (the stacked dM slices) as straight-line SX over A's
+    nonzeros: the sparse product's scattered accumulation is latency-bound in C."""
+    A = ca.SX.sym("A", sp)
+    r = sp.size1()
+    rows = [A[i, :] for i in range(r)]
+    G = [[None] * r for _ in range(r)]
+    for i in range(r):
+        for j in range(i, r):     # the upper triangle, mirrored
+            G[i][j] = G[j][i] = ca.densify(ca.mtimes(rows[i], rows[j].T))
+    return ca.Function(f"{gm.name}_dM_gram", [A], [_rows(G)], ["A"], ["AAt"])
 
 
 def _sparse_slices(gm: GeneratedModel) -> ca.Function:
@@ -541,10 +665,10 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         state_new = SL.pack_sx({"theta_d": th_d_new, "theta_k": th_k_new})
         tau_cmd = tau
     else:
-        Ybar = coupling_regressor(gm, q, Yk, G) if structured else gm.f("Ybar")(q, qd, G)
         th_dk, D = s["theta_dk"], s["D"]
+        Ybar_th, Ybar_s, Ybar_nrm2 = coupling_terms(gm, q, qd, Yk, G, th_dk, s_q, structured)
         Lam = D * ca.tanh(s_q / g["zeta"])
-        tau = (ca.mtimes(Ydr, th_d) + ca.mtimes(Ybar, th_dk) + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
+        tau = (ca.mtimes(Ydr, th_d) + Ybar_th + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
         # transition shaping
         # (fires when any lower level changes regime; per level 1 while its damping exceeds Delta)
         regime = ((damp > g["Delta"]) if nl > 1 else ca.if_else(damp > g["Delta"], 1, 0)) \
@@ -559,7 +683,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         free = 1 - saturated                                    # anti-windup (module docstring)
 
         th_d_rate = ca.mtimes(s["P_d"], free * ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
-        grad_dk = free * g["L_dk"] * ca.mtimes(Ybar.T, s_q)
+        grad_dk = free * g["L_dk"] * Ybar_s
         if opts.law == "default":
             s_f_new = robust_driver(s_q, s["s_f"], h, g["T_D"])
             grad_D = free * g["L_r"] * s_f_new * ca.tanh(s_f_new / g["zeta"])
@@ -576,7 +700,10 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
             W_k_new = s["W_k"] + h * ca.repmat(lam_fk, 1, Yk.size2()) * (Yk - s["W_k"])
             v_f_new = v_f + h * v_f_rate
         else:
-            th_dk_new = ca.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * ca.sumsqr(Ybar))
+            if structured:    # the scalars first: one pass over theta_dk's entries each
+                th_dk_new = ca.exp(-g["S"] * h) * th_dk + (free * g["L_dk"] * h / (1 + g["nu"] * Ybar_nrm2)) * Ybar_s
+            else:
+                th_dk_new = ca.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * Ybar_nrm2)
             D_new = ca.exp(-g["N"] * h) * D + h * grad_D
             a_f = ca.exp(-lam_f * h)
             a_k = ca.exp(-lam_fk * h)
@@ -587,8 +714,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
             A_k = ca.repmat(a_k, 1, Yk.size2())
             W_k_new = A_k * s["W_k"] + (1 - A_k) * Yk
             v_f_new = info["v_target"] - ca.exp(-h / g["T_v"]) * (info["v_target"] - v_f) if res.filtered else v_f
-        P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law)
-        P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law)
+        P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law, structured)
+        P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law, structured)
         th_d_new, th_k_new = th_d + h * th_d_rate, th_k + h * th_k_rate
         if opts.law == "default":
             th_dk_new = consistent_coupling(gm, th_dk_new, th_d_new, th_k_new, g["rho_dk"])
