@@ -215,22 +215,27 @@ def _indexed_loop(m) -> str:
     ind, names, n, body = m.group(1), {"rr": m.group(2), "cr": m.group(3), "cs": m.group(4)}, int(m.group(5)), m.group(6)
     if n < 16:
         return m.group(0)
-    var = {}
+    var, init = {}, {}
     for key, pat in _ELEMENT_REFS:
         if names[key] is None and pat.search(body):
             return m.group(0)
         if names[key] is not None:
             var.setdefault(names[key], f"p{len(var)}")
+            init.setdefault(names[key], key)
     for key, pat in _ELEMENT_REFS:
         if names[key] is not None:
             body = pat.sub(f"{var[names[key]]}[i]", body)
     if re.search(r"\b(rr|cr|cs)\b", body):
         return m.group(0)
-    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {w};"
+    # the walkers keep their values (the function declares them; they are read once)
+    walk = " ".join(f"{key}={names[key]};" for key in ("rr", "cr", "cs") if names[key] is not None)
+    unused = " ".join(f"(void){key};" for key in ("rr", "cr", "cs")
+                      if names[key] is not None and init[names[key]] != key)
+    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {init[w]};"
                     for w, v in var.items())
     even = n - n % 2
     tail = f" i = {even}; {body};" if n % 2 else ""
-    return f"{ind}{{ {decl} for (i = 0; i < {even}; ++i) {body};{tail} }}"
+    return f"{ind}{walk} {{ {decl}{' ' + unused if unused else ''} for (i = 0; i < {even}; ++i) {body};{tail} }}"
 
 
 _COPY_CALL = re.compile(r"casadi_copy\((w\w+), (\d+), ([^;()]+(?:\[\d+\])?(?:\+\d+)?)\);")

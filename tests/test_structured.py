@@ -146,3 +146,84 @@ def test_structured_c_equals_casadi(chain5, tag, tmp_path, rng):
     assert checked >= 100   # measured: 167 (paper law) to 300 of 300 periods finite
     assert SL.size == st.size
 
+
+
+# ------------------------------------------------------------------ the structured pieces
+
+def test_grid_coupling_terms_equal_the_regressor(rng):
+    """The Panda's coupling on the slice grid (Ybar never formed) against Ybar_dr itself:
+    Ybar theta_dk, Ybar^T s_q and |Ybar|_F^2 at random states, G and theta_dk."""
+    import casadi as ca
+    from ramgen.laws import coupling_grid, coupling_terms
+    gm = load_model("panda")
+    assert coupling_grid(gm) is not None
+    n, m, pdk = gm.n, gm.m, len(gm.manifest["coupling"])
+    q, qd, G, th, s = (ca.MX.sym(k, r, c) for k, r, c in (("q", n, 1), ("qd", n, 1), ("G", n, m),
+                                                          ("th", pdk, 1), ("s", n, 1)))
+    Yk = gm.f("Yk")(q, qd)
+    grid = ca.Function("grid", [q, qd, G, th, s], list(coupling_terms(gm, q, qd, Yk, G, th, s, True)))
+    full = ca.Function("full", [q, qd, G, th, s], list(coupling_terms(gm, q, qd, Yk, G, th, s, False)))
+    for _ in range(10):
+        a = [rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.normal(size=(n, m)), rng.normal(size=pdk),
+             rng.normal(size=n)]
+        for x, y in zip(grid(*a), full(*a)):
+            assert _close(x, y, 1e-12)        # measured 3e-15
+
+
+@pytest.mark.parametrize("p, r", [(43, 7), (20, 6), (5, 2)])
+def test_structured_bgf_period_equals_the_information_form(p, r, rng):
+    """P/c - B B^T (Cholesky factor) against the symmetrized information form, and exactly
+    symmetric for a symmetric P, so that no pass has to symmetrize it."""
+    import casadi as ca
+    from ramgen.laws import _bgf
+    P, W, R = ca.MX.sym("P", p, p), ca.MX.sym("W", r, p), ca.MX.sym("R", r, r)
+    lam, k0, h = ca.MX.sym("lam"), ca.MX.sym("k0"), ca.MX.sym("h")
+    fs = ca.Function("s", [P, W, R, lam, k0, h], [_bgf(P, W, R, lam, k0, h, "default", True)])
+    fu = ca.Function("u", [P, W, R, lam, k0, h], [_bgf(P, W, R, lam, k0, h, "default", False)])
+    for _ in range(5):
+        A, B = rng.normal(size=(p, p)), rng.normal(size=(r, r))
+        args = [A @ A.T / p + np.eye(p), rng.normal(size=(r, p)), B @ B.T + np.eye(r), 0.5, 100.0, 1e-3]
+        a, b = fs(*args).full(), fu(*args).full()
+        assert _close(a, b, 1e-12) and np.array_equal(a, a.T)
+
+
+@pytest.mark.skipif(CC is None, reason="gcc not installed")
+def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
+    """The emitted C's literal-size kernels (dense products of every row/term remainder,
+    long copies, elementwise loops in place and out of place) against CasADi's own
+    evaluation of the same Function: equal bit for bit, strict flags clean."""
+    import casadi as ca
+    from ramgen.derive import emit
+    shapes = [(1, 3, 1), (2, 1, 2), (7, 20, 41), (20, 6, 6), (43, 7, 1), (43, 43, 7), (43, 7, 43), (5, 5, 3)]
+    ins, outs = [], []
+    for r, k, c in shapes:
+        X, Y = ca.MX.sym(f"X{r}_{k}_{c}", r, k), ca.MX.sym(f"Y{r}_{k}_{c}", k, c)
+        ins += [X, Y]
+        outs.append(ca.mtimes(X, Y))
+    v, u, a = ca.MX.sym("v", 301), ca.MX.sym("u", 301), ca.MX.sym("a")
+    ins += [v, u, a]
+    w = a * v + u
+    outs += [w, (w - v) * u, ca.sin(v) * a, -w, w / a]
+    f = ca.Function("kern", ins, outs)
+    code = emit.casadi_c("kt", [f])
+    assert "casadi_mtimes_dense_43x43x7(" in code and "casadi_copy_301(" in code and "RAMGEN_RESTRICT p0" in code
+    src = tmp_path / "kt.c"
+    src.write_text("#include <math.h>\n#include <string.h>\n" + code)
+    lib = tmp_path / "kt.so"
+    for flags in (["-O1", "-c", "-o", str(tmp_path / "kt.o")], ["-O2", "-fPIC", "-shared", "-o", str(lib)]):
+        p = subprocess.run([CC, *STRICT, *flags, str(src), "-lm"], capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr[-2000:]
+    L = ctypes.CDLL(str(lib))
+    vals = [rng.normal(size=(x.size1(), x.size2())) for x in ins]
+    ref = [np.asarray(o) for o in f(*vals)]
+    D = ctypes.POINTER(ctypes.c_double)
+    arg_bufs = [np.asfortranarray(x, dtype=float).ravel(order="F") for x in vals]
+    res_bufs = [np.zeros(o.size) for o in ref]
+    argv = (D * max(1, f.sz_arg()))(*[b.ctypes.data_as(D) for b in arg_bufs])
+    resv = (D * max(1, f.sz_res()))(*[b.ctypes.data_as(D) for b in res_bufs])
+    work = np.zeros(max(1, f.sz_w()))
+    iw = (ctypes.c_longlong * max(1, f.sz_iw()))()
+    L.kern.restype = ctypes.c_int
+    assert L.kern(argv, resv, iw, work.ctypes.data_as(D), 0) == 0
+    for got, want in zip(res_bufs, ref):
+        assert np.array_equal(got, want.ravel(order="F"))
