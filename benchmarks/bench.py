@@ -15,6 +15,8 @@
      - the CasADi Function (ramgen.simulate.controller_function) called with numpy arrays
        (outputs left as casadi.DM), always on the mid-run state (it is pure);
      - the plain NumPy step of benchmarks/numpy_step.py, always on the mid-run state.
+1b. The Panda's structured RAM step (welding scenario, t = 2 s), timed in C the same way,
+   built with the same flags and with -O3 -march=native (the two builds interleaved).
 2. Model functions at the true parameters, q, qd from the mid-run state, qdd from the run:
    generated C (ctypes, preallocated numpy outputs) against Pinocchio's Python bindings
    (one Python call per evaluation on both sides), then C against C++ in one compiled loop
@@ -74,6 +76,7 @@ TARGET_SIM_1K_MS = 100.0              # C backend, 10 s at 1 kHz
 CC = os.environ.get("CC", "gcc")
 CXX = os.environ.get("CXX", "g++")
 CFLAGS = ["-O2", "-std=c99"]
+NATIVE = ["-O3", "-march=native"]      # section 1b's second build of the Panda's step
 CXXFLAGS = ["-O2", "-DNDEBUG", "-std=c++17"]
 # the pinocchio::pinocchio_default target's INTERFACE_COMPILE_DEFINITIONS (lib/cmake/pinocchio)
 PIN_DEFINES = ["-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
@@ -204,13 +207,13 @@ def _vp(a: np.ndarray) -> int:
 
 # ----------------------------------------------------------------------------- section 1
 
-def build_step_bench(tmp: Path, gm, rec: dict, tag: str) -> tuple[Path, Path]:
-    """step_bench.c compiled against <robot>_ram.c, and its data file (the recorded state,
-    gains and inputs of ``rec``): (executable, data)."""
+def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None) -> tuple[Path, Path]:
+    """step_bench.c compiled (CFLAGS unless ``cflags``) against <robot>_ram.c, and its data
+    file (the recorded state, gains and inputs of ``rec``): (executable, data)."""
     gen, robot = gm.folder, gm.name
     exe = tmp / f"step_bench_{tag}"
     pick = [f'-DRAM_HEADER="{robot}_ram.h"', f"-DRAM_PREFIX={robot}_ram", f"-DRAM_MACRO={robot.upper()}_RAM"]
-    p = run_cmd([CC, *CFLAGS, *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{robot}_ram.c",
+    p = run_cmd([CC, *(cflags or CFLAGS), *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{robot}_ram.c",
                  gen / f"{robot}_model.c", "-lm"])
     if p.returncode != 0:
         raise RuntimeError(f"compiling step_bench.c for {robot} failed:\n" + p.stderr)
@@ -317,30 +320,42 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
 
 def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     """The Panda's structured RAM step (three levels, the welding scenario) timed in C beside
-    the paper arm's: state and inputs of t = T_MID s of a simulate() run of panda_weld."""
+    the paper arm's: state and inputs of t = T_MID s of a simulate() run of panda_weld.
+    Compiled with CFLAGS (the target's row) and, where the compiler takes it, with NATIVE
+    (vector units of this CPU), the two interleaved round by round."""
     sc = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
     gm = sc.model
     rec = mid_run(sc)
     tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.tasks)} levels), welding scenario, "
               f"t = {T_MID:g} s")
-    exe, data = build_step_bench(tmp, gm, rec, "panda")
-    S = {"restore": [], "replay": []}
+    builds = {"": build_step_bench(tmp, gm, rec, "panda")}
+    try:
+        builds[" ".join(NATIVE)] = build_step_bench(tmp, gm, rec, "panda_native", [*NATIVE, "-std=c99"])
+    except RuntimeError as e:
+        log(f"section 1b: no {' '.join(NATIVE)} build ({str(e).splitlines()[0]})")
+    S = {(k, kind): [] for k in builds for kind in ("restore", "replay")}
     calls = max(50, reps["c_calls"] // 20)
     for r in range(max(3, reps["step_rounds"] // 2)):
-        out = run_cmd([exe, data, len(rec["inp"]), max(2, reps["c_batches"] // 4), calls])
-        if out.returncode != 0:
-            raise RuntimeError(f"step_bench (Panda) failed: {out.stderr}")
-        for ln in out.stdout.splitlines():
-            w = ln.split()
-            if w and w[0] in S:
-                S[w[0]].append(float(w[1]) * 1e-9)
+        for key in (list(builds) if r % 2 == 0 else list(builds)[::-1]):
+            exe, data = builds[key]
+            out = run_cmd([exe, data, len(rec["inp"]), max(2, reps["c_batches"] // 4), calls])
+            if out.returncode != 0:
+                raise RuntimeError(f"step_bench (Panda) failed: {out.stderr}")
+            for ln in out.stdout.splitlines():
+                w = ln.split()
+                if w and (key, w[0]) in S:
+                    S[key, w[0]].append(float(w[1]) * 1e-9)
         log(f"section 1b: round {r + 1}")
     base = results.get("step_c")
-    tab.row("Panda C timed in C: mid-run state, restored before every call", S["restore"], base,
-            "paper arm C-in-C" if base else "", f"{len(S['restore'])} batches x {calls} calls")
-    tab.row(f"Panda C timed in C: replay of {len(rec['inp'])} recorded periods", S["replay"], base,
-            "paper arm C-in-C" if base else "", f"{len(S['replay'])} batches")
-    results["step_c_panda"] = float(np.median(S["restore"]))
+    for key in builds:
+        flags = f" ({key})" if key else f" ({' '.join(CFLAGS[:1])})"
+        tab.row(f"Panda C timed in C{flags}: mid-run state, restored before every call", S[key, "restore"], base,
+                "paper arm C-in-C" if base else "", f"{len(S[key, 'restore'])} batches x {calls} calls")
+        tab.row(f"Panda C timed in C{flags}: replay of {len(rec['inp'])} recorded periods", S[key, "replay"], base,
+                "paper arm C-in-C" if base else "", f"{len(S[key, 'replay'])} batches")
+    results["step_c_panda"] = float(np.median(S["", "restore"]))
+    if len(builds) > 1:
+        results["step_c_panda_native"] = float(np.median(S[" ".join(NATIVE), "restore"]))
 
 
 # ----------------------------------------------------------------------------- section 2
@@ -731,6 +746,10 @@ def main(argv=None) -> int:
     p_us = results["step_c_panda"] * 1e6
     tab.target("Panda C step median (structured, three levels), timed in C", f"{p_us:.1f} us",
                f"<= {TARGET_PANDA_STEP_US:g} us", p_us <= TARGET_PANDA_STEP_US)
+    if "step_c_panda_native" in results:
+        n_us = results["step_c_panda_native"] * 1e6
+        tab.target(f"  the same, built {' '.join(NATIVE)}", f"{n_us:.1f} us", f"<= {TARGET_PANDA_STEP_US:g} us",
+                   n_us <= TARGET_PANDA_STEP_US)
     tab.target("NumPy step / C step (timed in C)", f"{speed:.0f}x", f">= {TARGET_SPEEDUP:g}x", speed >= TARGET_SPEEDUP)
     perf_ms, wall_ms = results["sim_c_1k_perf"] * 1e3, results["sim_c_1k_wall"] * 1e3
     tab.target("C backend, 10 s at 1 kHz (perf_counter; wall_time)",

@@ -380,7 +380,11 @@ def sumsqr(x):
 def consistent_coupling(gm, th_dk, th_d, th_k, rho):
     """theta_dk projected onto the ball |theta_dk - P| <= rho |P| around the product
     P = theta_dk(theta_d, theta_k) of the other two estimates (default law)."""
-    P = gm.f("theta_dk")(th_d, th_k)
+    grid = coupling_grid(gm) if isinstance(th_dk, ca.MX) else None
+    if grid is None:
+        P = gm.f("theta_dk")(th_d, th_k)
+    else:   # entry (i, j) of the grid is theta_d,i theta_k,j: one outer product
+        P = ca.vec(ca.mtimes(th_k, th_d[grid].T))
     dev = th_dk - P
     nd2, r = sumsqr(dev), rho * ca.sqrt(sumsqr(P))
     return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
@@ -500,8 +504,9 @@ def coupling_grid(gm: GeneratedModel) -> list[int] | None:
     return slices if pairs == [(i, j) for i in slices for j in range(pk)] else None
 
 
-def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool):
-    """(Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2) of the coupling regressor Ybar_dr(q, qd, G).
+def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool, norm: bool = True):
+    """(Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2) of the coupling regressor Ybar_dr(q, qd, G)
+    (the norm None unless ``norm``).
 
     Unrolled, or structured without the grid structure: from Ybar itself.  On a grid
     (``coupling_grid``: column (i, j) of Ybar is dM_i W e_j, W = G Y_k) Ybar is never formed:
@@ -510,43 +515,40 @@ def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: boo
       Ybar^T s_q    = vec(W^T [dM_i s_q]_i)      (dM_i symmetric: [dM_i s_q]_i from s_q^T dM_I),
       |Ybar|_F^2    = sum_i |dM_i W|_F^2 = <dM_I dM_I^T, W W^T>,
     about 2 n p_k |I| multiply-adds for the products instead of the n p_k nnz(dM) of forming
-    Ybar and 3 n p_k |I| of using it."""
+    Ybar and 3 n p_k |I| of using it; the products with dM_I, and dM_I itself, are one SX
+    Function of (q, vec(W Theta), s_q) (``_slice_products``)."""
     grid = coupling_grid(gm) if structured else None
     if grid is None:
         Ybar = coupling_regressor(gm, q, Yk, G) if structured else gm.f("Ybar")(q, qd, G)
-        return ca.mtimes(Ybar, th_dk), ca.mtimes(Ybar.T, s_q), ca.sumsqr(Ybar)
+        return ca.mtimes(Ybar, th_dk), ca.mtimes(Ybar.T, s_q), ca.sumsqr(Ybar) if norm else None
     n, pk, nI = gm.n, len(gm.theta_k), len(grid)
-    dM = _sparse_slices(gm)(q)
-    dM_I = ca.horzcat(*[dM[:, i * n:(i + 1) * n] for i in grid])
     W = ca.mtimes(G, Yk)
-    tau_c, sdM = _dM_products(gm, dM_I.sparsity())(dM_I, ca.vec(ca.mtimes(W, ca.reshape(th_dk, pk, nI))), s_q)
-    U = ca.reshape(sdM, n, nI)
-    grad = ca.vec(ca.mtimes(W.T, U))
-    nrm2 = ca.dot(_gram(gm, dM_I.sparsity())(dM_I), ca.mtimes(W, W.T))
-    return tau_c, grad, nrm2
+    out = _slice_products(gm, tuple(grid), norm)(q, ca.vec(ca.mtimes(W, ca.reshape(th_dk, pk, nI))), s_q)
+    grad = ca.vec(ca.mtimes(W.T, ca.reshape(out[1], n, nI)))
+    return out[0], grad, ca.dot(out[2], ca.mtimes(W, W.T)) if norm else None
 
 
-def _dM_products(gm: GeneratedModel, sp: ca.Sparsity) -> ca.Function:
-    """(A v, s^T A) for A of sparsity sp (the stacked dM slices), straight-line SX over A's
-    nonzeros (see ``_gram``)."""
-    A = ca.SX.sym("A", sp)
-    v, s = ca.SX.sym("v", sp.size2()), ca.SX.sym("s", sp.size1())
-    return ca.Function(f"{gm.name}_dM_products", [A, v, s],
-                       [ca.densify(ca.mtimes(A, v)), ca.densify(ca.mtimes(s.T, A))],
-                       ["A", "v", "s"], ["Av", "sA"])
-
-
-def _gram(gm: GeneratedModel, sp: ca.Sparsity) -> ca.Function:
-    """A A^T for A of sparsity sp (the stacked dM slices) as straight-line SX over A's
-    nonzeros: the sparse product's scattered accumulation is latency-bound in C."""
-    A = ca.SX.sym("A", sp)
-    r = sp.size1()
-    rows = [A[i, :] for i in range(r)]
-    G = [[None] * r for _ in range(r)]
-    for i in range(r):
-        for j in range(i, r):     # the upper triangle, mirrored
-            G[i][j] = G[j][i] = ca.densify(ca.mtimes(rows[i], rows[j].T))
-    return ca.Function(f"{gm.name}_dM_gram", [A], [_rows(G)], ["A"], ["AAt"])
+def _slice_products(gm: GeneratedModel, grid: tuple, norm: bool) -> ca.Function:
+    """(dM_I v, s^T dM_I[, dM_I dM_I^T]) as one straight-line SX Function of (q, v, s), dM_I the
+    used dM slices side by side (n x n|I|): the slices never leave it, and the sparse
+    products (latency-bound scattered sums in C) are straight-line code over the slices'
+    nonzeros; of the Gram matrix only the upper triangle is formed."""
+    n = gm.n
+    q = ca.SX.sym("q", n)
+    dM = ca.sparsify(gm.f("dM")(q))
+    A = ca.horzcat(*[dM[:, i * n:(i + 1) * n] for i in grid])
+    v, s = ca.SX.sym("v", A.size2()), ca.SX.sym("s", n)
+    outs = [ca.densify(ca.mtimes(A, v)), ca.densify(ca.mtimes(s.T, A))]
+    names = ["Av", "sA"]
+    if norm:
+        rows = [A[i, :] for i in range(n)]
+        Gm = [[None] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(i, n):
+                Gm[i][j] = Gm[j][i] = ca.densify(ca.mtimes(rows[i], rows[j].T))
+        outs.append(_rows(Gm))
+        names.append("AAt")
+    return ca.Function(f"{gm.name}_dM_products{'_gram' if norm else ''}", [q, v, s], outs, ["q", "v", "s"], names)
 
 
 def _sparse_slices(gm: GeneratedModel) -> ca.Function:
@@ -666,7 +668,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         tau_cmd = tau
     else:
         th_dk, D = s["theta_dk"], s["D"]
-        Ybar_th, Ybar_s, Ybar_nrm2 = coupling_terms(gm, q, qd, Yk, G, th_dk, s_q, structured)
+        Ybar_th, Ybar_s, Ybar_nrm2 = coupling_terms(gm, q, qd, Yk, G, th_dk, s_q, structured,
+                                                    norm=opts.law == "default")
         Lam = D * ca.tanh(s_q / g["zeta"])
         tau = (ca.mtimes(Ydr, th_d) + Ybar_th + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
         # transition shaping
