@@ -25,6 +25,7 @@ from .spatial import derive_spatial
 from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
                          input_layout, state_layout)
 from ramgen.model import GeneratedModel
+from ramgen.model import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
 from ramgen.plant import build_plant_substep, plant_layout
 from ramgen.sensing import MAX_LATENCY
@@ -211,13 +212,7 @@ def stack_bound(estimate: int) -> int:
 
 def task_rows(gm: GeneratedModel) -> list[str]:
     """Each task row as the header documents it: name, what it is, its unit."""
-    rows = []
-    for t in gm.tasks:
-        if t["kind"] == "tip_position":
-            rows += [f"{t['name']}_x: tip x [m]", f"{t['name']}_y: tip y [m]"]
-        else:
-            rows.append(f"{t['name']}: squared distance {t['frame_from']} -> {t['frame_to']} [m^2]")
-    return rows
+    return [f"{r.name}: {r.what} [{r.unit}]" for r in model_task_rows(gm.tasks)]
 
 
 def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dict, sub) -> dict:

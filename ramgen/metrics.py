@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .model import task_rows as model_task_rows
 from .simulate import Result
 
 WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
@@ -51,20 +52,8 @@ def task_error_stats(r: Result, t0: float, t1: float) -> dict:
 
 
 def task_rows(gm) -> list[tuple[str, str]]:
-    """(name, unit) of every task row: x1_x, x1_y for a tip position x1, x2 for a squared distance,
-    x1_0.. for the rows of a spatial position [m] or axis [1], a joint task's angle [rad]."""
-    rows = []
-    for t in gm.tasks:
-        if t["kind"] == "tip_position":
-            rows += [(f"{t['name']}_x", "m"), (f"{t['name']}_y", "m")]
-        elif t["kind"] == "joint":
-            rows.append((t["name"], "rad"))
-        elif t["kind"] in ("position", "axis"):   # spatial: a point [m], a unit axis' components [1]
-            unit = "m" if t["kind"] == "position" else "1"
-            rows += [(t["name"] if t["dim"] == 1 else f"{t['name']}_{i}", unit) for i in range(t["dim"])]
-        else:
-            rows += [(t["name"] if t["dim"] == 1 else f"{t['name']}_{i}", "m^2") for i in range(t["dim"])]
-    return rows
+    """(name, unit) of every task row (``ramgen.model.task_rows``)."""
+    return [(r.name, r.unit) for r in model_task_rows(gm.tasks)]
 
 
 def window_stats(r: Result, a: float, b: float) -> dict:

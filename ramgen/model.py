@@ -15,6 +15,43 @@ class ModelNotFound(FileNotFoundError):
     pass
 
 
+@dataclass(frozen=True)
+class TaskRow:
+    """One row of the task vector x: its name (x1_x, x1_0, x2, ...), SI unit, what it is,
+    column in x, and the task it belongs to (name and kind)."""
+
+    name: str
+    unit: str
+    what: str
+    column: int
+    task: str
+    kind: str
+
+
+def task_rows(tasks: list[dict]) -> list[TaskRow]:
+    """Every row of a manifest's task list, in the order of x: a tip position's x and y [m],
+    a joint task's angle [rad], a spatial position's rows [m] or a unit axis' components [1]
+    (name_i, or the task's name for one row), a squared distance [m^2]."""
+    out = []
+    for t in tasks:
+        c, name, kind, dim = int(t["row"]), t["name"], t["kind"], int(t["dim"])
+        if kind == "tip_position":
+            out += [TaskRow(f"{name}_{a}", "m", f"tip {a}", c + i, name, kind) for i, a in enumerate("xy")]
+            continue
+        if kind == "joint":
+            unit, what = "rad", f"angle of {t['frame_from']}"
+        elif kind == "position":
+            unit, what = "m", f"position of {t['frame_to']}"
+        elif kind == "axis":
+            unit, what = "1", f"axis of {t['frame_to']}"
+        else:
+            unit, what = "m^2", f"squared distance {t['frame_from']} -> {t['frame_to']}"
+        part = "component" if kind == "axis" else "row"
+        out += [TaskRow(name if dim == 1 else f"{name}_{i}", unit, what if dim == 1 else f"{what}, {part} {i}",
+                        c + i, name, kind) for i in range(dim)]
+    return out
+
+
 @dataclass
 class GeneratedModel:
     """One robot's generated model: named parameter vectors and CasADi Functions."""

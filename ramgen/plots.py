@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from .metrics import identifiable_sums, main_singular_window  # noqa: E402
+from .model import task_rows  # noqa: E402
 from .simulate import Result  # noqa: E402
 
 STYLE = {"ram": dict(color="tab:blue", lw=1.3), "ch": dict(color="tab:red", lw=1.0, ls="--")}
@@ -67,28 +68,17 @@ def _mark(ax, runs: list[Result]):
                        label=f"{LABEL[sch]} diverged, t = {r.diverged_at:.3f} s")
 
 
+# the unit a task row's error is plotted in, and its scale from SI, by task kind (spatial
+# positions in mm, axis components in degrees: the small-angle reading of a unit axis')
+_PLOT_UNIT = {"tip_position": ("m", 1.0), "joint": ("rad", 1.0), "position": ("mm", 1e3),
+              "axis": ("deg", 180 / np.pi), "squared_distance": ("m²", 1.0)}
+
+
 def _rows(gm):
     """(title, axis label, unit, column, scale) of every task row: the error plotted is
-    scale * (x_d - x)[:, column] (spatial positions in mm, axis components in degrees, the
-    small-angle reading of a unit axis' components)."""
-    out = []
-    for t in gm.tasks:
-        c = int(t["row"])
-        if t["kind"] == "tip_position":
-            out += [(f"task {t['name']} (tip position), x axis", f"x̃ ({t['name']})", "m", c, 1.0),
-                    (f"task {t['name']} (tip position), y axis", f"ỹ ({t['name']})", "m", c + 1, 1.0)]
-        elif t["kind"] == "joint":
-            out += [(f"task {t['name']} (angle of {t['frame_from']})", f"x̃ ({t['name']})", "rad", c, 1.0)]
-        elif t["kind"] == "position":
-            out += [(f"task {t['name']} (position of {t['frame_to']}), row {i}", f"x̃ ({t['name']}_{i})", "mm",
-                     c + i, 1e3) for i in range(int(t["dim"]))]
-        elif t["kind"] == "axis":
-            out += [(f"task {t['name']} (axis of {t['frame_to']}), component {i}", f"x̃ ({t['name']}_{i})", "deg",
-                     c + i, 180 / np.pi) for i in range(int(t["dim"]))]
-        else:
-            what = f"squared distance {t['frame_from']} → {t['frame_to']}"
-            out += [(f"task {t['name']} ({what})", f"x̃ ({t['name']})", "m²", c, 1.0)]
-    return out
+    scale * (x_d - x)[:, column]."""
+    return [(f"task {r.task} ({r.what})", f"x̃ ({r.name})", _PLOT_UNIT[r.kind][0], r.column, _PLOT_UNIT[r.kind][1])
+            for r in task_rows(gm.tasks)]
 
 
 def fig5(runs: list[Result], path: Path):

@@ -46,3 +46,16 @@ def test_controllers_are_structured(gmodel):
     assert {"ram_default", "ram_paper", "ch"} <= set(gmodel.manifest["controllers"])
     for tag, rec in gmodel.manifest["controllers"].items():
         assert rec["code"] == "structured", tag
+
+
+def test_controller_header_documents_the_spatial_task_rows():
+    """The Panda's C header lists x's rows as ramgen.model.task_rows names them (the names
+    metrics.json and the CSV use), each with what it is and its unit."""
+    from ramgen.metrics import task_rows
+    gm = load_model("panda")
+    head = (gm.folder / "panda_ram.h").read_text()
+    for line in ("x1_0: position of tool, row 0 [m]", "x2_1: axis of tool, component 1 [1]",
+                 "x3: position of panda_link4 [m]"):
+        assert line in head
+    assert "squared distance" not in head
+    assert [nm for nm, _ in task_rows(gm)] == ["x1_0", "x1_1", "x1_2", "x2_0", "x2_1", "x3"]
