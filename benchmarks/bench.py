@@ -222,6 +222,24 @@ def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None) -> tuple[P
     return exe, data
 
 
+def run_step_bench(exe: Path, data: Path, periods: int, batches: int, calls: int) -> dict:
+    """One run of step_bench: its per-batch times [s] by kind ("restore", "replay",
+    "memcpy"), the torques it prints ("tau_first", "tau_last") and "status"."""
+    p = run_cmd([exe, data, periods, batches, calls])
+    if p.returncode != 0:
+        raise RuntimeError(f"{Path(exe).name} failed: {p.stderr}")
+    out = {"restore": [], "replay": [], "memcpy": []}
+    for ln in p.stdout.splitlines():
+        w = ln.split()
+        if w and w[0] in ("restore", "replay", "memcpy"):
+            out[w[0]].append(float(w[1]) * 1e-9)
+        elif w and w[0].startswith("tau_"):
+            out[w[0]] = np.array([float(v) for v in w[1:]])
+        elif w and w[0] == "status":
+            out["status"] = int(w[1])
+    return out
+
+
 def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict):
     st0, g, inp_all, P = rec["st0"], rec["g"], rec["inp"], len(rec["inp"])
     inp = np.ascontiguousarray(inp_all[0])
@@ -273,17 +291,11 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
         for i in range(len(kinds)):
             k = kinds[(i + r) % len(kinds)]
             if k == "c":
-                p = run_cmd([exe, data, P, reps["c_batches"], reps["c_calls"]])
-                if p.returncode != 0:
-                    raise RuntimeError(f"step_bench failed: {p.stderr}")
-                for ln in p.stdout.splitlines():
-                    w = ln.split()
-                    if w[0] in ("restore", "replay", "memcpy"):
-                        S["c_" + w[0]].append(float(w[1]) * 1e-9)
-                    elif w[0].startswith("tau_"):
-                        c_tau[w[0]] = np.array([float(v) for v in w[1:]])
-                    elif w[0] == "status":
-                        c_status.append(int(w[1]))
+                out = run_step_bench(exe, data, P, reps["c_batches"], reps["c_calls"])
+                for kind in ("restore", "replay", "memcpy"):
+                    S["c_" + kind] += out[kind]
+                c_tau.update({key: v for key, v in out.items() if key.startswith("tau_")})
+                c_status.append(out["status"])
             elif k == "ctypes":
                 S[k] += [replay_ctypes() for _ in range(reps["ctypes_batches"])]
             elif k == "casadi":
@@ -328,34 +340,29 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     rec = mid_run(sc)
     tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.tasks)} levels), welding scenario, "
               f"t = {T_MID:g} s")
-    builds = {"": build_step_bench(tmp, gm, rec, "panda")}
+    plain, native = CFLAGS[0], " ".join(NATIVE)
+    builds = {plain: build_step_bench(tmp, gm, rec, "panda")}
     try:
-        builds[" ".join(NATIVE)] = build_step_bench(tmp, gm, rec, "panda_native", [*NATIVE, "-std=c99"])
+        builds[native] = build_step_bench(tmp, gm, rec, "panda_native", [*NATIVE, "-std=c99"])
     except RuntimeError as e:
-        log(f"section 1b: no {' '.join(NATIVE)} build ({str(e).splitlines()[0]})")
+        log(f"section 1b: no {native} build ({str(e).splitlines()[0]})")
     S = {(k, kind): [] for k in builds for kind in ("restore", "replay")}
     calls = max(50, reps["c_calls"] // 20)
     for r in range(max(3, reps["step_rounds"] // 2)):
         for key in (list(builds) if r % 2 == 0 else list(builds)[::-1]):
-            exe, data = builds[key]
-            out = run_cmd([exe, data, len(rec["inp"]), max(2, reps["c_batches"] // 4), calls])
-            if out.returncode != 0:
-                raise RuntimeError(f"step_bench (Panda) failed: {out.stderr}")
-            for ln in out.stdout.splitlines():
-                w = ln.split()
-                if w and (key, w[0]) in S:
-                    S[key, w[0]].append(float(w[1]) * 1e-9)
+            out = run_step_bench(*builds[key], len(rec["inp"]), max(2, reps["c_batches"] // 4), calls)
+            for kind in ("restore", "replay"):
+                S[key, kind] += out[kind]
         log(f"section 1b: round {r + 1}")
     base = results.get("step_c")
     for key in builds:
-        flags = f" ({key})" if key else f" ({' '.join(CFLAGS[:1])})"
-        tab.row(f"Panda C timed in C{flags}: mid-run state, restored before every call", S[key, "restore"], base,
+        tab.row(f"Panda C timed in C ({key}): mid-run state, restored before every call", S[key, "restore"], base,
                 "paper arm C-in-C" if base else "", f"{len(S[key, 'restore'])} batches x {calls} calls")
-        tab.row(f"Panda C timed in C{flags}: replay of {len(rec['inp'])} recorded periods", S[key, "replay"], base,
+        tab.row(f"Panda C timed in C ({key}): replay of {len(rec['inp'])} recorded periods", S[key, "replay"], base,
                 "paper arm C-in-C" if base else "", f"{len(S[key, 'replay'])} batches")
-    results["step_c_panda"] = float(np.median(S["", "restore"]))
-    if len(builds) > 1:
-        results["step_c_panda_native"] = float(np.median(S[" ".join(NATIVE), "restore"]))
+    results["step_c_panda"] = float(np.median(S[plain, "restore"]))
+    if native in builds:
+        results["step_c_panda_native"] = float(np.median(S[native, "restore"]))
 
 
 # ----------------------------------------------------------------------------- section 2

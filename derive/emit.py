@@ -137,7 +137,7 @@ def casadi_c(prefix: str, functions: list[ca.Function]) -> str:
                                    "main": False, "casadi_real": "double", "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    return specialize_products(scalar_gathers(silence_unused(cg.dump())))
+    return specialize_kernels(scalar_gathers(silence_unused(cg.dump())))
 
 
 _GATHER1 = re.compile(r"for \(rr=\(&(w\d+)\), cs=(w\w*)\+(\d+); cs!=\2\+(\d+); cs\+=1\) \*rr\+\+ = \*cs;")
@@ -160,8 +160,8 @@ _DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\
 def _dense_kernel(name: str, r: int, k: int, c: int) -> str:
     """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
     A column of z takes four columns of x per pass (one load and store of z per four
-    multiply-adds; the last one to three together), over a fixed, even trip count (the last odd row apart), which gcc and clang
-    vectorize at -O2.  Every entry of z gets its products added one by one in the order of
+    multiply-adds; the last one to three together), over a fixed, even trip count (the last
+    odd row apart), which gcc and clang vectorize at -O2.  Every entry of z gets its products added one by one in the order of
     CasADi's own kernel (k ascending), so the results are bit for bit those of
     casadi_mtimes_dense."""
     even, k4 = r - r % 2, k - k % 4
@@ -215,24 +215,19 @@ def _indexed_loop(m) -> str:
     ind, names, n, body = m.group(1), {"rr": m.group(2), "cr": m.group(3), "cs": m.group(4)}, int(m.group(5)), m.group(6)
     if n < 16:
         return m.group(0)
-    var, init = {}, {}
-    for key, pat in _ELEMENT_REFS:
-        if names[key] is None and pat.search(body):
-            return m.group(0)
-        if names[key] is not None:
-            var.setdefault(names[key], f"p{len(var)}")
-            init.setdefault(names[key], key)
+    ptr = {}    # work vector -> (its restrict pointer, the walker that initializes it)
     for key, pat in _ELEMENT_REFS:
         if names[key] is not None:
-            body = pat.sub(f"{var[names[key]]}[i]", body)
-    if re.search(r"\b(rr|cr|cs)\b", body):
+            ptr.setdefault(names[key], (f"p{len(ptr)}", key))
+            body = pat.sub(f"{ptr[names[key]][0]}[i]", body)
+    if re.search(r"\b(rr|cr|cs)\b", body):   # a walker the loop does not set, or another use
         return m.group(0)
     # the walkers keep their values (the function declares them; they are read once)
-    walk = " ".join(f"{key}={names[key]};" for key in ("rr", "cr", "cs") if names[key] is not None)
-    unused = " ".join(f"(void){key};" for key in ("rr", "cr", "cs")
-                      if names[key] is not None and init[names[key]] != key)
-    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {init[w]};"
-                    for w, v in var.items())
+    keys = [key for key, _ in _ELEMENT_REFS if names[key] is not None]
+    walk = " ".join(f"{key}={names[key]};" for key in keys)
+    unused = " ".join(f"(void){key};" for key in keys if ptr[names[key]][1] != key)
+    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {key};"
+                    for w, (v, key) in ptr.items())
     even = n - n % 2
     tail = f" i = {even}; {body};" if n % 2 else ""
     return f"{ind}{walk} {{ {decl}{' ' + unused if unused else ''} for (i = 0; i < {even}; ++i) {body};{tail} }}"
@@ -241,14 +236,15 @@ def _indexed_loop(m) -> str:
 _COPY_CALL = re.compile(r"casadi_copy\((w\w+), (\d+), ([^;()]+(?:\[\d+\])?(?:\+\d+)?)\);")
 
 
-def specialize_products(code: str) -> str:
-    """Each dense product call casadi_mtimes_dense(x, r, k, y, c, z, 0) of CasADi's C with
-    literal sizes becomes a call of a kernel for those sizes (``_dense_kernel``; the generic
+def specialize_kernels(code: str) -> str:
+    """Literal-size kernels in CasADi's C.  Each dense product call casadi_mtimes_dense(x, r,
+    k, y, c, z, 0) becomes a call of a kernel for those sizes (``_dense_kernel``; the generic
     kernel's loop order, row-strided dot products, neither vectorizes nor pipelines).  The
     operands are distinct work vectors (an MX product writes z, reads x and y), which the
     kernels' restrict qualifiers state; a call whose z is x or y is left as it is.  A copy of
     32 or more entries out of a work vector, casadi_copy(w, n, y), likewise becomes a copy of n
-    entries (a loop the compiler turns into a block move)."""
+    entries (a loop the compiler turns into a block move), and an elementwise loop an indexed
+    one (``_indexed_loop``)."""
     kernels = {}
 
     def sub(m):
@@ -273,7 +269,7 @@ def specialize_products(code: str) -> str:
     if not kernels and not loops:
         return out
     at = out.index("\nCASADI_SYMBOL_EXPORT ")
-    block = ("\n/* dense products with literal sizes (ramgen derive/emit.py, specialize_products) */\n"
+    block = ("\n/* kernels with literal sizes (ramgen derive/emit.py, specialize_kernels) */\n"
              "#ifdef __cplusplus\n#define RAMGEN_RESTRICT __restrict\n#else\n#define RAMGEN_RESTRICT restrict\n"
              "#endif\n\n" + "\n".join(kernels[k] for k in sorted(kernels)))
     return out[:at] + block + out[at:]

@@ -413,7 +413,7 @@ def _bgf(P, W, R, lam0, k0, h, law, structured=False):
     and W PW): B B^T is symmetric bit for bit (each entry's products and their order are those
     of its mirror), so a symmetric P stays symmetric exactly, with no pass that symmetrizes it
     (P(0) is: the C API's init symmetrizes what it is given)."""
-    nrm = ca.sqrt(sumsqr(P) if structured else ca.sumsqr(P))
+    nrm = ca.sqrt(sumsqr(P))
     lam = lam0 * (1 - nrm / k0)
     if law == "paper":
         return P + h * (lam * P - ca.mtimes([P, W.T, R, W, P]))
@@ -535,7 +535,7 @@ def _slice_products(gm: GeneratedModel, grid: tuple, norm: bool) -> ca.Function:
     nonzeros; of the Gram matrix only the upper triangle is formed."""
     n = gm.n
     q = ca.SX.sym("q", n)
-    dM = ca.sparsify(gm.f("dM")(q))
+    dM = _sparse_slices(gm)(q)
     A = ca.horzcat(*[dM[:, i * n:(i + 1) * n] for i in grid])
     v, s = ca.SX.sym("v", A.size2()), ca.SX.sym("s", n)
     outs = [ca.densify(ca.mtimes(A, v)), ca.densify(ca.mtimes(s.T, A))]
