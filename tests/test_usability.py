@@ -315,9 +315,12 @@ def test_header_documents_init_inputs_and_linking(header):
     assert f"compile and link {header.stem}.c and {robot}_model.c" in text
     assert re.search(r"Stack use of one step: at most \d+ bytes", text)
     assert "a clock that\n *            jumps or runs backwards changes nothing" in text
-    for t in gm.tasks:
-        unit = "[m]" if t["kind"] == "tip_position" else "[m^2]"
-        assert re.search(rf"\*\s+{t['name']}(_x)?: .*{re.escape(unit)}", text), t
+    units = {"tip_position": "[m]", "squared_distance": "[m^2]", "joint": "[rad]", "position": "[m]", "axis": "[1]"}
+    for t in gm.tasks:     # every row of every task, with its task's unit
+        rows = ([f"{t['name']}_x", f"{t['name']}_y"] if t["kind"] == "tip_position" else
+                [t["name"]] if t["dim"] == 1 else [f"{t['name']}_{i}" for i in range(t["dim"])])
+        for name in rows:
+            assert re.search(rf"\*\s+{name}: .*{re.escape(units[t['kind']])}", text), (t, name)
     if ram:
         assert "The first command is 0" in text and "nu < 0\n * is rejected" in text
 
