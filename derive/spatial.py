@@ -43,6 +43,7 @@ from .functions import ModelSX, build_symbols
 from .kinematics import Param
 from .model import CouplingEntry, Model
 from .urdf import STD_NAMES, SpatialRobot
+from ramgen.laws import coupling_columns
 
 DYN_SEED = 20261213
 KIN_SEED = 20261214
@@ -436,13 +437,6 @@ class SpatialSX:
         model, n, S = self.model, self.n, self.S
         dM_f = ca.Function(f"{model.robot.name}_dM_slices", [S["q"]], [ca.densify(ca.horzcat(*self.dM))])
         Yk_f = ca.Function(f"{model.robot.name}_Yk_eval", [S["q"], S["qd"]], [ca.densify(self.Yk)])
-        dM = dM_f(q)
-        W = ca.mtimes(G, Yk_f(q, qd))
-        pk = len(model.theta_k)
-        slices = sorted({i for e in model.coupling for i, _ in e.pairs})
-        pos = {i: k for k, i in enumerate(slices)}
-        P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
-        pick = [pos[e.pairs[0][0]] * pk + e.pairs[0][1] for e in model.coupling]
-        return P[:, pick]
+        return coupling_columns(dM_f(q), ca.mtimes(G, Yk_f(q, qd)), [e.pairs[0] for e in model.coupling], n)
 
     theta_dk = ModelSX.theta_dk

@@ -478,18 +478,26 @@ STRUCTURED_FROM_N = 5
 
 
 def coupling_regressor(gm: GeneratedModel, q, Yk, G):
-    """Ybar_dr(q, qd, G) as matrix operations on the dM/dtheta_d slices (a generated
-    Function) and W = G Y_k(q, qd): P_i = dM_i W for every slice that a coupling entry uses, then
-    the entries' columns picked from the P_i (merged entries share one column)."""
-    n = gm.n
-    coupling = gm.manifest["coupling"]
-    dM = _sparse_slices(gm)(q)
-    W = ca.mtimes(G, Yk)
-    pk = len(gm.theta_k)
-    slices = sorted({int(i) for e in coupling for i, _ in e["pairs"]})
+    """Ybar_dr(q, qd, G) from the dM/dtheta_d slices (a generated Function) and W = G Y_k(q, qd)
+    (``coupling_columns``)."""
+    return coupling_columns(_sparse_slices(gm)(q), ca.mtimes(G, Yk), _first_pairs(gm), gm.n)
+
+
+def coupling_columns(dM, W, pairs, n: int):
+    """The coupling regressor's columns dM_i W e_j, one per coupling entry, from its first
+    (slice, column) pair ``(i, j)`` (merged entries share one column): P_i = dM_i W for every
+    slice an entry uses, then the entries' columns picked from the P_i.  dM is the slices side
+    by side (n x n p_d), W = G Y_k (n x p_k).  The generator's Ybar_dr Function is built by it
+    too (derive/spatial.py)."""
+    pk = W.size2()
+    slices = sorted({i for i, _ in pairs})
     pos = {i: k for k, i in enumerate(slices)}
     P = ca.horzcat(*[ca.mtimes(dM[:, i * n:(i + 1) * n], W) for i in slices])
-    return P[:, [pos[int(e["pairs"][0][0])] * pk + int(e["pairs"][0][1]) for e in coupling]]
+    return P[:, [pos[i] * pk + j for i, j in pairs]]
+
+
+def _first_pairs(gm: GeneratedModel) -> list[tuple[int, int]]:
+    return [(int(e["pairs"][0][0]), int(e["pairs"][0][1])) for e in gm.manifest["coupling"]]
 
 
 def coupling_grid(gm: GeneratedModel) -> list[int] | None:
@@ -497,7 +505,7 @@ def coupling_grid(gm: GeneratedModel) -> list[int] | None:
     (one pair each, none merged: a spatial arm whose every mass-matrix parameter meets every
     kinematic column); else None."""
     pk = len(gm.theta_k)
-    pairs = [tuple(int(v) for v in e["pairs"][0]) for e in gm.manifest["coupling"]]
+    pairs = _first_pairs(gm)
     if any(len(e["pairs"]) != 1 for e in gm.manifest["coupling"]) or len(pairs) % pk:
         return None
     slices = [pairs[k * pk][0] for k in range(len(pairs) // pk)]
