@@ -157,46 +157,157 @@ _DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\
                          r"(\w+|\(&\w+\)), 0\);")
 
 
-def _dense_kernel(name: str, r: int, k: int, c: int) -> str:
+def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: bool = False,
+                  transposed: bool = False) -> str:
     """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
     A column of z takes four columns of x per pass (one load and store of z per four
     multiply-adds; the last one to three together), over a fixed, even trip count (the last
-    odd row apart), which gcc and clang vectorize at -O2.  Every entry of z gets its products added one by one in the order of
-    CasADi's own kernel (k ascending), so the results are bit for bit those of
-    casadi_mtimes_dense."""
+    odd row apart), which gcc and clang vectorize at -O2.  Every entry of z gets its products
+    added one by one in the order of CasADi's own kernel (k ascending), so the results are bit
+    for bit those of casadi_mtimes_dense.  ``scaled``: z = s a + x y, the scaling pass that
+    set z = s a just before folded into the first pass (two more arguments, s and a);
+    ``scaled="z"``: z = z a + x y, the pass scaled z in place (one more argument, a);
+    ``scaled="c"``: z = s + x y, a copy of s into z folded likewise (one more argument, s).
+    ``squared``: z += (x o x) y with x given unsquared, each square formed in the kernel as
+    CasADi's pass formed it, casadi_sq(s) = s * s (``_squared_operands``).  ``transposed``: y
+    given as its transpose (c x k), its entries read where the transposing pass read them
+    (``_transposed_operands``)."""
     even, k4 = r - r % 2, k - k % 4
 
-    def rows(terms: list[str], ind: str) -> str:
-        expr = lambda j: "(" * (len(terms) - 1) + f"zi[{j}]" + "".join(
-            f" + x{t}[{j}] * b{t}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
+    def bq(terms: list[str], k0) -> str:
+        """The declarations of b_t = y[k0 + t, i] (a literal or "k" for k0)."""
+        def at(t):
+            kk = f"{k0} + {t}" if isinstance(k0, str) and t != "0" else (k0 if isinstance(k0, str) else str(k0 + int(t)))
+            return f"yi[({kk}) * {c}]" if transposed and isinstance(k0, str) else \
+                (f"yi[{int(kk) * c}]" if transposed else f"yi[{kk}]")
+        return ", ".join(f"b{t} = {at(t)}" for t in terms)
+
+    def rows(terms: list[str], ind: str, first: bool) -> str:
+        z0 = (lambda j: f"si[{j}]" if scaled == "c" else f"{scaled}i[{j}] * a") if first else (lambda j: f"zi[{j}]")
+        xt = (lambda t, j: f"x{t}[{j}] * x{t}[{j}]") if squared else (lambda t, j: f"x{t}[{j}]")
+        expr = lambda j: "(" * (len(terms) - 1) + z0(j) + "".join(
+            f" + {xt(t, j)} * b{t}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
         out = f"{ind}for (j = 0; j < {even}; ++j) zi[j] = {expr('j')};\n" if even else ""
         if r % 2:
             out += f"{ind}zi[{r - 1}] = {expr(str(r - 1))};\n"
         return out
 
+    extra = {"": "", "z": ", casadi_real a", "s": ",\n    const casadi_real* RAMGEN_RESTRICT s, casadi_real a",
+             "c": ",\n    const casadi_real* RAMGEN_RESTRICT s"}[scaled]
     body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
-    casadi_real* RAMGEN_RESTRICT z) {{
+    casadi_real* RAMGEN_RESTRICT z{extra}) {{
   casadi_int i, j, k;
   for (i = 0; i < {c}; ++i) {{
     casadi_real* zi = z + i * {r};
-    const casadi_real* yi = y + i * {k};
+    const casadi_real* yi = y + i{"" if transposed else f" * {k}"};
 """
-    if k4:
-        body += f"""    for (k = 0; k < {k4}; k += 4) {{
+    if scaled in ("s", "c"):
+        body += f"    const casadi_real* si = s + i * {r};\n"
+    start = 0
+    if scaled and k4:    # the first four columns on their own: their pass sets z
+        body += f"""    {{
+      const casadi_real *x0 = x, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
+      const casadi_real {bq(["0", "1", "2", "3"], 0)};
+{rows(["0", "1", "2", "3"], "      ", True)}    }}
+"""
+        start = 4
+    if k4 > start:
+        body += f"""    for (k = {start}; k < {k4}; k += 4) {{
       const casadi_real *x0 = x + k * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
-      const casadi_real b0 = yi[k], b1 = yi[k + 1], b2 = yi[k + 2], b3 = yi[k + 3];
-{rows(["0", "1", "2", "3"], "      ")}    }}
+      const casadi_real {bq(["0", "1", "2", "3"], "k")};
+{rows(["0", "1", "2", "3"], "      ", False)}    }}
 """
     if k % 4:
         t = [str(u) for u in range(k % 4)]
         xs = ", ".join(f"*x{u} = x + {(k4 + int(u)) * r}" for u in t)
-        bs = ", ".join(f"b{u} = yi[{k4 + int(u)}]" for u in t)
+        bs = bq(t, k4)
         body += f"""    {{
       const casadi_real {xs};
       const casadi_real {bs};
-{rows(t, "      ")}    }}
+{rows(t, "      ", scaled and not k4)}    }}
 """
     return body + "  }\n  (void)j;\n  (void)k;\n}\n"
+
+
+_SCALE = re.compile(r"^ +for \(i=0, rr=(w\w+), c[rs]=(w\w+); i<(\d+); \+\+i\) \(\*rr\+\+\)  = "
+                    r"(?:\(\(\*c[rs]\+\+\)\*(w\w+)\)|\((w\w+)\*\(\*c[rs]\+\+\)\));$")
+_SCALED = "__scaled_"   # marks a product whose z a scaling pass set (``_scaled_products``)
+_COPY_LINE = re.compile(r"^ +casadi_copy\((w\w+), (\d+), (w\w+)\);$")
+
+
+def _scaled_products(code: str) -> str:
+    """A scaling pass ``for (i=0, rr=z, cr=s; i<n; ++i) (*rr++) = ((*cr++)*a);`` (or a*s), or a
+    copy ``casadi_copy(s, n, z)``, that a dense product onto the whole of z follows, folded
+    into that product (``_fold``'s conditions): the kernel adds its first products to s[j] * a
+    (or s[j]), the value z[j] held (``_dense_kernel(..., scaled="s")``, "z" for a pass in
+    place, s = z, "c" for a copy).  The pass becomes the declaration of a constant that keeps
+    a's value (CasADi reuses scalars)."""
+    count = [0]
+
+    def parse(ln):
+        m, c = _SCALE.match(ln), _COPY_LINE.match(ln)
+        if m:
+            return m.group(1), m.group(2), (int(m.group(3)), m.group(4) or m.group(5))
+        if c and c.group(1) != c.group(3):
+            return c.group(3), c.group(1), (int(c.group(2)), None)
+        return None
+
+    def fits(p, z, src, info):
+        return p.group(6) == z and int(p.group(2)) * int(p.group(5)) == info[0] and z not in (p.group(1), p.group(4))
+
+    def rewrite(ln, call, p, z, src, info):
+        ind, a = ln[:len(ln) - len(ln.lstrip())], info[1]
+        if a is None:       # a copy: z = s + x y
+            first, mark = f"{ind}(void){z};", f"{_SCALED}{src}{_SCALED}{_SCALED}"
+        else:
+            keep = f"ramgen_scale{count[0]}"
+            count[0] += 1
+            first = f"{ind}const casadi_real {keep} = {a};"
+            mark = f"{_SCALED}{keep}" if src == z else f"{_SCALED}{src}{_SCALED}{keep}"
+        return first, call[:p.start(6)] + z + mark + call[p.end(6):]
+    return _fold(code, parse, fits, rewrite, window=80, dead_after=False)
+
+
+def _fold(code: str, parse, fits, rewrite, window: int, dead_after: bool) -> str:
+    """The frame of the folds of a pass into the dense product that consumes its result.  For
+    each line ``parse`` takes, giving (t, s, info) -- the work vector the pass sets, the one
+    it reads, the rest --, the first dense product within ``window`` lines that ``fits(p, t,
+    s, info)`` takes, with no line between that names t or writes s (an input's ``wr``
+    pointer is read-only: only its reassignment counts; the Functions called between write
+    their outputs only, named where they are set, never the caller's work vectors); with
+    ``dead_after``, the first line after the product that names t must set t without reading
+    it (CasADi reuses a work vector only once its producer is dead: the product was t's one
+    consumer).  ``rewrite(line, product, p, t, s, info)`` gives the two lines anew."""
+    lines = code.split("\n")
+    for i, ln in enumerate(lines):
+        got = parse(ln)
+        if got is None:
+            continue
+        t, src, info = got
+        between = re.compile(_named(t) + (rf"|\b{src}\s*=[^=]" if src.startswith("wr") and src != t
+                                          else "|" + _named(src)))
+        for j in range(i + 1, min(i + window, len(lines))):
+            p = _DENSE_CALL.search(lines[j])
+            if p and fits(p, t, src, info):
+                if not dead_after or _dead_after(lines, j, t):
+                    lines[i], lines[j] = rewrite(ln, lines[j], p, t, src, info)
+                break
+            if between.search(lines[j]) or "return 0;" in lines[j] or lines[j].startswith("}"):
+                break
+    return "\n".join(lines)
+
+
+def _named(w: str) -> str:
+    """A pattern for the work vector w where a line names it, also as a fold marked it."""
+    return rf"\b{w}(?![0-9A-Za-z])"
+
+
+def _dead_after(lines: list[str], j: int, t: str) -> bool:
+    """Whether the first line after line j that names t sets it without reading it (or the
+    function ends first)."""
+    word = re.compile(_named(t))
+    after = next((ln for ln in lines[j + 1:] if word.search(ln) or ln.startswith("}")), "}")
+    return after.startswith("}") or _sets_only(after, t)
 
 
 _ELEMENTWISE = re.compile(r"^( +)for \(i=0, rr=(w\w+)(?:, cr=(w\w+))?(?:, cs=(w\w+))?; i<(\d+); \+\+i\) ([^{};]+);$",
@@ -236,6 +347,79 @@ def _indexed_loop(m) -> str:
 _COPY_CALL = re.compile(r"casadi_copy\((w\w+), (\d+), ([^;()]+(?:\[\d+\])?(?:\+\d+)?)\);")
 
 
+_SQUARE = re.compile(r"^ +for \(i=0, rr=(w\w+), cs=(w\w+); i<(\d+); \+\+i\) \*rr\+\+ = casadi_sq\( \*cs\+\+ \);$")
+_SQUARED = "__squares_of_"   # marks a product whose x a squaring pass set (``_squared_operands``)
+
+
+def _sets_only(line: str, w: str) -> bool:
+    """Whether ``line``, which names the work vector w, sets w without reading it: an
+    elementwise, transposing or gathering loop into it from other vectors, a clear or fill,
+    a copy into it, a product onto a scaled copy of another vector (``_scaled_products``), or
+    a Function call's output."""
+    t = line.strip()
+    m = _ELEMENTWISE.match(line)
+    if m and m.group(2) == w:
+        return w not in (m.group(3), m.group(4)) and re.match(r"\(?\*rr\+\+\)?\s*=[^=]", m.group(6)) is not None
+    if re.match(rf"for \(i=0, rr={w}, cs=(w\w+); i<\d+; \+\+i\) for \(j=0; j<\d+; \+\+j\) rr\[i\+j\*\d+\] = \*cs\+\+;$", t):
+        return True                                   # a transpose into w
+    if re.match(rf"for \(cii=casadi_s\d+, rr={w}, cs=(w\w+);", t):
+        return re.match(rf"for \(cii=casadi_s\d+, rr={w}, cs={w}\b", t) is None     # a gather
+    if re.match(rf"casadi_(clear|fill)\({w}, ", t) or re.match(rf"casadi_copy\((w\w+), \d+, {w}\);$", t):
+        return not t.startswith(f"casadi_copy({w},")
+    p = _DENSE_CALL.search(t)
+    if p and p.group(6).startswith(w + _SCALED) and p.group(6).count(_SCALED) in (2, 3):
+        return w not in (p.group(1), p.group(4))      # a product onto a (scaled) copy of another vector
+    return re.match(rf"res1\[\d+\]={w};$", t) is not None   # a Function call's output
+
+
+def _void(line: str) -> str:
+    """A dropped pass ``for (i=0, rr=t, ...`` as ``(void)t;`` (t's declaration stays)."""
+    t = re.search(r"rr=(w\w+)", line).group(1)
+    return f"{line[:len(line) - len(line.lstrip())]}(void){t};"
+
+
+def _squared_operands(code: str) -> str:
+    """A squaring pass ``for (i=0, rr=t, cs=s; i<n; ++i) *rr++ = casadi_sq( *cs++ );`` whose one
+    consumer is the dense product that follows with x = t (a sum of squares: ``ramgen.laws.
+    sumsqr``), folded into that product (``_fold``'s conditions): the kernel squares s itself
+    (``_dense_kernel(..., squared=True)``); the pass becomes ``(void)t;``."""
+    def parse(ln):
+        m = _SQUARE.match(ln)
+        return (m.group(1), m.group(2), int(m.group(3))) if m else None
+
+    def fits(p, t, src, n):
+        return p.group(1) == t and int(p.group(2)) * int(p.group(3)) == n \
+            and not {t, src} & {p.group(4), p.group(6).split(_SCALED)[0]}
+
+    def rewrite(ln, call, p, t, src, n):
+        return _void(ln), call[:p.start(1)] + f"{t}{_SQUARED}{src}" + call[p.end(1):]
+    return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
+
+
+_TRANSPOSE = re.compile(r"^ +for \(i=0, rr=(w\w+), cs=(w\w+); i<(\d+); \+\+i\) for \(j=0; j<(\d+); \+\+j\) "
+                        r"rr\[i\+j\*\3\] = \*cs\+\+;$")
+_TRANSPOSED = "__transpose_of_"   # marks a product whose y a transposing pass set
+
+
+def _transposed_operands(code: str) -> str:
+    """A transposing pass ``for (i=0, rr=t, cs=s; i<a; ++i) for (j=0; j<b; ++j) rr[i+j*a] =
+    *cs++;`` (t = s^T, s b x a) whose one consumer is the dense product that follows with
+    y = t, folded into that product (``_fold``'s conditions): the kernel reads y's entries
+    from s (they are scalars there, one per column of x, so the stride costs nothing); the
+    pass becomes ``(void)t;``."""
+    def parse(ln):
+        m = _TRANSPOSE.match(ln)
+        return (m.group(1), m.group(2), (int(m.group(3)), int(m.group(4)))) if m else None
+
+    def fits(p, t, src, ab):
+        return p.group(4) == t and (int(p.group(3)), int(p.group(5))) == ab \
+            and t != p.group(1).split(_SQUARED)[-1] and p.group(6).split(_SCALED)[0] not in (t, src)
+
+    def rewrite(ln, call, p, t, src, ab):
+        return _void(ln), call[:p.start(4)] + f"{t}{_TRANSPOSED}{src}" + call[p.end(4):]
+    return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
+
+
 def specialize_kernels(code: str) -> str:
     """Literal-size kernels in CasADi's C.  Each dense product call casadi_mtimes_dense(x, r,
     k, y, c, z, 0) becomes a call of a kernel for those sizes (``_dense_kernel``; the generic
@@ -244,16 +428,25 @@ def specialize_kernels(code: str) -> str:
     kernels' restrict qualifiers state; a call whose z is x or y is left as it is.  A copy of
     32 or more entries out of a work vector, casadi_copy(w, n, y), likewise becomes a copy of n
     entries (a loop the compiler turns into a block move), and an elementwise loop an indexed
-    one (``_indexed_loop``)."""
+    one (``_indexed_loop``).  A scaling pass that sets a product's z just before it is folded
+    into the product's kernel (``_scaled_products``), and a squaring pass whose one consumer
+    is a product, likewise (``_squared_operands``), and a transposing pass whose one consumer
+    is a product's y (``_transposed_operands``)."""
     kernels = {}
 
     def sub(m):
         x, r, k, y, c, z = m.groups()
         if z in (x, y):
             return m.group(0)
-        name = f"casadi_mtimes_dense_{r}x{k}x{c}"
-        kernels[name] = _dense_kernel(name, int(r), int(k), int(c))
-        return f"{name}({x}, {y}, {z});"
+        z, *scale = z.split(_SCALED)
+        kind = {0: "", 1: "z", 2: "s", 3: "c"}[len(scale)]
+        scale = [v for v in scale if v]
+        squared, transposed = _SQUARED in x, _TRANSPOSED in y
+        x, y = x.split(_SQUARED)[-1], y.split(_TRANSPOSED)[-1]
+        name = (f"casadi_mtimes_dense_{r}x{k}x{c}{'_scaled' + kind if kind else ''}{'_squares' if squared else ''}"
+                f"{'_yt' if transposed else ''}")
+        kernels[name] = _dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed)
+        return f"{name}({x}, {y}, {', '.join([z, *scale])});"
 
     def copy(m):
         x, n, y = m.group(1), int(m.group(2)), m.group(3)
@@ -264,7 +457,7 @@ def specialize_kernels(code: str) -> str:
                          f"  casadi_int i;\n  if (y) for (i = 0; i < {n}; ++i) y[i] = x[i];\n}}\n")
         return f"{name}({x}, {y});"
 
-    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, code))
+    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, _transposed_operands(_squared_operands(_scaled_products(code)))))
     out, loops = _ELEMENTWISE.subn(_indexed_loop, out)
     if not kernels and not loops:
         return out

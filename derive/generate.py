@@ -255,6 +255,9 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
             summary = ("Cheah's adaptive Jacobian control with priority resolution by variable-damping "
                        "DLS (eq. 60) and constant-gain gradient laws, forward Euler.")
         work = emit.function_record_work(kernel)
+        # step_flat hands the kernel the caller's state as its output (the entry state copied
+        # aside): every entry of it must be written
+        assert all(kernel.sparsity_out(i).is_dense() for i in range(kernel.n_out())), kernel.name()
         code = emit.casadi_c(f"{p}_gen", [kernel])
         positive = [b.name for b in GL.blocks if b.size == 1 and b.name != "nu"]
         nonneg = [b.name for b in GL.blocks if b.name == "nu"]

@@ -344,6 +344,7 @@ class _Resolution:
         qdr, info = resolve(J, xr, self.rows, self.g, self.cfg, v_f if self.filtered else None)
         out = {k: ca.vertcat(*v) for k, v in info.items() if k != "v_target"}
         out["v_target"] = ca.horzcat(*info["v_target"])
+        out["J"] = J
         return qdr, out
 
 
@@ -379,15 +380,23 @@ def sumsqr(x):
 
 def consistent_coupling(gm, th_dk, th_d, th_k, rho):
     """theta_dk projected onto the ball |theta_dk - P| <= rho |P| around the product
-    P = theta_dk(theta_d, theta_k) of the other two estimates (default law)."""
+    P = theta_dk(theta_d, theta_k) of the other two estimates (default law).
+
+    On a coupling grid (structured steps) P is the outer product theta_k theta_d,I^T, so
+    |P| = |theta_k| |theta_d,I|, and the projection f theta_dk + (1 - f) P is one scaling pass
+    and one rank-1 product accumulated onto it: P itself is never formed."""
     grid = coupling_grid(gm) if isinstance(th_dk, ca.MX) else None
     if grid is None:
         P = gm.f("theta_dk")(th_d, th_k)
-    else:   # entry (i, j) of the grid is theta_d,i theta_k,j: one outer product
-        P = ca.vec(ca.mtimes(th_k, th_d[grid].T))
-    dev = th_dk - P
-    nd2, r = sumsqr(dev), rho * ca.sqrt(sumsqr(P))
-    return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
+        dev = th_dk - P
+        nd2, r = sumsqr(dev), rho * ca.sqrt(sumsqr(P))
+        return P + dev * ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
+    pk, tdI = th_k.size1(), th_d[grid]
+    Th = ca.reshape(th_dk, pk, len(grid))
+    dev = ca.mac(th_k, -tdI.T, Th)
+    nd2, r = sumsqr(dev), rho * ca.norm_2(th_k) * ca.norm_2(tdI)
+    f = ca.if_else(nd2 > r ** 2, r / ca.sqrt(ca.fmax(nd2, r ** 2)), 1)
+    return ca.vec(ca.mac(th_k, ((1 - f) * tdI).T, f * Th))
 
 
 def robust_driver(s_q, s_f, h, T_D):
@@ -421,9 +430,8 @@ def _bgf(P, W, R, lam0, k0, h, law, structured=False):
     PW = ca.mtimes(P, W.T)
     if structured:     # 1/c and 1/sqrt(c) as exponentials: multiplications, not divisions
         LiT = _bgf_factor(R.size1())(R, ca.mtimes(W, PW), c / h)
-        B = ca.mtimes(PW, LiT)
-        sc = ca.exp(lam * h / 2)
-        return ca.mac(B * (-sc), (B * sc).T, P * ca.exp(lam * h))
+        B = ca.mtimes(PW, ca.exp(lam * h / 2) * LiT)
+        return ca.mac(-B, B.T, P * ca.exp(lam * h))
     inner = (c / h) * _sym_inv(R) + ca.mtimes(W, PW)
     Pn = (P - ca.mtimes([PW, _sym_inv(inner), PW.T])) / c
     return (Pn + Pn.T) / 2
@@ -477,10 +485,11 @@ def structured_code(gm: GeneratedModel) -> bool:
 STRUCTURED_FROM_N = 5
 
 
-def coupling_regressor(gm: GeneratedModel, q, Yk, G):
+def coupling_regressor(gm: GeneratedModel, q, Yk, G, call=None):
     """Ybar_dr(q, qd, G) from the dM/dtheta_d slices (a generated Function) and W = G Y_k(q, qd)
     (``coupling_columns``)."""
-    return coupling_columns(_sparse_slices(gm)(q), ca.mtimes(G, Yk), _first_pairs(gm), gm.n)
+    dM = call(_sparse_slices(gm), q) if call else _sparse_slices(gm)(q)
+    return coupling_columns(dM, ca.mtimes(G, Yk), _first_pairs(gm), gm.n)
 
 
 def coupling_columns(dM, W, pairs, n: int):
@@ -512,9 +521,13 @@ def coupling_grid(gm: GeneratedModel) -> list[int] | None:
     return slices if pairs == [(i, j) for i in slices for j in range(pk)] else None
 
 
-def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool, norm: bool = True):
+def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool, norm: bool = True,
+                   step: bool = False, call=None):
     """(Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2) of the coupling regressor Ybar_dr(q, qd, G)
-    (the norm None unless ``norm``).
+    (the norm None unless ``norm``).  With ``step`` the second entry is a function
+    (c, base) -> base + c Ybar^T s_q instead (theta_dk's step: on a grid the product is
+    accumulated onto base, c applied to the small factor).  ``call(f, *args)`` evaluates the
+    Functions of q it uses (``build_step``'s, with the step's shared cos q and sin q).
 
     Unrolled, or structured without the grid structure: from Ybar itself.  On a grid
     (``coupling_grid``: column (i, j) of Ybar is dM_i W e_j, W = G Y_k) Ybar is never formed:
@@ -524,16 +537,34 @@ def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: boo
       |Ybar|_F^2    = sum_i |dM_i W|_F^2 = <dM_I dM_I^T, W W^T>,
     about 2 n p_k |I| multiply-adds for the products instead of the n p_k nnz(dM) of forming
     Ybar and 3 n p_k |I| of using it; the products with dM_I, and dM_I itself, are one SX
-    Function of (q, vec(W Theta), s_q) (``_slice_products``)."""
+    Function of (q, vec(W Theta), s_q) (``_slice_products``).  Where G has structurally zero
+    columns (the bounded resolution: qdr depends on the primary task's x only) W = G_r Y_r has
+    rank r = the used columns, and W Theta, W^T X and W W^T go through the r-row factor
+    (r (n + p_k) |I| multiply-adds each instead of n p_k |I|)."""
+    call = call or (lambda f, *a: f(*a))
     grid = coupling_grid(gm) if structured else None
     if grid is None:
-        Ybar = coupling_regressor(gm, q, Yk, G) if structured else gm.f("Ybar")(q, qd, G)
-        return ca.mtimes(Ybar, th_dk), ca.mtimes(Ybar.T, s_q), ca.sumsqr(Ybar) if norm else None
+        Ybar = coupling_regressor(gm, q, Yk, G, call) if structured else gm.f("Ybar")(q, qd, G)
+        nrm2 = ca.sumsqr(Ybar) if norm else None
+        grad = ca.mtimes(Ybar.T, s_q)
+        return ca.mtimes(Ybar, th_dk), (lambda c, base: base + c * grad) if step else grad, nrm2
     n, pk, nI = gm.n, len(gm.theta_k), len(grid)
-    W = ca.mtimes(G, Yk)
-    out = _slice_products(gm, tuple(grid), norm)(q, ca.vec(ca.mtimes(W, ca.reshape(th_dk, pk, nI))), s_q)
-    grad = ca.vec(ca.mtimes(W.T, ca.reshape(out[1], n, nI)))
-    return out[0], grad, ca.dot(out[2], ca.mtimes(W, W.T)) if norm else None
+    Th = ca.reshape(th_dk, pk, nI)
+    cols = sorted(set(G.sparsity().get_col()))
+    if len(cols) < min(n, pk):
+        Gr, Yr = ca.densify(G[:, cols]), ca.densify(Yk[cols, :])
+        WTh, L, WWt = ca.mtimes(Gr, ca.mtimes(Yr, Th)), Yr.T, ca.mtimes([Gr, ca.mtimes(Yr, Yr.T), Gr.T])
+        right = lambda X: ca.mtimes(Gr.T, X)   # noqa: E731  W^T X = Y_r^T (G_r^T X)
+    else:
+        W = ca.mtimes(ca.densify(G), ca.densify(Yk))
+        WTh, L, WWt = ca.mtimes(W, Th), W.T, ca.mtimes(W, W.T)
+        right = lambda X: X   # noqa: E731
+    out = call(_slice_products(gm, tuple(grid), norm), q, ca.vec(WTh), s_q)
+    nrm2 = ca.dot(out[2], WWt) if norm else None
+    R = right(ca.reshape(out[1], n, nI))
+    if not step:
+        return out[0], ca.vec(ca.mtimes(L, R)), nrm2
+    return out[0], (lambda c, base: ca.vec(ca.mac(L, c * R, ca.reshape(base, pk, nI)))), nrm2
 
 
 def _slice_products(gm: GeneratedModel, grid: tuple, norm: bool) -> ca.Function:
@@ -565,6 +596,42 @@ def _sparse_slices(gm: GeneratedModel) -> ca.Function:
     f = gm.f("dM")
     q = ca.SX.sym("q", gm.n)
     return ca.Function(f"{gm.name}_dM_sparse", [q], [ca.sparsify(f(q))], ["q"], ["dM"])
+
+
+def trig_inputs(f: ca.Function, qi: int = 0) -> ca.Function:
+    """The SX Function f with cos and sin of input ``qi``'s entries taken from two inputs
+    appended to its own, (..., cos q, sin q): f's algorithm replayed instruction by
+    instruction, each cos or sin of an entry of q as it is read replaced by that entry of the
+    new inputs, everything else the same operation on the same operands.  A structured step
+    computes cos q and sin q once for all its model Functions (seven of each per Function,
+    and their derivatives', otherwise; each a libm call that spills every live register)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    n = f.sparsity_in(qi).nnz()
+    trig = {ca.OP_COS: ca.SX.sym("cos_q", n), ca.OP_SIN: ca.SX.sym("sin_q", n)}
+    onz = [[None] * f.sparsity_out(j).nnz() for j in range(f.n_out())]
+    w, entry = {}, {}     # work slot -> its SX value; -> the entry of q it holds unchanged
+    for k in range(f.n_instructions()):
+        op, i, o = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            onz[o[0]][o[1]] = w[i[0]]
+            continue
+        if op == ca.OP_INPUT:
+            w[o[0]], entry[o[0]] = ins[i[0]].nz[i[1]], (i[1] if i[0] == qi else None)
+            continue
+        if op == ca.OP_CONST:
+            v = ca.SX(f.instruction_constant(k))
+        elif op in trig and entry.get(i[0]) is not None:
+            v = trig[op][entry[i[0]]]
+        elif len(i) == 1:
+            v = ca.SX.unary(op, w[i[0]])
+        else:
+            v = ca.SX.binary(op, w[i[0]], w[i[1]])
+        w[o[0]], entry[o[0]] = v, None
+    outs = [ca.SX(f.sparsity_out(j), ca.vertcat(*onz[j])) if onz[j] else ca.SX(f.sparsity_out(j))
+            for j in range(f.n_out())]
+    return ca.Function(f"{f.name()}_trig", ins + [trig[ca.OP_COS], trig[ca.OP_SIN]], outs,
+                       [f.name_in(i) for i in range(f.n_in())] + ["cos_q", "sin_q"],
+                       [f.name_out(j) for j in range(f.n_out())])
 
 
 def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = None) -> ca.Function:
@@ -608,58 +675,101 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     G_expr = ca.jacobian(qdr_expr, sx_)
     args = [sq_, sth_, sx_, sxd_, sxdd_, svf_]
     info_keys = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")
-    fres = ca.Function(f"{gm.name}_{opts.tag}_resolution", args + [zg_sx],
-                       [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
     v_f = s["v_f"] if res.filtered else X.zeros(n, nl)
-    qdr, G, *info = fres(q, th_k, x, xd, xdd, ca.vec(v_f), zg)
-    info = dict(zip(info_keys, info))
-    # the lower levels' filters (bounded resolution): v_f' = (v_target - v_f) / T_v
-    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else X.zeros(n, nl)
-    sigma, damp, mu = info["sigma"], info["damping"], info["mu"]
-    saturated = X(0)
-
-    J = gm.f("J")(q, th_k)
-    J1 = J[:m1, :]
-    Yk = gm.f("Yk")(q, qd)
-    Km1 = g["Km1"]
-    s_q = qdr - qd
-    sx = reference_rate(xt, xdd, g, m1, opts) - ca.mtimes(J, qd)     # eq. 24: xdot_r - J^ qd
-
-    if opts.scheme == "ch":
-        th_k_rate = -2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])
+    # structured: cos q and sin q once, for every model Function of q (``trig_inputs``)
+    if structured:
+        trig = (ca.cos(q), ca.sin(q))
+        call = lambda f, *a: trig_inputs(f)(*a, *trig)   # noqa: E731
     else:
-        Ya, Yb = gm.f("Ya")(q, qd), gm.f("Yb")(q, qd)
-        W1n = ca.if_else(s["started"] > 0, s["W1"], Ya)
+        call = lambda f, *a: f(*a)   # noqa: E731
+    Yk = call(gm.f("Yk"), q, qd)
+    Km1 = g["Km1"]
+    if opts.scheme != "ch":
         x_fn = ca.if_else(s["started"] > 0, s["x_f"], x)
-        lam_f = g["lambda_f"]
-        W_d = lam_f * (Ya - W1n) + s["W2"]
-        e_d = ca.mtimes(W_d, th_d) - s["y_d"]
         y_k = g["lambda_fk"] * (x - x_fn)
         e_k = ca.mtimes(s["W_k"], th_k) - y_k
         for r in known_rows(gm):    # a joint task's velocity is known: no prediction error
             e_k[r] = 0
-        track = ca.mtimes([Yk[:m1, :].T, Km1, xt[:m1]])
-        for i in range(1, len(rows)):   # level i+1, weighted by its mu
-            a, b = off[i], off[i + 1]
-            track = track + mu[i - 1] * ca.mtimes([Yk[a:b, :].T, g[f"Km{i + 1}"], xt[a:b]])
         # anti-windup: theta_k's rate enters qddr0 and so the torque itself, so its freeze
         # follows the previous period's command (clipped commands sit exactly at the limit)
         free_prev = 1 - _any(ca.fabs(s["tau_prev"]) >= g["tau_limit"])
-        th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * free_prev * track - ca.mtimes([s["W_k"].T, g["Rk"], e_k]))
+        # theta_k's rate P_k (-2 alpha free_prev track - W_k^T R_k e_k) is affine in the lower
+        # levels' mu: track = t_1 + sum_i mu_i t_i, t_i = Y_k,i^T K_m,i x~_i
+        t = [ca.mtimes([Yk[off[i]:off[i + 1], :].T, g[f"Km{i + 1}"], xt[off[i]:off[i + 1]]])
+             for i in range(len(rows))]
+        rate_terms = [-2 * alpha * free_prev * t[0] - ca.mtimes([s["W_k"].T, g["Rk"], e_k])] \
+            + [-2 * alpha * free_prev * ti for ti in t[1:]]
+    else:
+        rate_terms = [-2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])]
 
     # exact total derivative of qdr, the xdot-term left out (it goes through G and theta_dk)
-    dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m),
-            ca.SX.sym("dvf", n * nl)]
-    qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_), ca.vertcat(*dirs))
-    fdd = ca.Function(f"{gm.name}_{opts.tag}_qddr0", args + [zg_sx] + dirs, [qddr0])
-    qddr0 = fdd(q, th_k, x, xd, xdd, ca.vec(v_f), zg, qd, th_k_rate, xdd, xddd, ca.vec(v_f_rate))
+    if structured:
+        # one SX Function: qdr, G, the diagnostics, J, theta_k's rate and qddr0, the
+        # resolution evaluated once for itself and its derivative; theta_k's rate from the
+        # products P_k [terms] (C-H: the rate itself) and mu
+        sqd, sxddd = ca.SX.sym("qd", n), ca.SX.sym("xddd", m)
+        sR = ca.SX.sym("rate_terms", th_k.size1(), len(rate_terms))
+        th_rate = sR[:, 0]
+        for i in range(1, len(rate_terms)):
+            th_rate = th_rate + info_expr["mu"][i - 1] * sR[:, i]
+        vf_rate = (info_expr["v_target"] - ca.reshape(svf_, n, nl)) / g_sx["T_v"] if res.filtered \
+            else ca.SX.zeros(n, nl)
+        qddr0_expr = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_),
+                               ca.vertcat(sqd, th_rate, sxdd_, sxddd, ca.vec(vf_rate)))
+        fres = ca.Function(f"{gm.name}_{opts.tag}_resolution", args + [zg_sx, sqd, sxddd, sR],
+                           [qdr_expr, G_expr] + [info_expr[k] for k in info_keys]
+                           + [info_expr["J"], th_rate, qddr0_expr])
+        R = ca.mtimes(s["P_k"], ca.horzcat(*rate_terms)) if opts.scheme != "ch" else rate_terms[0]
+        qdr, G, *info, J, th_k_rate, qddr0 = call(fres, q, th_k, x, xd, xdd, ca.vec(v_f), zg, qd, xddd, R)
+        info = dict(zip(info_keys, info))
+    else:
+        fres = ca.Function(f"{gm.name}_{opts.tag}_resolution", args + [zg_sx],
+                           [qdr_expr, G_expr] + [info_expr[k] for k in info_keys])
+        qdr, G, *info = fres(q, th_k, x, xd, xdd, ca.vec(v_f), zg)
+        info = dict(zip(info_keys, info))
+        J = gm.f("J")(q, th_k)
+        if opts.scheme != "ch":
+            track = t[0]
+            for i in range(1, len(rows)):   # level i+1, weighted by its mu
+                track = track + info["mu"][i - 1] * t[i]
+            th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * free_prev * track
+                                  - ca.mtimes([s["W_k"].T, g["Rk"], e_k]))
+        else:
+            th_k_rate = rate_terms[0]
+    # the lower levels' filters (bounded resolution): v_f' = (v_target - v_f) / T_v
+    v_f_rate = (info["v_target"] - v_f) / g["T_v"] if res.filtered else X.zeros(n, nl)
+    if not structured:
+        dirs = [ca.SX.sym("dq", n), ca.SX.sym("dth", th_k.size1()), ca.SX.sym("dxd", m), ca.SX.sym("dxdd", m),
+                ca.SX.sym("dvf", n * nl)]
+        qddr0 = ca.jtimes(qdr_expr, ca.vertcat(sq_, sth_, sxd_, sxdd_, svf_), ca.vertcat(*dirs))
+        fdd = ca.Function(f"{gm.name}_{opts.tag}_qddr0", args + [zg_sx] + dirs, [qddr0])
+        qddr0 = fdd(q, th_k, x, xd, xdd, ca.vec(v_f), zg, qd, th_k_rate, xdd, xddd, ca.vec(v_f_rate))
+    sigma, damp, mu = info["sigma"], info["damping"], info["mu"]
+    saturated = X(0)
+
+    J1 = J[:m1, :]
+    s_q = qdr - qd
+    sx = reference_rate(xt, xdd, g, m1, opts) - ca.mtimes(J, qd)     # eq. 24: xdot_r - J^ qd
+
+    fold = structured and opts.law == "default"   # the structured default law's fused forms
+    if opts.scheme != "ch":
+        Ya, Yb = call(gm.f("Ya"), q, qd), call(gm.f("Yb"), q, qd)
+        lam_f = g["lambda_f"]
+        if fold:   # W1n = Ya + st (W1 - Ya), st = 0 before the first step: the switch on scalars
+            st = s["started"] > 0     # 0 or 1 as a number (an if_else would be pushed into the matrices)
+            dY = Ya - s["W1"]
+            W_d = s["W2"] + (lam_f * st) * dY
+        else:
+            W1n = ca.if_else(s["started"] > 0, s["W1"], Ya)
+            W_d = lam_f * (Ya - W1n) + s["W2"]
+        e_d = ca.mtimes(W_d, th_d) - s["y_d"]
 
     known = known_rows(gm)
     if known and opts.scheme == "ram":
         # the known task velocities (joint tasks, J a unit row) enter qddr exactly; the
         # coupling term Ybar theta_dk estimates M G Y_k theta_k, the rest (C-H: G J qd below)
         qddr0 = qddr0 + ca.mtimes(G[:, known], ca.mtimes(J[known, :], qd))
-    Ydr = gm.f("Ydr")(q, qd, qdr, qddr0)
+    Ydr = call(gm.f("Ydr"), q, qd, qdr, qddr0)
     Km_sx = ca.mtimes([J1.T, Km1, sx[:m1]])
     for i in range(1, len(rows) if opts.scheme == "ram" else 1):  # C-H: the primary task's term only
         a, b = off[i], off[i + 1]
@@ -668,7 +778,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     if opts.scheme == "ch":
         # C-H: qddr with the estimated task velocity J^ qd in place of xdot
         qddr = qddr0 + ca.mtimes(G, ca.mtimes(J, qd))
-        Ydr_ch = gm.f("Ydr")(q, qd, qdr, qddr)
+        Ydr_ch = call(gm.f("Ydr"), q, qd, qdr, qddr)
         tau = ca.mtimes(Ydr_ch, th_d) + Km_sx + ca.mtimes(g["Kp"], s_q)
         th_d_new = th_d + h * ca.mtimes([g["Gamma_d"], Ydr_ch.T, s_q])
         th_k_new = th_k + h * th_k_rate
@@ -677,7 +787,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     else:
         th_dk, D = s["theta_dk"], s["D"]
         Ybar_th, Ybar_s, Ybar_nrm2 = coupling_terms(gm, q, qd, Yk, G, th_dk, s_q, structured,
-                                                    norm=opts.law == "default")
+                                                    norm=opts.law == "default", step=fold, call=call)
         Lam = D * ca.tanh(s_q / g["zeta"])
         tau = (ca.mtimes(Ydr, th_d) + Ybar_th + Km_sx + ca.mtimes(g["Kp"], s_q) + Lam)
         # transition shaping
@@ -693,8 +803,11 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         saturated = _any(ca.fabs(tau_pre) > lim)
         free = 1 - saturated                                    # anti-windup (module docstring)
 
-        th_d_rate = ca.mtimes(s["P_d"], free * ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
-        grad_dk = free * g["L_dk"] * Ybar_s
+        if fold:   # Y^T v as (v^T Y)^T: no transposed copy of Y
+            th_d_rate = ca.mtimes(s["P_d"], (free * ca.mtimes(s_q.T, Ydr) - ca.mtimes(ca.mtimes(g["Rd"], e_d).T, W_d)).T)
+        else:
+            th_d_rate = ca.mtimes(s["P_d"], free * ca.mtimes(Ydr.T, s_q) - ca.mtimes([W_d.T, g["Rd"], e_d]))
+        grad_dk = None if fold else free * g["L_dk"] * Ybar_s
         if opts.law == "default":
             s_f_new = robust_driver(s_q, s["s_f"], h, g["T_D"])
             grad_D = free * g["L_r"] * s_f_new * ca.tanh(s_f_new / g["zeta"])
@@ -711,15 +824,15 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
             W_k_new = s["W_k"] + h * ca.repmat(lam_fk, 1, Yk.size2()) * (Yk - s["W_k"])
             v_f_new = v_f + h * v_f_rate
         else:
-            if structured:    # the scalars first: one pass over theta_dk's entries each
-                th_dk_new = ca.exp(-g["S"] * h) * th_dk + (free * g["L_dk"] * h / (1 + g["nu"] * Ybar_nrm2)) * Ybar_s
+            if fold:          # exp(-S h) theta_dk + (free L_dk h / (1 + nu |Ybar|^2)) Ybar^T s_q
+                th_dk_new = Ybar_s(free * g["L_dk"] * h / (1 + g["nu"] * Ybar_nrm2), ca.exp(-g["S"] * h) * th_dk)
             else:
                 th_dk_new = ca.exp(-g["S"] * h) * th_dk + h * grad_dk / (1 + g["nu"] * Ybar_nrm2)
             D_new = ca.exp(-g["N"] * h) * D + h * grad_D
             a_f = ca.exp(-lam_f * h)
             a_k = ca.exp(-lam_fk * h)
             y_d_new = a_f * s["y_d"] + (1 - a_f) * tau_cmd
-            W1_new = a_f * W1n + (1 - a_f) * Ya
+            W1_new = Ya - (a_f * st) * dY if fold else a_f * W1n + (1 - a_f) * Ya
             W2_new = a_f * s["W2"] + (1 - a_f) * Yb
             x_f_new = a_k * x_fn + (1 - a_k) * x
             A_k = ca.repmat(a_k, 1, Yk.size2())

@@ -59,3 +59,14 @@ def test_controller_header_documents_the_spatial_task_rows():
         assert line in head
     assert "squared distance" not in head
     assert [nm for nm, _ in task_rows(gm)] == ["x1_0", "x1_1", "x1_2", "x2_0", "x2_1", "x3"]
+
+
+def test_controllers_evaluate_cos_and_sin_of_q_once(gmodel):
+    """Every structured controller computes cos q and sin q in one place, for all its model
+    Functions (ramgen.laws.trig_inputs): one loop of each, no other call of either."""
+    import re
+    for tag in ("ram", "ram_paper", "ch"):
+        code = (gmodel.folder / f"panda_{tag}.c").read_text()
+        for fn in ("cos", "sin"):
+            calls = re.findall(rf"\b{fn}\(", code)
+            assert len(calls) == 1, (tag, fn, len(calls))

@@ -150,24 +150,91 @@ def test_structured_c_equals_casadi(chain5, tag, tmp_path, rng):
 
 # ------------------------------------------------------------------ the structured pieces
 
-def test_grid_coupling_terms_equal_the_regressor(rng):
+@pytest.mark.parametrize("used", [None, 3])
+def test_grid_coupling_terms_equal_the_regressor(used, rng):
     """The Panda's coupling on the slice grid (Ybar never formed) against Ybar_dr itself:
-    Ybar theta_dk, Ybar^T s_q and |Ybar|_F^2 at random states, G and theta_dk."""
+    Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2 and theta_dk's step base + c Ybar^T s_q at random
+    states, G and theta_dk; G dense, and G with structurally zero columns (the bounded
+    resolution's: only the primary task's 3 used, so W = G Y_k goes through a 3-row factor)."""
     import casadi as ca
     from ramgen.laws import coupling_grid, coupling_terms
     gm = load_model("panda")
     assert coupling_grid(gm) is not None
     n, m, pdk = gm.n, gm.m, len(gm.manifest["coupling"])
-    q, qd, G, th, s = (ca.MX.sym(k, r, c) for k, r, c in (("q", n, 1), ("qd", n, 1), ("G", n, m),
-                                                          ("th", pdk, 1), ("s", n, 1)))
+    q, qd, Gs, th, s, b, c = (ca.MX.sym(k, r, cc) for k, r, cc in (
+        ("q", n, 1), ("qd", n, 1), ("G", n, used or m), ("th", pdk, 1), ("s", n, 1), ("b", pdk, 1), ("c", 1, 1)))
+    G = Gs if used is None else ca.horzcat(Gs, ca.MX(n, m - used))
     Yk = gm.f("Yk")(q, qd)
-    grid = ca.Function("grid", [q, qd, G, th, s], list(coupling_terms(gm, q, qd, Yk, G, th, s, True)))
-    full = ca.Function("full", [q, qd, G, th, s], list(coupling_terms(gm, q, qd, Yk, G, th, s, False)))
+
+    def terms(structured):
+        th_, step, nrm2 = coupling_terms(gm, q, qd, Yk, G, th, s, structured, step=True)
+        return ca.Function("f", [q, qd, Gs, th, s, b, c], [th_, step(1, 0 * b), nrm2, step(c, b)])
+    grid, full = terms(True), terms(False)
     for _ in range(10):
-        a = [rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.normal(size=(n, m)), rng.normal(size=pdk),
-             rng.normal(size=n)]
+        a = [rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.normal(size=(n, used or m)), rng.normal(size=pdk),
+             rng.normal(size=n), rng.normal(size=pdk), rng.normal()]
         for x, y in zip(grid(*a), full(*a)):
             assert _close(x, y, 1e-12)        # measured 3e-15
+
+
+def _trig_of_inputs(f, qi=0) -> int:
+    """How many cos or sin instructions of f act on an entry of its input qi as read."""
+    import casadi as ca
+    held, hits = {}, 0
+    for k in range(f.n_instructions()):
+        op, i, o = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            continue
+        hits += op in (ca.OP_SIN, ca.OP_COS) and held.get(i[0], False)
+        held[o[0]] = op == ca.OP_INPUT and i[0] == qi
+    return hits
+
+
+@pytest.mark.parametrize("name", ["J", "Ya", "Yb", "Yk", "Ydr", "dM", "dJ"])
+def test_trig_inputs_replays_the_function(name, rng):
+    """A model Function with cos q and sin q as inputs (``trig_inputs``, the structured step's
+    form) against the Function itself at random arguments (the Panda's, and a directional
+    derivative, whose derivative nodes are cos and sin of q too), with no cos or sin of an
+    entry of q left in it."""
+    import casadi as ca
+    from ramgen.laws import trig_inputs
+    gm = load_model("panda")
+    if name == "dJ":
+        q, th, dq = ca.SX.sym("q", gm.n), ca.SX.sym("th", len(gm.theta_k)), ca.SX.sym("dq", gm.n)
+        orig = ca.Function("dJ", [q, th, dq], [ca.jtimes(gm.f("J")(q, th), q, dq)])
+    else:
+        orig = gm.f(name)
+    f = trig_inputs(orig)
+    assert _trig_of_inputs(orig) >= gm.n and _trig_of_inputs(f) == 0
+    for _ in range(5):
+        args = [rng.uniform(-2, 2, orig.sparsity_in(i).shape) for i in range(orig.n_in())]
+        want = orig.call(args)
+        got = f.call(args + [np.cos(args[0]), np.sin(args[0])])
+        for x, y in zip(got, want):
+            assert _close(x, y, 1e-15)     # the same operations; numpy's cos and sin against libm's
+
+
+def test_grid_projection_equals_the_product_form(rng):
+    """The default law's theta_dk projection on the Panda's grid (P = theta_k theta_d,I^T never
+    formed, |P| = |theta_k| |theta_d,I|) against the product-function form, inside and outside
+    the ball."""
+    import casadi as ca
+    from ramgen.laws import consistent_coupling
+    gm = load_model("panda")
+    p, pd, pk = len(gm.manifest["coupling"]), len(gm.theta_d), len(gm.theta_k)
+    f = {}
+    for X in (ca.MX, ca.SX):
+        a, b, c, rho = X.sym("a", p), X.sym("b", pd), X.sym("c", pk), X.sym("rho")
+        f[X] = ca.Function("proj", [a, b, c, rho], [consistent_coupling(gm, a, b, c, rho)])
+    outside = 0
+    for _ in range(40):
+        td, tk = gm.theta_d * rng.uniform(0.2, 2, pd), gm.theta_k * rng.uniform(0.5, 1.5, pk)
+        P = np.asarray(gm.f("theta_dk")(td, tk)).ravel()
+        x = P * (1 + rng.normal(0, 10 ** rng.uniform(-2, 0), p))
+        r = rng.uniform(0.05, 1.0)
+        outside += np.linalg.norm(x - P) > r * np.linalg.norm(P)
+        assert _close(f[ca.MX](x, td, tk, r), f[ca.SX](x, td, tk, r), 1e-13)
+    assert 5 <= outside <= 35
 
 
 @pytest.mark.parametrize("p, r", [(43, 7), (20, 6), (5, 2)])
@@ -189,24 +256,48 @@ def test_structured_bgf_period_equals_the_information_form(p, r, rng):
 
 @pytest.mark.skipif(CC is None, reason="gcc not installed")
 def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
-    """The emitted C's literal-size kernels (dense products of every row/term remainder,
-    long copies, elementwise loops in place and out of place) against CasADi's own
-    evaluation of the same Function: equal bit for bit, strict flags clean."""
+    """The emitted C's literal-size kernels (dense products of every row/term remainder, into
+    a new z, accumulated onto a given one, onto a copy and onto one a scaling pass set, out of
+    place and in place, the copy or pass folded into the kernel; sums of squares and products with a transposed y,
+    the squaring or transposing folded into the kernel where the product is its one consumer;
+    long copies, elementwise loops in place and out of
+    place) against CasADi's own evaluation of the same Function: equal bit for bit (signed
+    zeros included: one product's operands are all -0.0 and 0.0), strict flags clean."""
     import casadi as ca
     from ramgen.derive import emit
+    from ramgen.laws import sumsqr
     shapes = [(1, 3, 1), (2, 1, 2), (7, 20, 41), (20, 6, 6), (43, 7, 1), (43, 43, 7), (43, 7, 43), (5, 5, 3)]
-    ins, outs = [], []
+    a = ca.MX.sym("a")
+    ins, outs = [a], []
     for r, k, c in shapes:
-        X, Y = ca.MX.sym(f"X{r}_{k}_{c}", r, k), ca.MX.sym(f"Y{r}_{k}_{c}", k, c)
-        ins += [X, Y]
-        outs.append(ca.mtimes(X, Y))
-    v, u, a = ca.MX.sym("v", 301), ca.MX.sym("u", 301), ca.MX.sym("a")
-    ins += [v, u, a]
+        X, Y, Z = ca.MX.sym(f"X{r}_{k}_{c}", r, k), ca.MX.sym(f"Y{r}_{k}_{c}", k, c), ca.MX.sym(f"Z{r}_{k}_{c}", r, c)
+        ins += [X, Y, Z]
+        T = a * (Z + 1)        # a product onto a copy of T (T has a second consumer)
+        outs += [ca.mtimes(X, Y), ca.mac(X, Y, 2 * Z), ca.mac(X, Y, a * Z), ca.mac(X, Y, a * (Z - 1)),
+                 ca.mac(X, Y, T), T]
+    v, u = ca.MX.sym("v", 301), ca.MX.sym("u", 301)
+    ins += [v, u]
+    # sums of squares (ramgen.laws.sumsqr): of an input, of a temporary squared in place, and a
+    # square with a second consumer (its pass must stay)
+    Q = ca.MX.sym("Q", 43, 43)
+    ins.append(Q)
+    sq = Q * Q
+    outs += [sumsqr(Q), sumsqr(2 * u[:300]), ca.mtimes(sq, ca.MX.ones(43, 1)), sq]
+    # products with a transposed y: of an input, of a temporary, and one whose transpose has
+    # a second consumer (its pass must stay)
+    V, U = ca.MX.sym("V", 7, 43), ca.MX.sym("U", 6, 20)
+    ins += [V, U]
+    Ut = U.T
+    outs += [ca.mtimes(Q, V.T), ca.mtimes(Q, (2 * V).T), ca.mtimes(ca.MX.ones(4, 20), Ut), Ut]
     w = a * v + u
     outs += [w, (w - v) * u, ca.sin(v) * a, -w, w / a]
     f = ca.Function("kern", ins, outs)
     code = emit.casadi_c("kt", [f])
     assert "casadi_mtimes_dense_43x43x7(" in code and "casadi_copy_301(" in code and "RAMGEN_RESTRICT p0" in code
+    assert code.count("_squares(") >= 4 and "casadi_sq( p1[i] )" in code   # 2 sums, one pass kept
+    assert code.count("_yt(") == 3 and "rr[i+j*20] = *cs++" in code        # 2 products, one pass kept
+    for r, k, c in shapes[1:]:   # (1 x 1 z: a scalar, no pass)
+        assert all(f"casadi_mtimes_dense_{r}x{k}x{c}_scaled{v}(" in code for v in "szc"), (r, k, c)
     src = tmp_path / "kt.c"
     src.write_text("#include <math.h>\n#include <string.h>\n" + code)
     lib = tmp_path / "kt.so"
@@ -215,6 +306,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
         assert p.returncode == 0, p.stderr[-2000:]
     L = ctypes.CDLL(str(lib))
     vals = [rng.normal(size=(x.size1(), x.size2())) for x in ins]
+    vals[1], vals[2] = np.full(vals[1].shape, -0.0), np.zeros(vals[2].shape)   # X1_3_1 Y1_3_1: -0.0 products
     ref = [np.asarray(o) for o in f(*vals)]
     D = ctypes.POINTER(ctypes.c_double)
     arg_bufs = [np.asfortranarray(x, dtype=float).ravel(order="F") for x in vals]
@@ -226,4 +318,4 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     L.kern.restype = ctypes.c_int
     assert L.kern(argv, resv, iw, work.ctypes.data_as(D), 0) == 0
     for got, want in zip(res_bufs, ref):
-        assert np.array_equal(got, want.ravel(order="F"))
+        assert np.array_equal(got.view(np.uint64), np.ascontiguousarray(want.ravel(order="F")).view(np.uint64))
