@@ -420,6 +420,30 @@ def _transposed_operands(code: str) -> str:
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
+_OUT_COPY = re.compile(r"^ +if \(res\[(\d+)\]\) casadi_copy\((w\w+), (\d+), res\[\1\](?:\+(\d+))?\);$")
+_INTO = "__into_res_"   # marks a product that writes its result into an output (``_output_products``)
+
+
+def _output_products(code: str) -> str:
+    """A product that sets its whole z from another vector (onto a scaled copy or a copy of
+    it: ``_scaled_products``) followed by the copy of z into an output, ``if (res[i])
+    casadi_copy(z, n, res[i]+o);``, with z dead after it: the product writes the output
+    itself (into z if the output is not asked for) and the copy goes."""
+    lines = code.split("\n")
+    for j in range(len(lines) - 1):
+        p, c = _DENSE_CALL.search(lines[j]), _OUT_COPY.match(lines[j + 1])
+        if not (p and c):
+            continue
+        z, *scale = p.group(6).split(_SCALED)
+        if len(scale) not in (2, 3) or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
+                or not _dead_after(lines, j + 1, z):
+            continue
+        mark = f"{_INTO}{c.group(1)}_{c.group(4) or 0}"
+        lines[j] = lines[j][:p.end(6)] + mark + lines[j][p.end(6):]
+        lines[j + 1] = f"{lines[j + 1][:len(lines[j + 1]) - len(lines[j + 1].lstrip())]}(void){z};"
+    return "\n".join(lines)
+
+
 def specialize_kernels(code: str) -> str:
     """Literal-size kernels in CasADi's C.  Each dense product call casadi_mtimes_dense(x, r,
     k, y, c, z, 0) becomes a call of a kernel for those sizes (``_dense_kernel``; the generic
@@ -431,16 +455,21 @@ def specialize_kernels(code: str) -> str:
     one (``_indexed_loop``).  A scaling pass that sets a product's z just before it is folded
     into the product's kernel (``_scaled_products``), and a squaring pass whose one consumer
     is a product, likewise (``_squared_operands``), and a transposing pass whose one consumer
-    is a product's y (``_transposed_operands``)."""
+    is a product's y (``_transposed_operands``); a product that sets its z then writes the
+    output z was copied into (``_output_products``)."""
     kernels = {}
 
     def sub(m):
         x, r, k, y, c, z = m.groups()
         if z in (x, y):
             return m.group(0)
+        z, into = (z.split(_INTO) + [""])[:2]
         z, *scale = z.split(_SCALED)
         kind = {0: "", 1: "z", 2: "s", 3: "c"}[len(scale)]
         scale = [v for v in scale if v]
+        if into:       # the output itself, or z when it is not asked for
+            out, off = into.split("_")
+            z = f"res[{out}] ? res[{out}] + {off} : {z}"
         squared, transposed = _SQUARED in x, _TRANSPOSED in y
         x, y = x.split(_SQUARED)[-1], y.split(_TRANSPOSED)[-1]
         name = (f"casadi_mtimes_dense_{r}x{k}x{c}{'_scaled' + kind if kind else ''}{'_squares' if squared else ''}"
@@ -457,7 +486,8 @@ def specialize_kernels(code: str) -> str:
                          f"  casadi_int i;\n  if (y) for (i = 0; i < {n}; ++i) y[i] = x[i];\n}}\n")
         return f"{name}({x}, {y});"
 
-    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, _transposed_operands(_squared_operands(_scaled_products(code)))))
+    folded = _output_products(_transposed_operands(_squared_operands(_scaled_products(code))))
+    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, folded))
     out, loops = _ELEMENTWISE.subn(_indexed_loop, out)
     if not kernels and not loops:
         return out

@@ -641,8 +641,9 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     model Functions inlined, straight-line code after CSE -- the fastest form for small arms.
     Structured (``structured=True``, the default from five joints and for spatial robots): an
     MX graph whose nodes are calls of the generated model Functions (each one straight-line
-    SX code, emitted once), the priority resolution and its exact derivative as two SX
-    Functions, and the law's linear algebra (the BGF gain propagation, the coupling products
+    SX code, emitted once; cos q and sin q computed once for all of them), the priority
+    resolution with G, J, theta_k's rate and the exact derivative qddr0 as one SX Function,
+    and the law's linear algebra (the BGF gain propagation, the coupling products
     dM_i G Y_k, the torque sums) as matrix operations, which the C code generator emits as
     loops: code size grows with the kinds of operations, not with p_d^2.  Both forms compute
     the same step (equal to round-off; tests/test_structured.py)."""

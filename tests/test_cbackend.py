@@ -70,6 +70,24 @@ def _random_inputs(gm, rng, k):
                     "xd_dot": rng.normal(0, 0.3, gm.m), "xd_ddot": rng.normal(0, 1.0, gm.m)})
 
 
+def test_step_flat_leaves_the_state_on_a_nonfinite_result(gm, lib, sc, rng):
+    """A finite state whose step overflows (P_d ~ 1e300: the BGF products are Inf): status
+    NONFINITE_RESULT, the caller's state exactly as it was (the kernel writes it in place; the
+    entry state copied aside restores it), tau and the diagnostics zero."""
+    opts = LawOptions("ram", "default")
+    SL, DL = state_layout(gm, opts), diag_layout(gm)
+    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    st = initial_state(sc)
+    o = SL.offsets["P_d"]
+    st[o:o + len(gm.theta_d) ** 2] = 1e300
+    assert np.isfinite(st).all()
+    ref = controller_function(gm, opts)(st, u := _random_inputs(gm, rng, 1), g := gains_vector(sc))
+    assert not np.isfinite(np.asarray(ref[0])).all()
+    s_c, tau, dg = st.copy(), np.ones(gm.n), np.ones(DL.size)
+    assert step(ptr(s_c), ptr(u), ptr(g), ptr(tau), ptr(dg)) == 3
+    assert np.array_equal(s_c.view(np.uint64), st.view(np.uint64)) and not tau.any() and not dg.any()
+
+
 def test_step_flat_matches_casadi_on_random_states(gm, lib, sc, rng):
     opts = LawOptions("ram", "default")
     f = controller_function(gm, opts)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -259,7 +260,8 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     """The emitted C's literal-size kernels (dense products of every row/term remainder, into
     a new z, accumulated onto a given one, onto a copy and onto one a scaling pass set, out of
     place and in place, the copy or pass folded into the kernel; sums of squares and products with a transposed y,
-    the squaring or transposing folded into the kernel where the product is its one consumer;
+    the squaring or transposing folded into the kernel where the product is its one consumer,
+    and a product written into its output directly;
     long copies, elementwise loops in place and out of
     place) against CasADi's own evaluation of the same Function: equal bit for bit (signed
     zeros included: one product's operands are all -0.0 and 0.0), strict flags clean."""
@@ -289,6 +291,8 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     ins += [V, U]
     Ut = U.T
     outs += [ca.mtimes(Q, V.T), ca.mtimes(Q, (2 * V).T), ca.mtimes(ca.MX.ones(4, 20), Ut), Ut]
+    # a product onto a scaled input, written into its place in an output vector directly
+    outs.append(ca.vertcat(2 * u, ca.vec(ca.mac(V.T, 3 * V, a * Q)), 3 * u))
     w = a * v + u
     outs += [w, (w - v) * u, ca.sin(v) * a, -w, w / a]
     f = ca.Function("kern", ins, outs)
@@ -296,6 +300,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     assert "casadi_mtimes_dense_43x43x7(" in code and "casadi_copy_301(" in code and "RAMGEN_RESTRICT p0" in code
     assert code.count("_squares(") >= 4 and "casadi_sq( p1[i] )" in code   # 2 sums, one pass kept
     assert code.count("_yt(") == 3 and "rr[i+j*20] = *cs++" in code        # 2 products, one pass kept
+    assert re.search(r"_scaleds\([^;]*res\[\d+\] \? res\[\d+\] \+ 301 : w", code)      # into the output
     for r, k, c in shapes[1:]:   # (1 x 1 z: a scalar, no pass)
         assert all(f"casadi_mtimes_dense_{r}x{k}x{c}_scaled{v}(" in code for v in "szc"), (r, k, c)
     src = tmp_path / "kt.c"
