@@ -175,12 +175,12 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
     even, k4 = r - r % 2, k - k % 4
 
     def bq(terms: list[str], k0) -> str:
-        """The declarations of b_t = y[k0 + t, i] (a literal or "k" for k0)."""
-        def at(t):
-            kk = f"{k0} + {t}" if isinstance(k0, str) and t != "0" else (k0 if isinstance(k0, str) else str(k0 + int(t)))
-            return f"yi[({kk}) * {c}]" if transposed and isinstance(k0, str) else \
-                (f"yi[{int(kk) * c}]" if transposed else f"yi[{kk}]")
-        return ", ".join(f"b{t} = {at(t)}" for t in terms)
+        """The declarations of b_t = y[k0 + t, i], k0 a literal or the loop's "k"."""
+        if k0 == "k":
+            at = [f"yi[({e}) * {c}]" if transposed else f"yi[{e}]" for e in ["k" if t == "0" else f"k + {t}" for t in terms]]
+        else:
+            at = [f"yi[{e * c}]" if transposed else f"yi[{e}]" for e in [k0 + int(t) for t in terms]]
+        return ", ".join(f"b{t} = {a}" for t, a in zip(terms, at))
 
     def rows(terms: list[str], ind: str, first: bool) -> str:
         z0 = (lambda j: f"si[{j}]" if scaled == "c" else f"{scaled}i[{j}] * a") if first else (lambda j: f"zi[{j}]")
@@ -231,8 +231,20 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
 
 _SCALE = re.compile(r"^ +for \(i=0, rr=(w\w+), c[rs]=(w\w+); i<(\d+); \+\+i\) \(\*rr\+\+\)  = "
                     r"(?:\(\(\*c[rs]\+\+\)\*(w\w+)\)|\((w\w+)\*\(\*c[rs]\+\+\)\));$")
-_SCALED = "__scaled_"   # marks a product whose z a scaling pass set (``_scaled_products``)
+_SCALED = "__scaled_"   # marks a product whose z a pass set (``_scaled_products``, ``_z_fold``)
 _COPY_LINE = re.compile(r"^ +casadi_copy\((w\w+), (\d+), (w\w+)\);$")
+
+
+def _z_mark(z: str, kind: str, *args: str) -> str:
+    """z marked as set by a folded pass of ``kind`` ("s": s a, "z": z a in place, "c": a copy
+    of s) with the kernel's extra arguments."""
+    return f"{z}{_SCALED}{kind}" + "".join(f"{_SCALED}{a}" for a in args)
+
+
+def _z_fold(z: str) -> tuple[str, str, list[str]]:
+    """(z, kind, extra arguments) of a product's z as ``_z_mark`` marked it ("" and [] if not)."""
+    z, *rest = z.split(_SCALED)
+    return (z, rest[0], rest[1:]) if rest else (z, "", [])
 
 
 def _scaled_products(code: str) -> str:
@@ -258,13 +270,13 @@ def _scaled_products(code: str) -> str:
     def rewrite(ln, call, p, z, src, info):
         ind, a = ln[:len(ln) - len(ln.lstrip())], info[1]
         if a is None:       # a copy: z = s + x y
-            first, mark = f"{ind}(void){z};", f"{_SCALED}{src}{_SCALED}{_SCALED}"
+            first, marked = f"{ind}(void){z};", _z_mark(z, "c", src)
         else:
             keep = f"ramgen_scale{count[0]}"
             count[0] += 1
             first = f"{ind}const casadi_real {keep} = {a};"
-            mark = f"{_SCALED}{keep}" if src == z else f"{_SCALED}{src}{_SCALED}{keep}"
-        return first, call[:p.start(6)] + z + mark + call[p.end(6):]
+            marked = _z_mark(z, "z", keep) if src == z else _z_mark(z, "s", src, keep)
+        return first, call[:p.start(6)] + marked + call[p.end(6):]
     return _fold(code, parse, fits, rewrite, window=80, dead_after=False)
 
 
@@ -367,7 +379,7 @@ def _sets_only(line: str, w: str) -> bool:
     if re.match(rf"casadi_(clear|fill)\({w}, ", t) or re.match(rf"casadi_copy\((w\w+), \d+, {w}\);$", t):
         return not t.startswith(f"casadi_copy({w},")
     p = _DENSE_CALL.search(t)
-    if p and p.group(6).startswith(w + _SCALED) and p.group(6).count(_SCALED) in (2, 3):
+    if p and _z_fold(p.group(6))[:2] in ((w, "s"), (w, "c")):
         return w not in (p.group(1), p.group(4))      # a product onto a (scaled) copy of another vector
     return re.match(rf"res1\[\d+\]={w};$", t) is not None   # a Function call's output
 
@@ -389,7 +401,7 @@ def _squared_operands(code: str) -> str:
 
     def fits(p, t, src, n):
         return p.group(1) == t and int(p.group(2)) * int(p.group(3)) == n \
-            and not {t, src} & {p.group(4), p.group(6).split(_SCALED)[0]}
+            and not {t, src} & {p.group(4), _z_fold(p.group(6))[0]}
 
     def rewrite(ln, call, p, t, src, n):
         return _void(ln), call[:p.start(1)] + f"{t}{_SQUARED}{src}" + call[p.end(1):]
@@ -413,7 +425,7 @@ def _transposed_operands(code: str) -> str:
 
     def fits(p, t, src, ab):
         return p.group(4) == t and (int(p.group(3)), int(p.group(5))) == ab \
-            and t != p.group(1).split(_SQUARED)[-1] and p.group(6).split(_SCALED)[0] not in (t, src)
+            and t != p.group(1).split(_SQUARED)[-1] and _z_fold(p.group(6))[0] not in (t, src)
 
     def rewrite(ln, call, p, t, src, ab):
         return _void(ln), call[:p.start(4)] + f"{t}{_TRANSPOSED}{src}" + call[p.end(4):]
@@ -434,8 +446,8 @@ def _output_products(code: str) -> str:
         p, c = _DENSE_CALL.search(lines[j]), _OUT_COPY.match(lines[j + 1])
         if not (p and c):
             continue
-        z, *scale = p.group(6).split(_SCALED)
-        if len(scale) not in (2, 3) or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
+        z, kind, _ = _z_fold(p.group(6))
+        if kind not in ("s", "c") or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
                 or not _dead_after(lines, j + 1, z):
             continue
         mark = f"{_INTO}{c.group(1)}_{c.group(4) or 0}"
@@ -464,9 +476,7 @@ def specialize_kernels(code: str) -> str:
         if z in (x, y):
             return m.group(0)
         z, into = (z.split(_INTO) + [""])[:2]
-        z, *scale = z.split(_SCALED)
-        kind = {0: "", 1: "z", 2: "s", 3: "c"}[len(scale)]
-        scale = [v for v in scale if v]
+        z, kind, extra = _z_fold(z)
         if into:       # the output itself, or z when it is not asked for
             out, off = into.split("_")
             z = f"res[{out}] ? res[{out}] + {off} : {z}"
@@ -475,7 +485,7 @@ def specialize_kernels(code: str) -> str:
         name = (f"casadi_mtimes_dense_{r}x{k}x{c}{'_scaled' + kind if kind else ''}{'_squares' if squared else ''}"
                 f"{'_yt' if transposed else ''}")
         kernels[name] = _dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed)
-        return f"{name}({x}, {y}, {', '.join([z, *scale])});"
+        return f"{name}({x}, {y}, {', '.join([z, *extra])});"
 
     def copy(m):
         x, n, y = m.group(1), int(m.group(2)), m.group(3)

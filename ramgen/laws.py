@@ -485,11 +485,15 @@ def structured_code(gm: GeneratedModel) -> bool:
 STRUCTURED_FROM_N = 5
 
 
-def coupling_regressor(gm: GeneratedModel, q, Yk, G, call=None):
+def _evaluate(f: ca.Function, *args):
+    """f(*args): how the unrolled step calls its Functions (``build_step``'s ``call``)."""
+    return f(*args)
+
+
+def coupling_regressor(gm: GeneratedModel, q, Yk, G, call=_evaluate):
     """Ybar_dr(q, qd, G) from the dM/dtheta_d slices (a generated Function) and W = G Y_k(q, qd)
     (``coupling_columns``)."""
-    dM = call(_sparse_slices(gm), q) if call else _sparse_slices(gm)(q)
-    return coupling_columns(dM, ca.mtimes(G, Yk), _first_pairs(gm), gm.n)
+    return coupling_columns(call(_sparse_slices(gm), q), ca.mtimes(G, Yk), _first_pairs(gm), gm.n)
 
 
 def coupling_columns(dM, W, pairs, n: int):
@@ -522,7 +526,7 @@ def coupling_grid(gm: GeneratedModel) -> list[int] | None:
 
 
 def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: bool, norm: bool = True,
-                   step: bool = False, call=None):
+                   step: bool = False, call=_evaluate):
     """(Ybar theta_dk, Ybar^T s_q, |Ybar|_F^2) of the coupling regressor Ybar_dr(q, qd, G)
     (the norm None unless ``norm``).  With ``step`` the second entry is a function
     (c, base) -> base + c Ybar^T s_q instead (theta_dk's step: on a grid the product is
@@ -541,7 +545,6 @@ def coupling_terms(gm: GeneratedModel, q, qd, Yk, G, th_dk, s_q, structured: boo
     columns (the bounded resolution: qdr depends on the primary task's x only) W = G_r Y_r has
     rank r = the used columns, and W Theta, W^T X and W W^T go through the r-row factor
     (r (n + p_k) |I| multiply-adds each instead of n p_k |I|)."""
-    call = call or (lambda f, *a: f(*a))
     grid = coupling_grid(gm) if structured else None
     if grid is None:
         Ybar = coupling_regressor(gm, q, Yk, G, call) if structured else gm.f("Ybar")(q, qd, G)
@@ -677,12 +680,17 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     args = [sq_, sth_, sx_, sxd_, sxdd_, svf_]
     info_keys = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")
     v_f = s["v_f"] if res.filtered else X.zeros(n, nl)
-    # structured: cos q and sin q once, for every model Function of q (``trig_inputs``)
+    # structured: cos q and sin q once, for every model Function of q (``trig_inputs``, one
+    # replay per Function however often the step calls it)
     if structured:
-        trig = (ca.cos(q), ca.sin(q))
-        call = lambda f, *a: trig_inputs(f)(*a, *trig)   # noqa: E731
+        trig, replayed = (ca.cos(q), ca.sin(q)), {}
+
+        def call(f, *a):
+            if f.name() not in replayed:
+                replayed[f.name()] = trig_inputs(f)
+            return replayed[f.name()](*a, *trig)
     else:
-        call = lambda f, *a: f(*a)   # noqa: E731
+        call = _evaluate
     Yk = call(gm.f("Yk"), q, qd)
     Km1 = g["Km1"]
     if opts.scheme != "ch":
@@ -729,8 +737,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         qdr, G, *info = fres(q, th_k, x, xd, xdd, ca.vec(v_f), zg)
         info = dict(zip(info_keys, info))
         J = gm.f("J")(q, th_k)
-        if opts.scheme != "ch":
-            track = t[0]
+        if opts.scheme != "ch":   # the same rate as the structured form's, in the unrolled step's
+            track = t[0]          # own order of operations (its serialized steps stay as they were)
             for i in range(1, len(rows)):   # level i+1, weighted by its mu
                 track = track + info["mu"][i - 1] * t[i]
             th_k_rate = ca.mtimes(s["P_k"], -2 * alpha * free_prev * track
