@@ -158,7 +158,7 @@ _DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\
 
 
 def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: bool = False,
-                  transposed: bool = False) -> str:
+                  transposed: bool = False, ones: bool = False) -> str:
     """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
     A column of z takes four columns of x per pass (one load and store of z per four
     multiply-adds; the last one to three together), over a fixed, even trip count (the last
@@ -171,7 +171,8 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
     ``squared``: z += (x o x) y with x given unsquared, each square formed in the kernel as
     CasADi's pass formed it, casadi_sq(s) = s * s (``_squared_operands``).  ``transposed``: y
     given as its transpose (c x k), its entries read where the transposing pass read them
-    (``_transposed_operands``)."""
+    (``_transposed_operands``).  ``ones``: y is all ones, the fill that set it folded
+    (``_ones_operands``): the products by one (exact) are not formed and y is not read."""
     even, k4 = r - r % 2, k - k % 4
 
     def bq(terms: list[str], k0) -> str:
@@ -182,11 +183,14 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
             at = [f"yi[{e * c}]" if transposed else f"yi[{e}]" for e in [k0 + int(t) for t in terms]]
         return ", ".join(f"b{t} = {a}" for t, a in zip(terms, at))
 
+    def bdecl(terms: list[str], k0) -> str:
+        return "" if ones else f"      const casadi_real {bq(terms, k0)};\n"
+
     def rows(terms: list[str], ind: str, first: bool) -> str:
         z0 = (lambda j: f"si[{j}]" if scaled == "c" else f"{scaled}i[{j}] * a") if first else (lambda j: f"zi[{j}]")
         xt = (lambda t, j: f"x{t}[{j}] * x{t}[{j}]") if squared else (lambda t, j: f"x{t}[{j}]")
         expr = lambda j: "(" * (len(terms) - 1) + z0(j) + "".join(
-            f" + {xt(t, j)} * b{t}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
+            f" + {xt(t, j)}{'' if ones else f' * b{t}'}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
         out = f"{ind}for (j = 0; j < {even}; ++j) zi[j] = {expr('j')};\n" if even else ""
         if r % 2:
             out += f"{ind}zi[{r - 1}] = {expr(str(r - 1))};\n"
@@ -197,36 +201,92 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
     body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
     casadi_real* RAMGEN_RESTRICT z{extra}) {{
   casadi_int i, j, k;
-  for (i = 0; i < {c}; ++i) {{
+{"  (void)y;" + chr(10) if ones else ""}  for (i = 0; i < {c}; ++i) {{
     casadi_real* zi = z + i * {r};
-    const casadi_real* yi = y + i{"" if transposed else f" * {k}"};
-"""
+{"" if ones else f"    const casadi_real* yi = y + i{'' if transposed else f' * {k}'};" + chr(10)}"""
     if scaled in ("s", "c"):
         body += f"    const casadi_real* si = s + i * {r};\n"
     start = 0
     if scaled and k4:    # the first four columns on their own: their pass sets z
         body += f"""    {{
       const casadi_real *x0 = x, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
-      const casadi_real {bq(["0", "1", "2", "3"], 0)};
-{rows(["0", "1", "2", "3"], "      ", True)}    }}
+{bdecl(["0", "1", "2", "3"], 0)}{rows(["0", "1", "2", "3"], "      ", True)}    }}
 """
         start = 4
     if k4 > start:
         body += f"""    for (k = {start}; k < {k4}; k += 4) {{
       const casadi_real *x0 = x + k * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
-      const casadi_real {bq(["0", "1", "2", "3"], "k")};
-{rows(["0", "1", "2", "3"], "      ", False)}    }}
+{bdecl(["0", "1", "2", "3"], "k")}{rows(["0", "1", "2", "3"], "      ", False)}    }}
 """
     if k % 4:
         t = [str(u) for u in range(k % 4)]
         xs = ", ".join(f"*x{u} = x + {(k4 + int(u)) * r}" for u in t)
-        bs = bq(t, k4)
         body += f"""    {{
       const casadi_real {xs};
-      const casadi_real {bs};
-{rows(t, "      ", scaled and not k4)}    }}
+{bdecl(t, k4)}{rows(t, "      ", scaled and not k4)}    }}
 """
     return body + "  }\n  (void)j;\n  (void)k;\n}\n"
+
+
+_DENSE_SPARSE_CALL = re.compile(r"casadi_mtimes_dense_sparse\((\w+|\(&\w+\)), (\d+), (\w+), (casadi_s\d+), (\w+)\);")
+
+
+def _sparsity_array(code: str, name: str) -> list[int]:
+    """The entries of the sparsity pattern ``static const casadi_int name[n] = {...};``."""
+    m = re.search(rf"static const casadi_int {name}\[\d+\] =\s*\{{([^}}]*)\}};", code)
+    return [int(v) for v in m.group(1).replace("\n", " ").split(",")]
+
+
+def _dense_sparse_kernel(name: str, r: int, sp: list[int]) -> str:
+    """z += x y for x r x k dense, y k x c with the literal sparsity pattern sp (CasADi's
+    compressed columns: k, c, column offsets, row of each nonzero), z r x c dense, all
+    column-major: column j of z takes y's nonzeros of column j in order, four at a time
+    (the columns of x they pick and the nonzeros' places literal; a run of consecutive rows
+    as a loop), over a fixed, even trip count (the last odd row apart).  The products are
+    added one by one in the order of casadi_mtimes_dense_sparse (y's nonzeros ascending), so
+    the results are bit for bit its results."""
+    k, c = sp[0], sp[1]
+    colind, row = sp[2:3 + c], sp[3 + c:]
+    even = r - r % 2
+
+    def rows(t: int) -> str:
+        expr = lambda i: "(" * (t - 1) + f"zj[{i}]" + "".join(
+            f" + x{u}[{i}] * b{u}" + (")" if u < t - 1 else "") for u in range(t))
+        out = f"      for (i = 0; i < {even}; ++i) zj[i] = {expr('i')};\n" if even else ""
+        return out + (f"      zj[{r - 1}] = {expr(r - 1)};\n" if r % 2 else "")
+
+    body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
+    casadi_real* RAMGEN_RESTRICT z) {{
+  casadi_int i, k;
+"""
+    for j in range(c):
+        nz = list(range(colind[j], colind[j + 1]))
+        if not nz:
+            continue
+        body += f"  {{\n    casadi_real* zj = z + {j * r};\n"
+        runs, start = [], 0           # runs of consecutive rows (their nonzeros are consecutive too)
+        for a in range(1, len(nz) + 1):
+            if a == len(nz) or row[nz[a]] != row[nz[a - 1]] + 1:
+                runs.append(nz[start:a])
+                start = a
+        for run in runs:
+            full = len(run) - len(run) % 4
+            if full > 4:
+                body += (f"    for (k = 0; k < {full}; k += 4) {{\n"
+                         f"      const casadi_real *x0 = x + ({row[run[0]]} + k) * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, "
+                         f"*x3 = x2 + {r};\n"
+                         f"      const casadi_real b0 = y[{run[0]} + k], b1 = y[{run[0]} + k + 1], "
+                         f"b2 = y[{run[0]} + k + 2], b3 = y[{run[0]} + k + 3];\n" + rows(4) + "    }\n")
+                done = full
+            else:
+                done = 0
+            for q in range(done, len(run), 4):
+                part = run[q:q + 4]
+                xs = ", ".join(f"*x{u} = x + {row[e] * r}" for u, e in enumerate(part))
+                bs = ", ".join(f"b{u} = y[{e}]" for u, e in enumerate(part))
+                body += f"    {{\n      const casadi_real {xs};\n      const casadi_real {bs};\n{rows(len(part))}    }}\n"
+        body += "  }\n"
+    return body + "  (void)i;\n  (void)k;\n}\n"
 
 
 _SCALE = re.compile(r"^ +for \(i=0, rr=(w\w+), c[rs]=(w\w+); i<(\d+); \+\+i\) \(\*rr\+\+\)  = "
@@ -328,32 +388,92 @@ _ELEMENT_REFS = (("rr", re.compile(r"\(\*rr\+\+\)|\*rr\+\+")), ("cr", re.compile
                  ("cs", re.compile(r"\(\*cs\+\+\)|\*cs\+\+|\bcs\[i\]")))
 
 
-def _indexed_loop(m) -> str:
-    """One of CasADi's elementwise loops over n >= 16 entries, ``for (i=0, rr=w1, cs=w2; i<n;
-    ++i) (*rr++) += (*cs++);`` and the like, as an indexed loop over restrict pointers with an
-    even trip count (and the last entry of an odd n after it): the same operations on the
-    same entries, which gcc and clang vectorize at -O2 (with the walking pointers they cannot
-    rule out that the output overlaps an input).  Operands that are one work vector (an
-    in-place operation) share one pointer."""
-    ind, names, n, body = m.group(1), {"rr": m.group(2), "cr": m.group(3), "cs": m.group(4)}, int(m.group(5)), m.group(6)
-    if n < 16:
-        return m.group(0)
-    ptr = {}    # work vector -> (its restrict pointer, the walker that initializes it)
-    for key, pat in _ELEMENT_REFS:
-        if names[key] is not None:
-            ptr.setdefault(names[key], (f"p{len(ptr)}", key))
-            body = pat.sub(f"{ptr[names[key]][0]}[i]", body)
-    if re.search(r"\b(rr|cr|cs)\b", body):   # a walker the loop does not set, or another use
-        return m.group(0)
-    # the walkers keep their values (the function declares them; they are read once)
-    keys = [key for key, _ in _ELEMENT_REFS if names[key] is not None]
-    walk = " ".join(f"{key}={names[key]};" for key in keys)
-    unused = " ".join(f"(void){key};" for key in keys if ptr[names[key]][1] != key)
-    decl = " ".join(f"{'' if w == names['rr'] else 'const '}casadi_real* RAMGEN_RESTRICT {v} = {key};"
-                    for w, (v, key) in ptr.items())
-    even = n - n % 2
-    tail = f" i = {even}; {body};" if n % 2 else ""
-    return f"{ind}{walk} {{ {decl}{' ' + unused if unused else ''} for (i = 0; i < {even}; ++i) {body};{tail} }}"
+def _elementwise_kernels(code: str, kernels: dict) -> tuple[str, int]:
+    """CasADi's elementwise loops over n >= 16 entries (lines ``_ELEMENTWISE`` matches) as calls
+    of static functions with restrict parameters and an even trip count (the last odd entry
+    after it), which gcc and clang vectorize at -O2: the walking pointers of CasADi's loops
+    they cannot tell apart, and a restrict pointer declared in a block of the caller gcc does
+    not use to rule out overlap between a work vector, an input and an output.  A run of
+    adjacent loops over the same n, with the copy of one of their vectors into an output that
+    may follow them (``if (res[k]) casadi_copy(w, n, res[k]+o);``), becomes one function whose
+    body is theirs in their order: element i of every loop reads and writes element i of its
+    vectors only, so each entry gets the same operations in the same order (bit for bit), with
+    one pass over memory instead of one per loop.  One parameter per vector (a loop's output
+    that a later one reads is the same pointer; the vectors are distinct work vectors,
+    read-only input pointers and the output) and per scalar.  With a copy: the function with
+    it where the output is asked for, the one without it where not.  Identical bodies share a
+    function (``kernels``: name -> definition).  Returns the code and the number of loops
+    replaced."""
+    lines, out, done, i = code.split("\n"), [], 0, 0
+    while i < len(lines):
+        m = _ELEMENTWISE.match(lines[i])
+        run = [m] if m and int(m.group(5)) >= 16 else []
+        while run and i + len(run) < len(lines):
+            nxt = _ELEMENTWISE.match(lines[i + len(run)])
+            if not nxt or nxt.group(5) != run[0].group(5):
+                break
+            run.append(nxt)
+        c = _ANY_OUT_COPY.match(lines[i + len(run)]) if run and i + len(run) < len(lines) else None
+        if c and (int(c.group(3)) != int(run[0].group(5)) or c.group(2) not in {r.group(2) for r in run}
+                  or c.group(1) not in (None, c.group(4))):
+            c = None
+        call = _loop_call(run, c, kernels) if run else None
+        if call is None:
+            out.append(lines[i])
+            i += 1
+            continue
+        out.append(call)
+        done, i = done + len(run), i + len(run) + (c is not None)
+    return "\n".join(out), done
+
+
+def _loop_call(run, copy, kernels: dict) -> str | None:
+    """The call of one function for the elementwise loops ``run`` and the output copy ``copy``
+    after them (``_elementwise_kernels``), or None where a loop does not fit."""
+    ptr, written, stmts, walkers = {}, set(), [], {}
+    for m in run:
+        names = {"rr": m.group(2), "cr": m.group(3), "cs": m.group(4)}
+        if names["rr"].startswith("wr"):
+            return None
+        written.add(names["rr"])
+        body = m.group(6)
+        for key, pat in _ELEMENT_REFS:
+            if names[key] is not None:
+                ptr.setdefault(names[key], f"p{len(ptr)}")
+                walkers.setdefault(key, names[key])
+                body = pat.sub(f"{ptr[names[key]]}[i]", body)
+        if re.search(r"\b(rr|cr|cs)\b", body):
+            return None
+        stmts.append(body)
+    scalars = list(dict.fromkeys(re.findall(r"\bw\w*\b", " ".join(stmts))))
+    if any(w.startswith("wr") or w in ptr for w in scalars):
+        return None
+    sub = {w: f"s{k}" for k, w in enumerate(scalars)}
+    stmts = [re.sub(r"\bw\w*\b", lambda t: sub[t.group(0)], b) for b in stmts]
+    ind, n = run[0].group(1), int(run[0].group(5))
+    walk = " ".join(f"{k}={w}; (void){k};" for k, w in walkers.items())
+    params = [f"{'' if w in written else 'const '}casadi_real* RAMGEN_RESTRICT {v}" for w, v in ptr.items()] \
+        + [f"casadi_real s{k}" for k in range(len(scalars))]
+    args = list(ptr) + scalars
+
+    def function(extra: list[str], more: list[str]) -> str:
+        even = n - n % 2
+        each = " ".join(f"{b};" for b in stmts + extra)
+        body = (f"({', '.join(params + more)}) {{\n  casadi_int i;\n  for (i = 0; i < {even}; ++i) {{ {each} }}\n"
+                + (f"  i = {even};\n  {each}\n" if n % 2 else "") + "}\n")
+        for name, text in kernels.items():
+            if name.startswith("casadi_elementwise_") and text.endswith(body):
+                return name
+        name = f"casadi_elementwise_{sum(k.startswith('casadi_elementwise_') for k in kernels)}"
+        kernels[name] = f"static void {name}{body}"
+        return name
+    if copy is None:
+        return f"{ind}{walk} {function([], [])}({', '.join(args)});"
+    k, src, off = copy.group(4), copy.group(2), copy.group(5)
+    target = f"res[{k}]" + (f"+{off}" if off else "")
+    with_copy = function([f"po[i] = {ptr[src]}[i]"], ["casadi_real* RAMGEN_RESTRICT po"])
+    return (f"{ind}{walk} if (res[{k}]) {with_copy}({', '.join(args + [target])}); "
+            f"else {function([], [])}({', '.join(args)});")
 
 
 _COPY_CALL = re.compile(r"casadi_copy\((w\w+), (\d+), ([^;()]+(?:\[\d+\])?(?:\+\d+)?)\);")
@@ -408,6 +528,28 @@ def _squared_operands(code: str) -> str:
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
+_FILL1 = re.compile(r"^ +casadi_fill\((w\w+), (\d+), 1\.\);$")
+_ONES = "__ones"   # marks a product whose y a fill set to ones (``_ones_operands``)
+
+
+def _ones_operands(code: str) -> str:
+    """A fill with ones ``casadi_fill(t, n, 1.);`` whose one consumer is the dense product that
+    follows with y = t (the ones vector of a sum: ``ramgen.laws.sumsqr``), folded into that
+    product (``_fold``'s conditions): the kernel adds x's entries (or their squares) without
+    multiplying them by one (``_dense_kernel(..., ones=True)``); the fill becomes ``(void)t;``."""
+    def parse(ln):
+        m = _FILL1.match(ln)
+        return (m.group(1), m.group(1), int(m.group(2))) if m else None
+
+    def fits(p, t, src, n):
+        return p.group(4) == t and int(p.group(3)) * int(p.group(5)) == n \
+            and t not in (p.group(1).split(_SQUARED)[-1], _z_fold(p.group(6))[0])
+
+    def rewrite(ln, call, p, t, src, n):
+        return f"{ln[:len(ln) - len(ln.lstrip())]}(void){t};", call[:p.start(4)] + f"{t}{_ONES}" + call[p.end(4):]
+    return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
+
+
 _TRANSPOSE = re.compile(r"^ +for \(i=0, rr=(w\w+), cs=(w\w+); i<(\d+); \+\+i\) for \(j=0; j<(\d+); \+\+j\) "
                         r"rr\[i\+j\*\3\] = \*cs\+\+;$")
 _TRANSPOSED = "__transpose_of_"   # marks a product whose y a transposing pass set
@@ -432,26 +574,32 @@ def _transposed_operands(code: str) -> str:
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
-_OUT_COPY = re.compile(r"^ +if \(res\[(\d+)\]\) casadi_copy\((w\w+), (\d+), res\[\1\](?:\+(\d+))?\);$")
+# a copy into an output, guarded or not (casadi_copy does nothing for a null output)
+_ANY_OUT_COPY = re.compile(r"^ +(?:if \(res\[(\d+)\]\) )?casadi_copy\((w\w+), (\d+), res\[(\d+)\](?:\+(\d+))?\);$")
 _INTO = "__into_res_"   # marks a product that writes its result into an output (``_output_products``)
 
 
 def _output_products(code: str) -> str:
     """A product that sets its whole z from another vector (onto a scaled copy or a copy of
     it: ``_scaled_products``) followed by the copy of z into an output, ``if (res[i])
-    casadi_copy(z, n, res[i]+o);``, with z dead after it: the product writes the output
-    itself (into z if the output is not asked for) and the copy goes."""
+    casadi_copy(z, n, res[i]+o);`` (or the same unguarded: casadi_copy does nothing for a null
+    output), with z dead after it: the product writes the output itself (into z if the output
+    is not asked for) and the copy goes.  A product that scaled z in place (z = z a + x y)
+    writes z a + x y into the output where it is asked for, and nothing where not."""
     lines = code.split("\n")
     for j in range(len(lines) - 1):
-        p, c = _DENSE_CALL.search(lines[j]), _OUT_COPY.match(lines[j + 1])
-        if not (p and c):
+        p, c = _DENSE_CALL.search(lines[j]), _ANY_OUT_COPY.match(lines[j + 1])
+        if not (p and c) or c.group(1) not in (None, c.group(4)):
             continue
-        z, kind, _ = _z_fold(p.group(6))
-        if kind not in ("s", "c") or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
+        z, kind, extra = _z_fold(p.group(6))
+        if kind not in ("s", "c", "z") or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
                 or not _dead_after(lines, j + 1, z):
             continue
-        mark = f"{_INTO}{c.group(1)}_{c.group(4) or 0}"
-        lines[j] = lines[j][:p.end(6)] + mark + lines[j][p.end(6):]
+        mark = f"{_INTO}{c.group(4)}_{c.group(5) or 0}"
+        if kind == "z":    # z = z a + x y in place: the output = z a + x y, where it is asked for
+            lines[j] = lines[j][:p.start(6)] + _z_mark(z, "s", z, *extra) + mark + "_only" + lines[j][p.end(6):]
+        else:
+            lines[j] = lines[j][:p.end(6)] + mark + lines[j][p.end(6):]
         lines[j + 1] = f"{lines[j + 1][:len(lines[j + 1]) - len(lines[j + 1].lstrip())]}(void){z};"
     return "\n".join(lines)
 
@@ -463,8 +611,8 @@ def specialize_kernels(code: str) -> str:
     operands are distinct work vectors (an MX product writes z, reads x and y), which the
     kernels' restrict qualifiers state; a call whose z is x or y is left as it is.  A copy of
     32 or more entries out of a work vector, casadi_copy(w, n, y), likewise becomes a copy of n
-    entries (a loop the compiler turns into a block move), and an elementwise loop an indexed
-    one (``_indexed_loop``).  A scaling pass that sets a product's z just before it is folded
+    entries (a loop the compiler turns into a block move), and an elementwise loop, or a run
+    of them, a function call (``_elementwise_kernels``).  A scaling pass that sets a product's z just before it is folded
     into the product's kernel (``_scaled_products``), and a squaring pass whose one consumer
     is a product, likewise (``_squared_operands``), and a transposing pass whose one consumer
     is a product's y (``_transposed_operands``); a product that sets its z then writes the
@@ -477,15 +625,28 @@ def specialize_kernels(code: str) -> str:
             return m.group(0)
         z, into = (z.split(_INTO) + [""])[:2]
         z, kind, extra = _z_fold(z)
-        if into:       # the output itself, or z when it is not asked for
-            out, off = into.split("_")
-            z = f"res[{out}] ? res[{out}] + {off} : {z}"
-        squared, transposed = _SQUARED in x, _TRANSPOSED in y
-        x, y = x.split(_SQUARED)[-1], y.split(_TRANSPOSED)[-1]
+        guard = ""
+        if into:       # the output itself, or z when it is not asked for (or nothing: "only")
+            out, off, *only = into.split("_")
+            if only:
+                z, guard = f"res[{out}] + {off}", f"if (res[{out}]) "
+            else:
+                z = f"res[{out}] ? res[{out}] + {off} : {z}"
+        squared, transposed, ones = _SQUARED in x, _TRANSPOSED in y, y.endswith(_ONES)
+        x, y = x.split(_SQUARED)[-1], y.split(_TRANSPOSED)[-1].removesuffix(_ONES)
         name = (f"casadi_mtimes_dense_{r}x{k}x{c}{'_scaled' + kind if kind else ''}{'_squares' if squared else ''}"
-                f"{'_yt' if transposed else ''}")
-        kernels[name] = _dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed)
-        return f"{name}({x}, {y}, {', '.join([z, *extra])});"
+                f"{'_yt' if transposed else ''}{'_ones' if ones else ''}")
+        kernels[name] = _dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed,
+                                      ones=ones)
+        return f"{guard}{name}({x}, {y}, {', '.join([z, *extra])});"
+
+    def dense_sparse(m):
+        x, r, y, sp, z = m.groups()
+        if z in (x, y):
+            return m.group(0)
+        name = f"casadi_mtimes_dense_sparse_{r}_{sp}"
+        kernels[name] = _dense_sparse_kernel(name, int(r), _sparsity_array(code, sp))
+        return f"{name}({x}, {y}, {z}); (void){sp};"   # (the pattern is literal in the kernel)
 
     def copy(m):
         x, n, y = m.group(1), int(m.group(2)), m.group(3)
@@ -496,10 +657,10 @@ def specialize_kernels(code: str) -> str:
                          f"  casadi_int i;\n  if (y) for (i = 0; i < {n}; ++i) y[i] = x[i];\n}}\n")
         return f"{name}({x}, {y});"
 
-    folded = _output_products(_transposed_operands(_squared_operands(_scaled_products(code))))
-    out = _COPY_CALL.sub(copy, _DENSE_CALL.sub(sub, folded))
-    out, loops = _ELEMENTWISE.subn(_indexed_loop, out)
-    if not kernels and not loops:
+    folded = _output_products(_ones_operands(_transposed_operands(_squared_operands(_scaled_products(code)))))
+    out, loops = _elementwise_kernels(_DENSE_SPARSE_CALL.sub(dense_sparse, _DENSE_CALL.sub(sub, folded)), kernels)
+    out = _COPY_CALL.sub(copy, out)
+    if not kernels:
         return out
     at = out.index("\nCASADI_SYMBOL_EXPORT ")
     block = ("\n/* kernels with literal sizes (ramgen derive/emit.py, specialize_kernels) */\n"

@@ -413,7 +413,7 @@ def _any(flags):
     return ca.if_else(out, 1, 0)
 
 
-def _bgf(P, W, R, lam0, k0, h, law, structured=False):
+def _bgf(P, W, R, lam0, k0, h, law, structured=False, first=None):
     """One period of the bounded-gain-forgetting gain P' = lambda P - P W^T R W P.
 
     Default law: the exact information-form period P' = (P - PW S^-1 PW^T)/c, PW = P W^T,
@@ -427,7 +427,7 @@ def _bgf(P, W, R, lam0, k0, h, law, structured=False):
     if law == "paper":
         return P + h * (lam * P - ca.mtimes([P, W.T, R, W, P]))
     c = ca.exp(-lam * h)
-    PW = ca.mtimes(P, W.T)
+    PW = staircase_product(P, W, first) if structured else ca.mtimes(P, W.T)
     if structured:     # 1/c and 1/sqrt(c) as exponentials: multiplications, not divisions
         LiT = _bgf_factor(R.size1())(R, ca.mtimes(W, PW), c / h)
         B = ca.mtimes(PW, ca.exp(lam * h / 2) * LiT)
@@ -435,6 +435,37 @@ def _bgf(P, W, R, lam0, k0, h, law, structured=False):
     inner = (c / h) * _sym_inv(R) + ca.mtimes(W, PW)
     Pn = (P - ca.mtimes([PW, _sym_inv(inner), PW.T])) / c
     return (Pn + Pn.T) / 2
+
+
+def staircase_product(P, W, first=None):
+    """P W^T, row j of W taken from column first[j] on (its entries before are structural
+    zeros): P times the sparse matrix of those entries of W^T (one gather), which the C code
+    generator emits as a dense-sparse product over the structural nonzeros alone.  A serial
+    chain's regressor is such a staircase (joint j's torque does not depend on the links
+    before j): on the Panda 190 of W_d's 301 entries, so 37 % fewer multiply-adds than the full
+    product.  Without ``first``, or where the staircase saves less than a quarter (a planar
+    chain saves 11-14 %, less than the gather costs), the full product."""
+    r, k = W.size1(), W.size2()
+    if first is None or sum(k - f for f in first) > 0.75 * r * k:
+        return ca.mtimes(P, W.T)
+    rows = [c for f in first for c in range(f, k)]
+    colind = [0]
+    for f in first:
+        colind.append(colind[-1] + k - f)
+    nz = W.nz[[j + r * c for j, f in enumerate(first) for c in range(f, k)]]
+    return ca.mtimes(P, ca.MX(ca.Sparsity(k, r, colind, rows), nz))
+
+
+def regressor_staircase(gm: GeneratedModel, names=("Ya", "Yb")) -> list[int]:
+    """Per row, the first column where any of the regressors ``names`` (Functions of q, qd) is
+    structurally nonzero: the entries before it are exactly zero for every state."""
+    q, qd = ca.SX.sym("q", gm.n), ca.SX.sym("qd", gm.n)
+    first = [len(gm.theta_d)] * gm.n
+    for nm in names:
+        S = ca.sparsify(gm.f(nm)(q, qd)).sparsity()
+        for i, j in zip(S.row(), S.get_col()):
+            first[i] = min(first[i], j)
+    return first
 
 
 def _chol_lower(A):
@@ -467,12 +498,18 @@ def _rows(X) -> ca.SX:
 
 def _bgf_factor(r: int) -> ca.Function:
     """L^-T of S = a R^-1 + Q = L L^T (R, S symmetric positive definite, r x r), with R^-1
-    from R's own Cholesky factor: the structured BGF period's only factorization."""
+    from R's own Cholesky factor: the structured BGF period's only factorization.  L^-T is
+    upper triangular, and sparse so (PW L^-T over its r (r + 1) / 2 entries)."""
     R, Q, a = ca.SX.sym("R", r, r), ca.SX.sym("Q", r, r), ca.SX.sym("a")
     Ri = _rows(_tri_inv_lower(_chol_lower(R)))
     S = a * ca.mtimes(Ri.T, Ri) + Q
     Li = _rows(_tri_inv_lower(_chol_lower(S)))
-    return ca.Function(f"bgf_factor_{r}", [R, Q, a], [Li.T], ["R", "Q", "a"], ["LiT"])
+    return ca.Function(f"bgf_factor_{r}", [R, Q, a], [ca.sparsify(Li.T)], ["R", "Q", "a"], ["LiT"])
+
+
+def _transposed_times(Y, K, x, structured: bool):
+    """Y^T K x; structured as ((K x)^T Y)^T, a row vector times Y (no transposed copy of Y)."""
+    return ca.mtimes(ca.mtimes(K, x).T, Y).T if structured else ca.mtimes([Y.T, K, x])
 
 
 def structured_code(gm: GeneratedModel) -> bool:
@@ -704,9 +741,9 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         free_prev = 1 - _any(ca.fabs(s["tau_prev"]) >= g["tau_limit"])
         # theta_k's rate P_k (-2 alpha free_prev track - W_k^T R_k e_k) is affine in the lower
         # levels' mu: track = t_1 + sum_i mu_i t_i, t_i = Y_k,i^T K_m,i x~_i
-        t = [ca.mtimes([Yk[off[i]:off[i + 1], :].T, g[f"Km{i + 1}"], xt[off[i]:off[i + 1]]])
+        t = [_transposed_times(Yk[off[i]:off[i + 1], :], g[f"Km{i + 1}"], xt[off[i]:off[i + 1]], structured)
              for i in range(len(rows))]
-        rate_terms = [-2 * alpha * free_prev * t[0] - ca.mtimes([s["W_k"].T, g["Rk"], e_k])] \
+        rate_terms = [-2 * alpha * free_prev * t[0] - _transposed_times(s["W_k"], g["Rk"], e_k, structured)] \
             + [-2 * alpha * free_prev * ti for ti in t[1:]]
     else:
         rate_terms = [-2 * alpha * ca.mtimes([g["Gamma_k"], Yk[:m1, :].T, Km1, xt[:m1]])]
@@ -847,7 +884,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
             A_k = ca.repmat(a_k, 1, Yk.size2())
             W_k_new = A_k * s["W_k"] + (1 - A_k) * Yk
             v_f_new = info["v_target"] - ca.exp(-h / g["T_v"]) * (info["v_target"] - v_f) if res.filtered else v_f
-        P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law, structured)
+        P_d_new = _bgf(s["P_d"], W_d, g["Rd"], g["lambda_d"], g["k0_d"], h, opts.law, structured,
+                       regressor_staircase(gm) if fold else None)
         P_k_new = _bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"], h, opts.law, structured)
         th_d_new, th_k_new = th_d + h * th_d_rate, th_k + h * th_k_rate
         if opts.law == "default":

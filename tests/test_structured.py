@@ -255,13 +255,48 @@ def test_structured_bgf_period_equals_the_information_form(p, r, rng):
         assert _close(a, b, 1e-12) and np.array_equal(a, a.T)
 
 
+def test_regressor_staircase_and_its_product(rng):
+    """The Panda's filtered regressors Y_a, Y_b vanish before each row's first column
+    (``regressor_staircase``; a serial chain: joint j's torque does not depend on the links
+    before j) at random states, and P W^T through the staircase equals the full product bit
+    for bit for such a W (the skipped terms add exact zeros); a W whose staircase saves less
+    than a quarter goes through the full product."""
+    import casadi as ca
+    from ramgen.laws import regressor_staircase, staircase_product
+    gm = load_model("panda")
+    first = regressor_staircase(gm)
+    n, p = gm.n, len(gm.theta_d)
+    assert first[0] == 0 and all(a < b for a, b in zip(first, first[1:])) and first[-1] < p
+    assert sum(p - f for f in first) <= 0.75 * n * p     # the staircase is taken (190 of 301)
+    seen = np.zeros((n, p), bool)
+    for _ in range(5):
+        q, qd = rng.uniform(-2, 2, n), rng.uniform(-2, 2, n)
+        for nm in ("Ya", "Yb"):
+            Y = np.asarray(gm.f(nm)(q, qd))
+            seen |= Y != 0
+            for j, f in enumerate(first):
+                assert not Y[j, :f].any()
+    assert all(seen[j, f] or seen[j, f + 1] for j, f in enumerate(first))   # the first columns live
+    P, W = ca.MX.sym("P", p, p), ca.MX.sym("W", n, p)
+    f = ca.Function("f", [P, W], [staircase_product(P, W, first), ca.mtimes(P, W.T)])
+    for _ in range(5):
+        Wv = rng.normal(size=(n, p))
+        for j, c in enumerate(first):
+            Wv[j, :c] = 0.0
+        a, b = (np.asarray(v) for v in f(rng.normal(size=(p, p)), Wv))
+        assert np.array_equal(a, b)
+    assert staircase_product(P, W, [0, 1, 2, 3, 4, 5, 6]).is_op(ca.OP_MTIMES)
+
+
 @pytest.mark.skipif(CC is None, reason="gcc not installed")
 def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     """The emitted C's literal-size kernels (dense products of every row/term remainder, into
     a new z, accumulated onto a given one, onto a copy and onto one a scaling pass set, out of
     place and in place, the copy or pass folded into the kernel; sums of squares and products with a transposed y,
-    the squaring or transposing folded into the kernel where the product is its one consumer,
-    and a product written into its output directly;
+    the squaring, transposing or filling with ones folded into the kernel where the product is its one consumer,
+    and a product written into its output directly (also one that scaled its z in place);
+    adjacent elementwise passes fused into one, with the copy into an output that follows;
+    a dense times a sparse matrix over the literal pattern;
     long copies, elementwise loops in place and out of
     place) against CasADi's own evaluation of the same Function: equal bit for bit (signed
     zeros included: one product's operands are all -0.0 and 0.0), strict flags clean."""
@@ -276,7 +311,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
         ins += [X, Y, Z]
         T = a * (Z + 1)        # a product onto a copy of T (T has a second consumer)
         outs += [ca.mtimes(X, Y), ca.mac(X, Y, 2 * Z), ca.mac(X, Y, a * Z), ca.mac(X, Y, a * (Z - 1)),
-                 ca.mac(X, Y, T), T]
+                 ca.mac(X, Y, T), T, 2 * ca.mac(X, Y, a * (Z + 2))]   # (z scaled in place: into the output, or not)
     v, u = ca.MX.sym("v", 301), ca.MX.sym("u", 301)
     ins += [v, u]
     # sums of squares (ramgen.laws.sumsqr): of an input, of a temporary squared in place, and a
@@ -295,12 +330,26 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     outs.append(ca.vertcat(2 * u, ca.vec(ca.mac(V.T, 3 * V, a * Q)), 3 * u))
     w = a * v + u
     outs += [w, (w - v) * u, ca.sin(v) * a, -w, w / a]
+    # adjacent elementwise passes, fused, with the copy into an output folded in
+    e = (v - u) * a
+    outs.append(e + u)
+    # a dense times a sparse matrix (the staircase product): runs of rows and single rows
+    cols = [list(range(20)), [3, 4, 5, 9, 15], [7], [19], list(range(1, 13))]
+    sp = ca.Sparsity(20, 5, [0] + list(np.cumsum([len(c) for c in cols])), [i for c in cols for i in c])
+    Dn, ynz = ca.MX.sym("Dn", 43, 20), ca.MX.sym("ynz", sp.nnz())
+    ins += [Dn, ynz]
+    outs.append(ca.mtimes(Dn, ca.MX(sp, ynz)))
     f = ca.Function("kern", ins, outs)
     code = emit.casadi_c("kt", [f])
+    assert "casadi_mtimes_dense_sparse_43_casadi_s" in code
+    assert re.search(r"for \(i = 0; i < 300; \+\+i\) \{ p\d\[i\] [^}]*; p\d\[i\] [^}]*; po\[i\] = p\d\[i\]; \}",
+                     code)                                                 # a fused run into its output
     assert "casadi_mtimes_dense_43x43x7(" in code and "casadi_copy_301(" in code and "RAMGEN_RESTRICT p0" in code
-    assert code.count("_squares(") >= 4 and "casadi_sq( p1[i] )" in code   # 2 sums, one pass kept
+    assert code.count("_squares") >= 4 and "casadi_sq( p1[i] )" in code    # 2 sums, one pass kept
+    assert code.count("_squares_ones(") >= 4                                # their ones vectors folded
     assert code.count("_yt(") == 3 and "rr[i+j*20] = *cs++" in code        # 2 products, one pass kept
     assert re.search(r"_scaleds\([^;]*res\[\d+\] \? res\[\d+\] \+ 301 : w", code)      # into the output
+    assert re.search(r"if \(res\[\d+\]\) casadi_mtimes_dense_\w+_scaleds\(", code)   # in place, into it
     for r, k, c in shapes[1:]:   # (1 x 1 z: a scalar, no pass)
         assert all(f"casadi_mtimes_dense_{r}x{k}x{c}_scaled{v}(" in code for v in "szc"), (r, k, c)
     src = tmp_path / "kt.c"
