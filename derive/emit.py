@@ -451,7 +451,7 @@ def _loop_call(run, copy, kernels: dict) -> str | None:
     sub = {w: f"s{k}" for k, w in enumerate(scalars)}
     stmts = [re.sub(r"\bw\w*\b", lambda t: sub[t.group(0)], b) for b in stmts]
     ind, n = run[0].group(1), int(run[0].group(5))
-    walk = " ".join(f"{k}={w}; (void){k};" for k, w in walkers.items())
+    walk = " ".join(["(void)i;"] + [f"{k}={w}; (void){k};" for k, w in walkers.items()])   # (all its loops may go)
     params = [f"{'' if w in written else 'const '}casadi_real* RAMGEN_RESTRICT {v}" for w, v in ptr.items()] \
         + [f"casadi_real s{k}" for k in range(len(scalars))]
     args = list(ptr) + scalars

@@ -444,7 +444,10 @@ def staircase_product(P, W, first=None):
     chain's regressor is such a staircase (joint j's torque does not depend on the links
     before j): on the Panda 190 of W_d's 301 entries, so 37 % fewer multiply-adds than the full
     product.  Without ``first``, or where the staircase saves less than a quarter (a planar
-    chain saves 11-14 %, less than the gather costs), the full product."""
+    chain saves 11-14 %, less than the gather costs), the full product.  The state's W1 and W2
+    keep those zeros (the C API's init zeroes them and the filter updates keep them); a value
+    written there by hand is not read by this product."""
+    W = ca.densify(W)
     r, k = W.size1(), W.size2()
     if first is None or sum(k - f for f in first) > 0.75 * r * k:
         return ca.mtimes(P, W.T)

@@ -255,6 +255,19 @@ def test_structured_bgf_period_equals_the_information_form(p, r, rng):
         assert _close(a, b, 1e-12) and np.array_equal(a, a.T)
 
 
+@pytest.mark.skipif(CC is None, reason="gcc not installed")
+def test_emitted_function_of_elementwise_loops_only_compiles_strict(tmp_path):
+    """A Function whose every loop becomes an elementwise function call (its loop counter used
+    nowhere else) compiles under the strict flags."""
+    import casadi as ca
+    from ramgen.derive import emit
+    x, y = ca.MX.sym("x", 20), ca.MX.sym("y", 20)
+    src = tmp_path / "g.c"
+    src.write_text(emit.casadi_c("g", [ca.Function("g", [x, y], [ca.sin(x * y)])]))
+    p = subprocess.run([CC, *STRICT, "-O1", "-c", "-o", str(tmp_path / "g.o"), str(src)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+
+
 def test_regressor_staircase_and_its_product(rng):
     """The Panda's filtered regressors Y_a, Y_b vanish before each row's first column
     (``regressor_staircase``; a serial chain: joint j's torque does not depend on the links
