@@ -157,6 +157,12 @@ _DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\
                          r"(\w+|\(&\w+\)), 0\);")
 
 
+def _added_in_order(first: str, terms: list[str]) -> str:
+    """The C expression ((first + t_0) + t_1) + ...: the terms added one by one, in order."""
+    return "(" * (len(terms) - 1) + first + "".join(f" + {t}" + (")" if u < len(terms) - 1 else "")
+                                                    for u, t in enumerate(terms))
+
+
 def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: bool = False,
                   transposed: bool = False, ones: bool = False) -> str:
     """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
@@ -189,8 +195,7 @@ def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: 
     def rows(terms: list[str], ind: str, first: bool) -> str:
         z0 = (lambda j: f"si[{j}]" if scaled == "c" else f"{scaled}i[{j}] * a") if first else (lambda j: f"zi[{j}]")
         xt = (lambda t, j: f"x{t}[{j}] * x{t}[{j}]") if squared else (lambda t, j: f"x{t}[{j}]")
-        expr = lambda j: "(" * (len(terms) - 1) + z0(j) + "".join(
-            f" + {xt(t, j)}{'' if ones else f' * b{t}'}" + (")" if u < len(terms) - 1 else "") for u, t in enumerate(terms))
+        expr = lambda j: _added_in_order(z0(j), [f"{xt(t, j)}{'' if ones else f' * b{t}'}" for t in terms])
         out = f"{ind}for (j = 0; j < {even}; ++j) zi[j] = {expr('j')};\n" if even else ""
         if r % 2:
             out += f"{ind}zi[{r - 1}] = {expr(str(r - 1))};\n"
@@ -245,13 +250,12 @@ def _dense_sparse_kernel(name: str, r: int, sp: list[int]) -> str:
     as a loop), over a fixed, even trip count (the last odd row apart).  The products are
     added one by one in the order of casadi_mtimes_dense_sparse (y's nonzeros ascending), so
     the results are bit for bit its results."""
-    k, c = sp[0], sp[1]
+    c = sp[1]
     colind, row = sp[2:3 + c], sp[3 + c:]
     even = r - r % 2
 
     def rows(t: int) -> str:
-        expr = lambda i: "(" * (t - 1) + f"zj[{i}]" + "".join(
-            f" + x{u}[{i}] * b{u}" + (")" if u < t - 1 else "") for u in range(t))
+        expr = lambda i: _added_in_order(f"zj[{i}]", [f"x{u}[{i}] * b{u}" for u in range(t)])
         out = f"      for (i = 0; i < {even}; ++i) zj[i] = {expr('i')};\n" if even else ""
         return out + (f"      zj[{r - 1}] = {expr(r - 1)};\n" if r % 2 else "")
 
@@ -388,7 +392,7 @@ _ELEMENT_REFS = (("rr", re.compile(r"\(\*rr\+\+\)|\*rr\+\+")), ("cr", re.compile
                  ("cs", re.compile(r"\(\*cs\+\+\)|\*cs\+\+|\bcs\[i\]")))
 
 
-def _elementwise_kernels(code: str, kernels: dict) -> tuple[str, int]:
+def _elementwise_kernels(code: str, kernels: dict) -> str:
     """CasADi's elementwise loops over n >= 16 entries (lines ``_ELEMENTWISE`` matches) as calls
     of static functions with restrict parameters and an even trip count (the last odd entry
     after it), which gcc and clang vectorize at -O2: the walking pointers of CasADi's loops
@@ -402,9 +406,8 @@ def _elementwise_kernels(code: str, kernels: dict) -> tuple[str, int]:
     that a later one reads is the same pointer; the vectors are distinct work vectors,
     read-only input pointers and the output) and per scalar.  With a copy: the function with
     it where the output is asked for, the one without it where not.  Identical bodies share a
-    function (``kernels``: name -> definition).  Returns the code and the number of loops
-    replaced."""
-    lines, out, done, i = code.split("\n"), [], 0, 0
+    function (``kernels``: name -> definition)."""
+    lines, out, i = code.split("\n"), [], 0
     while i < len(lines):
         m = _ELEMENTWISE.match(lines[i])
         run = [m] if m and int(m.group(5)) >= 16 else []
@@ -413,9 +416,8 @@ def _elementwise_kernels(code: str, kernels: dict) -> tuple[str, int]:
             if not nxt or nxt.group(5) != run[0].group(5):
                 break
             run.append(nxt)
-        c = _ANY_OUT_COPY.match(lines[i + len(run)]) if run and i + len(run) < len(lines) else None
-        if c and (int(c.group(3)) != int(run[0].group(5)) or c.group(2) not in {r.group(2) for r in run}
-                  or c.group(1) not in (None, c.group(4))):
+        c = _out_copy(lines[i + len(run)]) if run and i + len(run) < len(lines) else None
+        if c and (int(c.group(3)) != int(run[0].group(5)) or c.group(2) not in {r.group(2) for r in run}):
             c = None
         call = _loop_call(run, c, kernels) if run else None
         if call is None:
@@ -423,8 +425,8 @@ def _elementwise_kernels(code: str, kernels: dict) -> tuple[str, int]:
             i += 1
             continue
         out.append(call)
-        done, i = done + len(run), i + len(run) + (c is not None)
-    return "\n".join(out), done
+        i += len(run) + (c is not None)
+    return "\n".join(out)
 
 
 def _loop_call(run, copy, kernels: dict) -> str | None:
@@ -504,9 +506,9 @@ def _sets_only(line: str, w: str) -> bool:
     return re.match(rf"res1\[\d+\]={w};$", t) is not None   # a Function call's output
 
 
-def _void(line: str) -> str:
-    """A dropped pass ``for (i=0, rr=t, ...`` as ``(void)t;`` (t's declaration stays)."""
-    t = re.search(r"rr=(w\w+)", line).group(1)
+def _void(line: str, t: str) -> str:
+    """A dropped pass, fill or copy that set t, as ``(void)t;`` at its indent (t's declaration
+    stays)."""
     return f"{line[:len(line) - len(line.lstrip())]}(void){t};"
 
 
@@ -524,7 +526,7 @@ def _squared_operands(code: str) -> str:
             and not {t, src} & {p.group(4), _z_fold(p.group(6))[0]}
 
     def rewrite(ln, call, p, t, src, n):
-        return _void(ln), call[:p.start(1)] + f"{t}{_SQUARED}{src}" + call[p.end(1):]
+        return _void(ln, t), call[:p.start(1)] + f"{t}{_SQUARED}{src}" + call[p.end(1):]
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
@@ -546,7 +548,7 @@ def _ones_operands(code: str) -> str:
             and t not in (p.group(1).split(_SQUARED)[-1], _z_fold(p.group(6))[0])
 
     def rewrite(ln, call, p, t, src, n):
-        return f"{ln[:len(ln) - len(ln.lstrip())]}(void){t};", call[:p.start(4)] + f"{t}{_ONES}" + call[p.end(4):]
+        return _void(ln, t), call[:p.start(4)] + f"{t}{_ONES}" + call[p.end(4):]
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
@@ -570,12 +572,19 @@ def _transposed_operands(code: str) -> str:
             and t != p.group(1).split(_SQUARED)[-1] and _z_fold(p.group(6))[0] not in (t, src)
 
     def rewrite(ln, call, p, t, src, ab):
-        return _void(ln), call[:p.start(4)] + f"{t}{_TRANSPOSED}{src}" + call[p.end(4):]
+        return _void(ln, t), call[:p.start(4)] + f"{t}{_TRANSPOSED}{src}" + call[p.end(4):]
     return _fold(code, parse, fits, rewrite, window=20, dead_after=True)
 
 
-# a copy into an output, guarded or not (casadi_copy does nothing for a null output)
 _ANY_OUT_COPY = re.compile(r"^ +(?:if \(res\[(\d+)\]\) )?casadi_copy\((w\w+), (\d+), res\[(\d+)\](?:\+(\d+))?\);$")
+
+
+def _out_copy(line: str):
+    """The match of a copy into an output, ``if (res[k]) casadi_copy(w, n, res[k]+o);`` or the
+    same unguarded (casadi_copy does nothing for a null output), or None: groups 2 (w), 3 (n),
+    4 (k), 5 (o or None)."""
+    m = _ANY_OUT_COPY.match(line)
+    return m if m and m.group(1) in (None, m.group(4)) else None
 _INTO = "__into_res_"   # marks a product that writes its result into an output (``_output_products``)
 
 
@@ -588,8 +597,8 @@ def _output_products(code: str) -> str:
     writes z a + x y into the output where it is asked for, and nothing where not."""
     lines = code.split("\n")
     for j in range(len(lines) - 1):
-        p, c = _DENSE_CALL.search(lines[j]), _ANY_OUT_COPY.match(lines[j + 1])
-        if not (p and c) or c.group(1) not in (None, c.group(4)):
+        p, c = _DENSE_CALL.search(lines[j]), _out_copy(lines[j + 1])
+        if not (p and c):
             continue
         z, kind, extra = _z_fold(p.group(6))
         if kind not in ("s", "c", "z") or c.group(2) != z or int(c.group(3)) != int(p.group(2)) * int(p.group(5)) \
@@ -600,7 +609,7 @@ def _output_products(code: str) -> str:
             lines[j] = lines[j][:p.start(6)] + _z_mark(z, "s", z, *extra) + mark + "_only" + lines[j][p.end(6):]
         else:
             lines[j] = lines[j][:p.end(6)] + mark + lines[j][p.end(6):]
-        lines[j + 1] = f"{lines[j + 1][:len(lines[j + 1]) - len(lines[j + 1].lstrip())]}(void){z};"
+        lines[j + 1] = _void(lines[j + 1], z)
     return "\n".join(lines)
 
 
@@ -658,7 +667,7 @@ def specialize_kernels(code: str) -> str:
         return f"{name}({x}, {y});"
 
     folded = _output_products(_ones_operands(_transposed_operands(_squared_operands(_scaled_products(code)))))
-    out, loops = _elementwise_kernels(_DENSE_SPARSE_CALL.sub(dense_sparse, _DENSE_CALL.sub(sub, folded)), kernels)
+    out = _elementwise_kernels(_DENSE_SPARSE_CALL.sub(dense_sparse, _DENSE_CALL.sub(sub, folded)), kernels)
     out = _COPY_CALL.sub(copy, out)
     if not kernels:
         return out
