@@ -10,9 +10,9 @@
        recorded periods from t = 2 s, the state evolving in place (restored per batch,
        untimed), so the controller retraces the recorded run.  (Letting the state evolve
        on *fixed* inputs is not used: it runs away, |tau| ~ 2e3 N m after 1000 calls.)
-     - the same C function called from Python through ctypes (ramgen.cbackend.library),
+     - the same C function called from Python through ctypes (ramgen.sim.cbackend.library),
        pointers prepared once, on the same replay;
-     - the CasADi Function (ramgen.simulate.controller_function) called with numpy arrays
+     - the CasADi Function (ramgen.sim.simulate.controller_function) called with numpy arrays
        (outputs left as casadi.DM), always on the mid-run state (it is pure);
      - the plain NumPy step of benchmarks/numpy_step.py, always on the mid-run state.
 1b. The Panda's structured RAM step (welding scenario, t = 2 s), timed in C the same way,
@@ -21,8 +21,8 @@
    generated C (ctypes, preallocated numpy outputs) against Pinocchio's Python bindings
    (one Python call per evaluation on both sides), then C against C++ in one compiled loop
    (benchmarks/model_bench.cpp) where the wheel's headers, Eigen and g++ allow.
-3. The 10 s paper scenario at 1 kHz and 10 kHz: ramgen.simulate.simulate (CasADi) against
-   ramgen.cbackend.simulate_c, Result.wall_time and time.perf_counter around the call.
+3. The 10 s paper scenario at 1 kHz and 10 kHz: ramgen.sim.simulate.simulate (CasADi) against
+   ramgen.sim.cbackend.simulate_c, Result.wall_time and time.perf_counter around the call.
 
 Every time is the median over batches (or runs); the kinds of measurement of one section
 are interleaved round by round in a rotating order, so a slow spell of the (shared) machine
@@ -53,13 +53,13 @@ for p in (str(ROOT), str(HERE)):
 
 import casadi  # noqa: E402
 
-from ramgen.chains import chain_toml  # noqa: E402
-from ramgen.derive.robot import load_robot  # noqa: E402
-from ramgen.cbackend import library, simulate_c  # noqa: E402
-from ramgen.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
-from ramgen.model import load_model  # noqa: E402
-from ramgen.scenario import load_scenario  # noqa: E402
-from ramgen.simulate import controller_function, gains_vector, simulate  # noqa: E402
+from ramgen.scenario.chains import chain_toml  # noqa: E402
+from ramgen.describe.load import load_robot  # noqa: E402
+from ramgen.sim.cbackend import library, simulate_c  # noqa: E402
+from ramgen.control.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
+from ramgen.model.loader import load_model  # noqa: E402
+from ramgen.scenario.parse import load_scenario  # noqa: E402
+from ramgen.sim.simulate import controller_function, gains_vector, simulate  # noqa: E402
 
 import numpy_step  # noqa: E402
 

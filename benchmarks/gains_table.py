@@ -1,4 +1,4 @@
-"""The README's table of the gain check on planar chains n = 3..7 (ramgen.chains): the paper
+"""The README's table of the gain check on planar chains n = 3..7 (ramgen.scenario.chains): the paper
 scenario's gains against the derived defaults, on the figure-eight of ``chain_scenario``, at
 1 kHz, 10 s, C backend; and the check's verdict against the run for lighter chains.
 
@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-from ramgen import gaincheck  # noqa: E402
-from ramgen.cbackend import simulate_c  # noqa: E402
-from ramgen.chains import chain_scenario, chain_toml  # noqa: E402
-from ramgen.model import load_model  # noqa: E402
-from ramgen.scenario import derive_missing, scenario_from_dict  # noqa: E402
+from ramgen.control import gaincheck  # noqa: E402
+from ramgen.sim.cbackend import simulate_c  # noqa: E402
+from ramgen.scenario.chains import chain_scenario, chain_toml  # noqa: E402
+from ramgen.model.loader import load_model  # noqa: E402
+from ramgen.scenario.parse import derive_missing, scenario_from_dict  # noqa: E402
 
 PAPER_GAINS = tomllib.loads((ROOT / "scenarios/paper.toml").read_text())["gains"]
 

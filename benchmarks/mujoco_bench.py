@@ -33,12 +33,12 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from ramgen.cbackend import simulate_c  # noqa: E402
-from ramgen.metrics import compute_metrics  # noqa: E402
-from ramgen.model import load_model  # noqa: E402
-from ramgen.mujoco_plant import MujocoPlant, metric_differences, open_loop_difference, simulate_mujoco  # noqa: E402
-from ramgen.plant import build_plant_step, plant_params  # noqa: E402
-from ramgen.scenario import load_scenario  # noqa: E402
+from ramgen.sim.cbackend import simulate_c  # noqa: E402
+from ramgen.report.metrics import compute_metrics  # noqa: E402
+from ramgen.model.loader import load_model  # noqa: E402
+from ramgen.sim.mujoco_plant import MujocoPlant, metric_differences, open_loop_difference, simulate_mujoco  # noqa: E402
+from ramgen.sim.plant import build_plant_step, plant_params  # noqa: E402
+from ramgen.scenario.parse import load_scenario  # noqa: E402
 
 P = ctypes.POINTER(ctypes.c_double)
 

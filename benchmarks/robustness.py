@@ -7,7 +7,7 @@ The paper's scenario (paper_arm, 10 s, 1 kHz, C backend) is run for draws of
   torque) times U(0.5, 3);
 * ``wide`` class: s ~ U(0.1, 2), theta_k(0) x U(0.5, 1.5), disturbance x U(0, 4), and the tool's
   mass in the plant x U(0.5, 2).  The plant's true theta_d is the manifest's parameter
-  formulas evaluated with the scaled tool mass (ramgen.physical).  The generated
+  formulas evaluated with the scaled tool mass (ramgen.model.physical).  The generated
   plant keeps the nominal equivalent-link angle delta_3e (a known constant of Appendix 2's
   model), so a draw's plant is the arm with the scaled tool mass whose combined COM keeps its
   nominal direction; the controller's model class is unchanged.
@@ -35,8 +35,8 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from ramgen.cbackend import simulate_c  # noqa: E402
-from ramgen.scenario import load_scenario  # noqa: E402
+from ramgen.sim.cbackend import simulate_c  # noqa: E402
+from ramgen.scenario.parse import load_scenario  # noqa: E402
 
 SEED = 20261213
 LIMITS = np.array([60.0, 60.0, 30.0])
@@ -55,8 +55,8 @@ def draws(kind: str, n: int, seed: int = SEED) -> list[dict]:
 
 def tool_theta(gm, scale: float) -> np.ndarray:
     """The true theta_d of the arm with its tool's mass scaled: the manifest's parameter
-    formulas evaluated at the robot file's physical values (ramgen.physical, no SymPy)."""
-    from ramgen.physical import derived, physical_values
+    formulas evaluated at the robot file's physical values (ramgen.model.physical, no SymPy)."""
+    from ramgen.model.physical import derived, physical_values
     vals = physical_values(gm)
     vals["me"] *= scale
     return derived(gm, vals)["theta_d"]

@@ -2,7 +2,7 @@
 backend, RAM default law) on a local Dask cluster of 1 worker and of 2 workers.
 
 Each configuration runs the same N samples (estimates.theta_d_scale uniform in
-[0.4, 0.6], none diverges) into its own temporary folder through ramgen.sweep.run_sweep,
+[0.4, 0.6], none diverges) into its own temporary folder through ramgen.sweep.run.run_sweep,
 the same code path as the command line: Dask tasks of automatic batch size, the client
 appending every row to runs.jsonl (fsync) and writing the summary and figures at the end.
 Throughput = N / wall time of run_sweep (cluster start-up excluded, timed on its own),
@@ -31,7 +31,7 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from ramgen import sweep  # noqa: E402
+from ramgen.sweep.run import run as sweep  # noqa: E402
 
 SWEEP = '\n[sweep]\n"estimates.theta_d_scale" = { dist = "uniform", low = 0.4, high = 0.6 }\n'
 
@@ -70,8 +70,8 @@ def one(path: Path, tmp: Path, n: int, workers: int, tag: str) -> dict:
 
 def _plain(n: int) -> float:
     """Wall time of n C runs of the paper scenario in this process (library loaded first)."""
-    from ramgen.cbackend import simulate_c
-    from ramgen.scenario import load_scenario
+    from ramgen.sim.cbackend import simulate_c
+    from ramgen.scenario.parse import load_scenario
     sc = load_scenario(ROOT / "scenarios/paper.toml")
     simulate_c(sc, states=False)
     t0 = time.perf_counter()

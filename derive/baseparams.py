@@ -4,7 +4,7 @@ A regressor ``Y(x)`` (dynamic: joint torques per standard inertial parameter; ki
 task velocities per geometric parameter) is evaluated at states where every entry is an
 exact rational: revolute joints at rational points of the unit circle
 ``cos = (1 - t^2)/(1 + t^2)``, ``sin = 2t/(1 + t^2)`` with ``t`` rational, velocities and
-accelerations rational, the geometry exact (``derive/urdf.py``).  Stacking the samples
+accelerations rational, the geometry exact (``ramgen/describe/urdf.py``).  Stacking the samples
 gives an exact matrix ``W`` whose reduced row echelon form ``R`` (over the rationals)
 yields
 

@@ -23,7 +23,7 @@ from fractions import Fraction
 import sympy as sp
 
 from .kinematics import Param, angles
-from .robot import Robot
+from ramgen.describe.planar import Robot
 
 
 def physical_symbols(robot: Robot) -> dict:
@@ -117,7 +117,7 @@ def _kinetic_terms(n: int):
 
 
 def _circle(offset) -> tuple:
-    from .urdf import unit_circle
+    from ramgen.describe.urdf import unit_circle
     return unit_circle(Fraction(repr(float(offset))))
 
 

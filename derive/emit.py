@@ -18,7 +18,7 @@ import casadi as ca
 import jinja2
 import sympy
 
-from ramgen.paths import PACKAGE, TEMPLATES
+from ramgen.paths import TEMPLATES
 
 from .functions import FunctionSpec
 
@@ -80,22 +80,6 @@ def op_counts(f: ca.Function) -> dict:
 
 def tool_versions() -> dict:
     return {"casadi": ca.__version__, "jinja2": jinja2.__version__, "sympy": sympy.__version__}
-
-
-def generator_hash() -> str:
-    """sha256 over the generator's sources (derive/, the control laws it serializes from
-    ramgen/) and the templates, sorted by their path in the checkout (the same names when
-    installed, where derive/ is ramgen/derive/ and templates/ is ramgen/data/templates/)."""
-    h = hashlib.sha256()
-    files = sorted([(f"derive/{p.name}", p) for p in DERIVE.glob("*.py")]
-                   + [(f"templates/{p.name}", p) for p in TEMPLATES.glob("*.jinja")]
-                   + [(f"ramgen/{f}", PACKAGE / f) for f in ("laws.py", "layout.py", "model.py", "plant.py")])
-    for name, p in files:
-        h.update(name.encode())
-        h.update(b"\0")
-        h.update(p.read_bytes())
-        h.update(b"\0")
-    return h.hexdigest()
 
 
 def c_comment(text) -> str:
@@ -514,7 +498,7 @@ def _void(line: str, t: str) -> str:
 
 def _squared_operands(code: str) -> str:
     """A squaring pass ``for (i=0, rr=t, cs=s; i<n; ++i) *rr++ = casadi_sq( *cs++ );`` whose one
-    consumer is the dense product that follows with x = t (a sum of squares: ``ramgen.laws.
+    consumer is the dense product that follows with x = t (a sum of squares: ``ramgen.control.laws.
     sumsqr``), folded into that product (``_fold``'s conditions): the kernel squares s itself
     (``_dense_kernel(..., squared=True)``); the pass becomes ``(void)t;``."""
     def parse(ln):
@@ -536,7 +520,7 @@ _ONES = "__ones"   # marks a product whose y a fill set to ones (``_ones_operand
 
 def _ones_operands(code: str) -> str:
     """A fill with ones ``casadi_fill(t, n, 1.);`` whose one consumer is the dense product that
-    follows with y = t (the ones vector of a sum: ``ramgen.laws.sumsqr``), folded into that
+    follows with y = t (the ones vector of a sum: ``ramgen.control.laws.sumsqr``), folded into that
     product (``_fold``'s conditions): the kernel adds x's entries (or their squares) without
     multiplying them by one (``_dense_kernel(..., ones=True)``); the fill becomes ``(void)t;``."""
     def parse(ln):

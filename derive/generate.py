@@ -17,18 +17,22 @@ from pathlib import Path
 
 import numpy as np
 
+from ramgen import __version__
+
 from . import emit
+from .provenance import generator_hash
 from .functions import model_functions
 from .model import Model, derive_model
-from .robot import DescriptionError, load_robot
+from ramgen.describe.load import load_robot
+from ramgen.errors import DescriptionError
 from .spatial import derive_spatial
-from ramgen.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
+from ramgen.control.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
                          input_layout, state_layout)
-from ramgen.model import GeneratedModel
-from ramgen.model import task_rows as model_task_rows
+from ramgen.model.loader import GeneratedModel
+from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
-from ramgen.plant import build_plant_substep, plant_layout
-from ramgen.sensing import MAX_LATENCY
+from ramgen.sim.plant import build_plant_substep, plant_layout
+from ramgen.scenario.sensing import MAX_LATENCY
 
 
 def _rel(path: Path) -> str:
@@ -89,6 +93,7 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
         "robot_file": _rel(robot_file),
         "robot_hash": model.robot.source_hash,
         "generator_hash": gen_hash,
+        "version": __version__,
         "tools": emit.tool_versions(),
         "n": model.n,
         "m": model.m,
@@ -124,7 +129,8 @@ def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     render(env, dest, c_ctx, [("model.h.jinja", f"{prefix}_model.h", "model functions, C99 API"),
                               ("model.c.jinja", f"{prefix}_model.c", "model functions, C99")])
     manifest = {k: v for k, v in ctx.items() if k not in ("PREFIX", "guard")}
-    gm = GeneratedModel(prefix, dest, manifest)
+    # the model as the runtime sees it, from the Functions in memory (nothing read back)
+    gm = GeneratedModel(prefix, dest, manifest, functions={s.quantity: s.function for s in specs})
     unsupported = controller_support(gm)
     if unsupported:  # the model is still useful (see controller_support)
         manifest["controllers_unsupported"] = unsupported
@@ -156,8 +162,8 @@ def render_gains(gm: GeneratedModel, dest: Path, base: dict, env, c_out: dict) -
     path = default_scenario(gm.name)
     if path is None or not c_out:
         return None
-    from ramgen.scenario import load_scenario
-    from ramgen.simulate import gains_vector
+    from ramgen.scenario.parse import load_scenario
+    from ramgen.sim.simulate import gains_vector
     sc = load_scenario(path, model=gm)
     est = sc.estimates
     flat = {"theta_d0": est["theta_d"], "theta_k0": est["theta_k"], "theta_dk0": est["theta_dk"],
@@ -175,7 +181,7 @@ def render_gains(gm: GeneratedModel, dest: Path, base: dict, env, c_out: dict) -
         init = [{"name": a, "size": len(flat[a]), "vals": [_fmt(v) for v in flat[a]]} for a in names]
         variants.append({"p": c_out[opts.tag]["c_name"], "tag": opts.tag, "gains": blocks, "init": init})
     fname = f"{gm.name}_gains.h"
-    ctx = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "generator_hash", "tools")}
+    ctx = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "version", "tools")}
     ctx.update(robot=gm.name, guard=f"{gm.name.upper()}_GAINS_H", variants=variants, scenario=_rel(path),
                scenario_hash=hashlib.sha256(path.read_bytes()).hexdigest(), rate=sc.rate)
     render(env, dest, ctx, [("gains.h.jinja", fname, "gains and initial estimates from a scenario")])
@@ -218,7 +224,7 @@ def task_rows(gm: GeneratedModel) -> list[str]:
 def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dict, sub) -> dict:
     """Embeddable C: one controller API per C variant, the plant step, the sim drivers."""
     prefix = gm.name
-    common = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "generator_hash", "tools")}
+    common = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "version", "tools")}
     IL, PL = input_layout(gm), plant_layout(gm)
     out, sim_variants = {}, []
     for opts in C_VARIANTS:
@@ -308,7 +314,7 @@ def variants(gm: GeneratedModel) -> list[LawOptions]:
 
 
 def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
-    """Serialize the controller steps (ramgen/laws.py) built from the model just written;
+    """Serialize the controller steps (ramgen/control/laws.py) built from the model just written;
     returns their manifest records and the Functions themselves, by variant tag."""
     out, steps = {}, {}
     for opts in variants(gm):
@@ -337,7 +343,7 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
         model = derive_spatial(robot) if getattr(robot, "spatial", False) else derive_model(robot)
         _check_finite(model, Path(path))
         models.append(model)
-    gen_hash = emit.generator_hash()
+    gen_hash = generator_hash()
     created = not Path(out_dir).exists()
     staging = emit.staging_dir(out_dir)
     try:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .robot import Robot, Task, task_dim
+from ramgen.describe.planar import Robot, Task, task_dim
 
 
 @dataclass(frozen=True)

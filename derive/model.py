@@ -17,8 +17,8 @@ import sympy as sp
 from .dynamics import derive_dynamics, equivalent_link, physical_symbols
 from .kinematics import Param, TaskModel, derive_tasks, kinematic_base
 from .baseparams import rational_state
-from .robot import Robot
-from .urdf import unit_circle
+from ramgen.describe.planar import Robot
+from ramgen.describe.urdf import unit_circle
 
 
 @dataclass(frozen=True)

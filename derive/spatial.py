@@ -39,11 +39,11 @@ import sympy as sp
 
 from . import recursion as rc
 from .baseparams import Reduction, rational_state, reduce_columns
-from .functions import ModelSX, build_symbols
+from .sx import ModelSX, build_symbols
 from .kinematics import Param
 from .model import CouplingEntry, Model
-from .urdf import STD_NAMES, SpatialRobot
-from ramgen.laws import coupling_columns
+from ramgen.describe.urdf import STD_NAMES, SpatialRobot
+from ramgen.control.laws import coupling_columns
 
 DYN_SEED = 20261213
 KIN_SEED = 20261214
@@ -349,7 +349,7 @@ def derive_spatial(robot: SpatialRobot) -> SpatialModel:
 
 class SpatialSX:
     """The spatial model's quantities as SX graphs (the interface of
-    :class:`derive.functions.ModelSX`)."""
+    :class:`derive.sx.ModelSX`)."""
 
     def __init__(self, model: SpatialModel):
         self.model = model

@@ -8,28 +8,23 @@ completed run: its results are written and the exit code is 3 (EXIT_DIVERGED).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import json
 import math
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .paths import SCENARIOS, set_generated
+from ramgen import __version__
+from ramgen.errors import UsageError
+from ramgen.output import check_out, staged_output
+from ramgen.paths import SCENARIOS, set_generated
 
 DEFAULT_SCENARIO = SCENARIOS / "paper.toml"
 STORE_BUDGET_MB = 150
 EXIT_DIVERGED = 3
-
-
-class UsageError(Exception):
-    pass
 
 
 class _Parser(argparse.ArgumentParser):
@@ -105,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
                        description="derive robots' models and C controllers (SymPy -> CasADi -> C99)")
     p.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
     p.add_argument("--out", type=Path, required=True, help="output folder (one subfolder per robot)")
-    from .sweep import add_parser
+    from ramgen.sweep.run import add_parser
     add_parser(sub, _finite_positive)
     return ap
 
@@ -122,7 +117,7 @@ def csv_header(n: int, rows: list[str], levels: int = 1) -> list[str]:
 
 def save_result(r, folder: Path, prefix: str = ""):
     """results.npz (every series), a CSV of the main ones, metrics.json."""
-    from .metrics import compute_metrics, task_rows
+    from ramgen.report.metrics import compute_metrics, task_rows
     arrays = {"t": r.t, "q": r.q, "qd": r.qd, "x": r.x, "xd": r.xd, "tau": r.tau}
     arrays.update({f"diag_{k}": v for k, v in r.diag.items()})
     arrays.update({f"state_{k}": v for k, v in r.state.items()})
@@ -144,50 +139,8 @@ def save_result(r, folder: Path, prefix: str = ""):
     return metrics
 
 
-def check_out(out: Path) -> Path:
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"ramgen: --out: {out} exists and is not a folder")
-    return out
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def staged_output(out: Path):
-    """A temporary folder beside ``out`` (same filesystem), published into ``out`` only
-    when the block succeeds: a new ``out`` appears whole (one rename); into an existing
-    one the files are moved one by one."""
-    out = check_out(out)
-    parent = out.resolve().parent
-    made = []
-    for d in reversed([parent, *parent.parents]):
-        if not d.exists():
-            d.mkdir()
-            made.append(d)
-    tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a result folder follows the umask
-    try:
-        yield tmp
-        if not out.exists():
-            os.replace(tmp, out)
-        else:
-            for p in sorted(tmp.iterdir()):
-                os.replace(p, out / p.name)
-    except BaseException:
-        if made:  # the folders this run created hold nothing else
-            shutil.rmtree(made[0], ignore_errors=True)
-        raise
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def _run(sc, args, scheme=None):
-    from .simulate import simulate
+    from ramgen.sim.simulate import simulate
     kw = {"rate": args.rate, "duration": args.duration}
     if scheme:
         kw["scheme"] = scheme
@@ -199,17 +152,17 @@ def _run(sc, args, scheme=None):
     every = storage_plan(sc, args.save_every)
     gate_gains(sc, force=args.force)
     if sc.engine == "mujoco":
-        from .mujoco_plant import simulate_mujoco
+        from ramgen.sim.mujoco_plant import simulate_mujoco
         return simulate_mujoco(sc, progress=not args.no_progress, save_every=every, backend=args.backend)
     if args.backend == "c":
-        from .cbackend import simulate_c
+        from ramgen.sim.cbackend import simulate_c
         return simulate_c(sc, progress=not args.no_progress, save_every=every)
     return simulate(sc, progress=not args.no_progress, save_every=every)
 
 
 def _gain_lines(sc):
     """Messages of the refused loops (the smallest margin first) and of the warned ones."""
-    from .gaincheck import check, problems
+    from ramgen.control.gaincheck import check, problems
     refused, warned = problems(check(sc))
     refused = sorted(refused, key=lambda f: f.margin)
     path = [f for f in warned if f.loop == "path"]
@@ -247,8 +200,8 @@ def _short(v) -> str:
 
 def cmd_check_gains(args) -> int:
     """ramgen check-gains: the table of every loop; exit 2 when one is unstable."""
-    from .gaincheck import check, problems, table
-    from .scenario import load_scenario
+    from ramgen.control.gaincheck import check, problems, table
+    from ramgen.scenario.parse import load_scenario
     sc = load_scenario(args.scenario)
     kw = {"rate": args.rate}
     if args.law:
@@ -276,7 +229,7 @@ def storage_plan(sc, save_every: int | None) -> int:
     """The decimation of the stored series: ``--save-every`` if given (refused when the
     stored rows would exceed STORE_BUDGET_MB), else the smallest that fits the budget.
     Runs longer than MAX_STEPS periods are refused up front."""
-    from .simulate import MAX_STEPS, row_bytes
+    from ramgen.sim.simulate import MAX_STEPS, row_bytes
     src = f"{sc.source}: --duration"
     if sc.steps > MAX_STEPS:
         raise UsageError(f"{src}: {sc.duration:g} s at {sc.rate:g} Hz is {sc.steps:.3g} periods; "
@@ -294,9 +247,9 @@ def storage_plan(sc, save_every: int | None) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .metrics import table
-    from .plots import all_figures
-    from .scenario import load_scenario
+    from ramgen.report.metrics import table
+    from ramgen.report.plots import all_figures
+    from ramgen.scenario.parse import load_scenario
     check_out(args.out)
     sc = load_scenario(args.scenario)
     r = _run(sc, args, args.scheme)
@@ -318,9 +271,9 @@ def _divergence_status(runs) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .metrics import table
-    from .plots import all_figures
-    from .scenario import load_scenario
+    from ramgen.report.metrics import table
+    from ramgen.report.plots import all_figures
+    from ramgen.scenario.parse import load_scenario
     check_out(args.out)
     sc = load_scenario(args.scenario)
     runs = [_run(sc, args, "ram"), _run(sc, args, "ch")]
@@ -344,11 +297,11 @@ def cmd_generate(args) -> int:
 
 
 def main(argv=None) -> int:
-    from .errors import DescriptionError
+    from ramgen.errors import DescriptionError
 
-    from .cbackend import CBackendError
-    from .scenario import ENGINES
-    from .sweep import SweepError
+    from ramgen.sim.cbackend import CBackendError
+    from ramgen.scenario.parse import ENGINES
+    from ramgen.sweep.run import SweepError
     ap = _parser()
     try:
         args = ap.parse_args(argv)
@@ -370,7 +323,7 @@ def main(argv=None) -> int:
         if getattr(args, "plant", None) not in (None, *ENGINES):
             raise UsageError(f"ramgen: --plant: unknown plant engine {args.plant!r} (known: {', '.join(ENGINES)})")
         if args.command == "sweep":
-            from .sweep import cmd_sweep
+            from ramgen.sweep.run import cmd_sweep
             return cmd_sweep(args)
         return cmd_simulate(args) if args.command == "simulate" else cmd_compare(args)
     except (UsageError, DescriptionError, SweepError) as exc:

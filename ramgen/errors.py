@@ -9,3 +9,7 @@ class DescriptionError(ValueError):
         self.source = source
         self.field = field_name
         super().__init__(f"{source}: {field_name}: {message}")
+
+
+class UsageError(Exception):
+    """A bad command line or option; the message is one line (exit code 2)."""

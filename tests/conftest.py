@@ -4,9 +4,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.derive.robot import load_robot
-from ramgen.model import load_model
-from ramgen.scenario import load_scenario
+from ramgen.describe.load import load_robot
+from ramgen.model.loader import load_model
+from ramgen.scenario.parse import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = {"paper_arm": ROOT / "robots/paper_arm.toml",

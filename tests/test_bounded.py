@@ -1,4 +1,4 @@
-"""The bounded priority resolution and the actuator limits (ramgen/laws.py).
+"""The bounded priority resolution and the actuator limits (ramgen/control/laws.py).
 
 On random states of the paper's arm, near-singular and exactly singular ones included:
 the lower level's damped-inverse gain never exceeds b_max, the primary task is met exactly
@@ -16,9 +16,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
+from ramgen.control.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
                          reference_rate, saturation_scale, state_layout)
-from ramgen.simulate import gains_vector, simulate
+from ramgen.sim.simulate import gains_vector, simulate
 
 DRAWS = 400
 
@@ -171,7 +171,7 @@ def test_adaptation_frozen_while_saturated(gm, scenario):
 
 
 def test_limits_reach_the_plant_and_the_metrics(scenario):
-    from ramgen.metrics import compute_metrics
+    from ramgen.report.metrics import compute_metrics
     lim = np.array([60.0, 60.0, 30.0])
     sc = dataclasses.replace(scenario, tau_limit=lim).with_overrides(duration=1.0)
     for scheme in ("ram", "ch"):
@@ -209,7 +209,7 @@ def test_primary_error_clamp(gm, scenario):
 def test_coupling_consistency_projection(gm):
     """theta_dk stays within rho |P| of P = theta_dk(theta_d, theta_k); inside the ball the
     projection is the identity, outside it lands on the sphere along the same direction."""
-    from ramgen.laws import consistent_coupling
+    from ramgen.control.laws import consistent_coupling
     p = len(gm.manifest["coupling"])
     a, b, c, rho = ca.SX.sym("a", p), ca.SX.sym("b", 7), ca.SX.sym("c", 6), ca.SX.sym("rho")
     f = ca.Function("proj", [a, b, c, rho], [consistent_coupling(gm, a, b, c, rho)])
@@ -240,7 +240,7 @@ def test_robust_driver_is_the_exact_filter():
     of the linear ODE integrated by scipy to 1e-12, and its steady state is s_q."""
     from scipy.integrate import solve_ivp
 
-    from ramgen.laws import robust_driver
+    from ramgen.control.laws import robust_driver
     sq, sf, h, T = ca.SX.sym("sq", 3), ca.SX.sym("sf", 3), ca.SX.sym("h"), ca.SX.sym("T")
     f = ca.Function("drv", [sq, sf, h, T], [robust_driver(sq, sf, h, T)])
     rng = np.random.default_rng(21)
@@ -258,7 +258,7 @@ def test_robust_driver_is_the_exact_filter():
 def test_robust_bound_learns_from_the_filtered_sliding_vector(gm, scenario):
     """Default law: D+ = exp(-N h) D + h L_r s_f+ tanh(s_f+/zeta) with s_f+ = robust_driver(s_q,
     s_f); the paper law keeps D' = L_r s_q tanh(s_q/zeta) - N D and has no s_f."""
-    from ramgen.laws import build_step, input_layout
+    from ramgen.control.laws import build_step, input_layout
     opts = LawOptions("ram", "default")
     assert "s_f" in state_layout(gm, opts) and "T_D" in gains_layout(gm, opts)
     assert "s_f" not in state_layout(gm, LawOptions("ram", "paper"))
@@ -278,8 +278,8 @@ def test_robust_bound_does_not_drift_under_camera_noise(scenario):
     """2 mm of camera noise: driven by the filtered s_q, D stays within 40 % of its value
     without noise (measured +15 %, +11 %, +19 %); driven by s_q itself (T_D = h/100, the
     filter a pass-through) it drifts (measured 11x, 67x, 240x: 757 N m on joint 3)."""
-    from ramgen.cbackend import simulate_c
-    from ramgen.sensing import Sensing
+    from ramgen.sim.cbackend import simulate_c
+    from ramgen.scenario.sensing import Sensing
     noisy = dataclasses.replace(scenario, sensing=Sensing(vision_noise=(2e-3,) * 3, seed=1))
     clean = simulate_c(scenario).state["D"][-1]
     filt = simulate_c(noisy).state["D"][-1]

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.cbackend import library, simulate_c
-from ramgen.laws import LawOptions, diag_layout, gains_layout, input_layout, state_layout
-from ramgen.model import load_model
-from ramgen.plant import build_plant_step, plant_params
-from ramgen.scenario import load_scenario
-from ramgen.simulate import controller_function, gains_vector, initial_state, simulate
+from ramgen.sim.cbackend import library, simulate_c
+from ramgen.control.laws import LawOptions, diag_layout, gains_layout, input_layout, state_layout
+from ramgen.model.loader import load_model
+from ramgen.sim.plant import build_plant_step, plant_params
+from ramgen.scenario.parse import load_scenario
+from ramgen.sim.simulate import controller_function, gains_vector, initial_state, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "generated" / "paper_arm"

@@ -24,7 +24,9 @@ import numpy as np
 import pytest
 import sympy
 
+import ramgen
 from ramgen.derive import emit
+from ramgen.derive.provenance import generator_hash
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -280,11 +282,10 @@ def test_provenance_block(gmodel, robot_name, kind):
     m = re.search(r"Input hash \(robot file\): sha256 ([0-9a-f]{64})$", block, re.M)
     assert m, block
     assert m.group(1) == sha == gmodel.manifest["robot_hash"]
-    m = re.search(r"Generator hash \(derive sources and templates\): sha256 ([0-9a-f]{64})$",
-                  block, re.M)
-    assert m, block
-    assert m.group(1) == gmodel.manifest["generator_hash"]
-    assert m.group(1) == emit.generator_hash(), "generated/ is stale: run `make generate`"
+    assert f" * ramgen {ramgen.__version__}; the generator's source hash is in manifest.json" in lines
+    assert "Generator hash" not in block      # the generator's hash lives in the manifest only
+    assert gmodel.manifest["version"] == ramgen.__version__
+    assert gmodel.manifest["generator_hash"] == generator_hash(), "generated/ is stale: run `make generate`"
     tools = f" * Tools: casadi {ca.__version__}, jinja2 {jinja2.__version__}, sympy {sympy.__version__}"
     assert tools in lines
     assert gmodel.manifest["tools"] == {"casadi": ca.__version__, "jinja2": jinja2.__version__,

@@ -40,9 +40,9 @@ def make_build(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def python_run():
-    from ramgen.metrics import compute_metrics, task_error_stats
-    from ramgen.scenario import load_scenario
-    from ramgen.simulate import simulate
+    from ramgen.report.metrics import compute_metrics, task_error_stats
+    from ramgen.scenario.parse import load_scenario
+    from ramgen.sim.simulate import simulate
 
     r = simulate(load_scenario(ROOT / "scenarios" / "paper.toml"), progress=False)
     assert not r.diverged
@@ -62,7 +62,7 @@ def _compare(exe: Path, tmp_path: Path, python_run) -> float:
     assert tau.shape == r.tau.shape
     diff = float(np.max(np.abs(tau - r.tau)))
     assert diff <= TOL_TAU, f"max |tau_C - tau_python| = {diff:.3e} N m"
-    # The printed metrics are those of ramgen.metrics (printed with 6 decimals).
+    # The printed metrics are those of ramgen.report.metrics (printed with 6 decimals).
     out = proc.stdout
     np.testing.assert_allclose(_numbers(out, "RMS primary task error"), err["rms"][:2], rtol=1e-5)
     np.testing.assert_allclose(_numbers(out, "max |tau|"), metrics["max_abs_tau"], rtol=0, atol=2e-6)

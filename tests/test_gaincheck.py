@@ -1,4 +1,4 @@
-"""The sampled-loop gain check (ramgen/gaincheck.py): its linearization against the controller's
+"""The sampled-loop gain check (ramgen/control/gaincheck.py): its linearization against the controller's
 own derivative, its verdict against closed-loop runs, the derived defaults on planar chains,
 and the command line."""
 from __future__ import annotations
@@ -14,12 +14,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen import gaincheck
-from ramgen.chains import chain_scenario, chain_toml
-from ramgen.laws import LawOptions, input_layout, state_layout
-from ramgen.model import load_model
-from ramgen.scenario import scenario_from_dict
-from ramgen.simulate import controller_function, gains_vector, initial_state, simulate
+from ramgen.control import gaincheck
+from ramgen.scenario.chains import chain_scenario, chain_toml
+from ramgen.control.laws import LawOptions, input_layout, state_layout
+from ramgen.model.loader import load_model
+from ramgen.scenario.parse import scenario_from_dict
+from ramgen.sim.simulate import controller_function, gains_vector, initial_state, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = (ROOT / "scenarios/paper.toml").read_text()
@@ -91,13 +91,13 @@ def test_joint_loop_is_the_steps_derivative(planar4):
 
 
 def diag_tau(gm):
-    from ramgen.laws import diag_layout
+    from ramgen.control.laws import diag_layout
     s = diag_layout(gm).slice("tau")
     return slice(s.start, s.stop)
 
 
 def diag_mu(gm):
-    from ramgen.laws import diag_layout
+    from ramgen.control.laws import diag_layout
     return diag_layout(gm).slice("mu").start
 
 
@@ -203,7 +203,7 @@ def chains(tmp_path_factory):
 
 
 def derived_run(gm, rate=1000.0):
-    from ramgen.cbackend import simulate_c
+    from ramgen.sim.cbackend import simulate_c
     sc = scenario_from_dict(chain_scenario(gm, duration=10.0, rate=rate), f"<chain{gm.n}>", gm)
     assert set(sc.derived) >= {"Kp", "Km1", "alpha", "nu", "L_r"}
     refused, _ = gaincheck.problems(gaincheck.check(sc))

@@ -6,7 +6,7 @@
 * A bad robot file (mutations of ``robots/paper_arm.toml``) exits with status 2 and a
   single stderr line naming the file and the field, with no traceback, and leaves the
   output folder exactly as it was - also when passed together with a good file.
-* ``ramgen.derive.robot.load_robot`` raises :class:`DescriptionError` with the field in ``.field``.
+* ``ramgen.describe.planar.load_robot`` raises :class:`DescriptionError` with the field in ``.field``.
 """
 from __future__ import annotations
 
@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.derive.robot import DescriptionError, load_robot
+from ramgen.describe.load import load_robot
+
+from ramgen.describe.planar import DescriptionError
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -297,9 +299,9 @@ def test_two_row_subtask_gets_controllers(tmp_path, monkeypatch):
     k-level resolution takes it, so the controllers are generated and a scenario runs."""
     import tomllib
 
-    import ramgen.scenario as scen
-    from ramgen.model import load_model
-    from ramgen.simulate import simulate
+    import ramgen.scenario.parse as scen
+    from ramgen.model.loader import load_model
+    from ramgen.sim.simulate import simulate
     head, _, _ = PAPER.partition("[[tasks]]")
     text = head.replace('name = "paper_arm"', 'name = "rev_arm"') + (
         '[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint2"\nto = "tip"\n\n'

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ramgen.laws import known_rows
-from ramgen.model import load_model
+from ramgen.control.laws import known_rows
+from ramgen.model.loader import load_model
 
 # Identities that hold exactly in real arithmetic, evaluated with the generated expanded
 # trig/polynomial formulas on O(1) states: round-off is at most a few hundred ulps

@@ -10,10 +10,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.laws import LawOptions, _Resolution, diag_layout, gains_layout, reference_rate, state_layout
-from ramgen.model import load_model
-from ramgen.scenario import load_scenario
-from ramgen.simulate import gains_vector, simulate
+from ramgen.control.laws import LawOptions, _Resolution, diag_layout, gains_layout, reference_rate, state_layout
+from ramgen.model.loader import load_model
+from ramgen.scenario.parse import load_scenario
+from ramgen.sim.simulate import gains_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -111,7 +111,7 @@ def test_known_task_velocity_completes_the_coupling_term(gm5):
     """The law splits M G xdot into Ybar theta_dk (the Y_k theta_k part, estimated) and
     M G_known J_known qd (joint tasks, known exactly, in qddr0): with the true parameters the
     two add up to M G J qd for any G."""
-    from ramgen.laws import known_rows
+    from ramgen.control.laws import known_rows
     known = known_rows(gm5)
     assert known == [3]
     rng = np.random.default_rng(53)
@@ -131,8 +131,8 @@ def test_known_task_velocity_completes_the_coupling_term(gm5):
 def test_structured_step_equals_unrolled_on_three_levels(sc5, opts):
     """planar5's steps are structured (MX, five joints); the unrolled SX graph of the same
     law agrees to round-off over 60 consecutive periods of random inputs."""
-    from ramgen.laws import build_step, structured_code
-    from ramgen.simulate import initial_state
+    from ramgen.control.laws import build_step, structured_code
+    from ramgen.sim.simulate import initial_state
     from test_cbackend import _random_inputs
     sc = sc5.with_overrides(scheme=opts.scheme, law=opts.law, resolution=opts.resolution)
     gm = sc.model
@@ -158,6 +158,6 @@ def test_structured_step_equals_unrolled_on_three_levels(sc5, opts):
 def test_sampled_loop_check_takes_every_level(sc5):
     """The gain check's joint loop sums J_i^T K_mi J_i over the three levels: it runs on the
     shipped planar5 scenario and refuses nothing at 1 kHz."""
-    from ramgen.gaincheck import check, problems
+    from ramgen.control.gaincheck import check, problems
     refusals, _ = problems(check(sc5))
     assert not refusals, refusals

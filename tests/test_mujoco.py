@@ -29,14 +29,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from ramgen.cbackend import simulate_c
-from ramgen.metrics import compute_metrics
-from ramgen.mjcf import robot_mjcf
-from ramgen.model import load_model
-from ramgen.mujoco_plant import MujocoPlant, metric_differences, open_loop_difference, simulate_mujoco
-from ramgen.plant import plant_layout
-from ramgen.scenario import load_scenario, scenario_from_dict
-from ramgen.simulate import plant_vector, simulate
+from ramgen.sim.cbackend import simulate_c
+from ramgen.report.metrics import compute_metrics
+from ramgen.sim.mjcf import robot_mjcf
+from ramgen.model.loader import load_model
+from ramgen.sim.mujoco_plant import MujocoPlant, metric_differences, open_loop_difference, simulate_mujoco
+from ramgen.sim.plant import plant_layout
+from ramgen.scenario.parse import load_scenario, scenario_from_dict
+from ramgen.sim.simulate import plant_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -121,7 +121,7 @@ def test_open_loop_panda_under_gravity():
 def test_open_loop_true_tool(scenario):
     """[plant.tool]: a heavier, longer-reaching tool than the robot file's (the same COM
     angle): MuJoCo's bodies from the physical values against the built-in plant's
-    theta_d and theta_kb from ramgen.physical."""
+    theta_d and theta_kb from ramgen.model.physical."""
     text = PAPER.read_text().replace("vision_every = 1 ", "vision_every = 1\ntool = { inertia = 0.09, length = 0.26 } ")
     import tomllib
     sc = scenario_from_dict(tomllib.loads(text), "tool.toml")
@@ -162,7 +162,7 @@ def test_closed_loop_c_controller_and_sensing(scenario):
     (noise, latency, a slower camera, quantized encoders, filtered velocity) is the
     built-in loop's: 0.5 s against the built-in plant."""
     import dataclasses
-    from ramgen.sensing import Sensing
+    from ramgen.scenario.sensing import Sensing
     se = Sensing(vision_noise=(1e-3, 1e-3, 1e-4), vision_latency=3, encoder_counts=(2 ** 16,) * 3,
                  velocity_cutoff_hz=200.0, seed=2)
     sc = dataclasses.replace(scenario.with_overrides(duration=0.5), sensing=se, vision_every=2)
@@ -273,9 +273,9 @@ def test_divergence_is_reported_as_on_the_builtin_plant(scenario, tmp_path, monk
 def test_c_step_status_becomes_a_nonfinite_torque(scenario):
     """The C step refuses a NaN input (status 1, tau = 0): on the MuJoCo plant that is a
     non-finite torque, a divergence, as in the built-in C loop."""
-    from ramgen.laws import input_layout
-    from ramgen.mujoco_plant import c_controller
-    from ramgen.simulate import gains_vector, initial_state
+    from ramgen.control.laws import input_layout
+    from ramgen.sim.mujoco_plant import c_controller
+    from ramgen.sim.simulate import gains_vector, initial_state
     st0 = initial_state(scenario)
     inputs = np.zeros(input_layout(scenario.model).size)
     inputs[1] = np.nan

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
-from ramgen.simulate import gains_vector, simulate
+from ramgen.control.laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
+from ramgen.sim.simulate import gains_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("numpy_step", ROOT / "benchmarks" / "numpy_step.py")

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.model import load_model
-from ramgen.scenario import scenario_from_dict
-from ramgen.simulate import simulate
+from ramgen.model.loader import load_model
+from ramgen.scenario.parse import scenario_from_dict
+from ramgen.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = tomllib.loads((ROOT / "scenarios/paper.toml").read_text())
@@ -49,7 +49,7 @@ def test_tracks_on_other_arms(robot, q0):
 
 def test_vision_sampled_every_fifth_period():
     """x is measured every 5th period and held in between (a 200 Hz camera at 1 kHz)."""
-    from ramgen.scenario import load_scenario
+    from ramgen.scenario.parse import load_scenario
     sc = load_scenario(ROOT / "scenarios/paper.toml").with_overrides(duration=2.0)
     r1 = simulate(sc, progress=False)
     r5 = simulate(sc.with_overrides(vision_every=5), progress=False)

@@ -24,7 +24,8 @@ import pytest
 from ramgen.derive.dynamics import _kinetic_terms, base_parameter_reduction, bodies, gravity_spec, physical_symbols
 from ramgen.derive.functions import model_functions
 from ramgen.derive.model import derive_model
-from ramgen.derive.robot import load_robot, robot_from_dict
+from ramgen.describe.load import load_robot
+from ramgen.describe.planar import robot_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -104,7 +105,7 @@ def test_paper_arm_keeps_appendix2_and_minimal_is_selectable():
 
 
 def test_unknown_parameter_set_is_refused():
-    from ramgen.derive.robot import DescriptionError
+    from ramgen.describe.planar import DescriptionError
     bad = chain(3)
     bad["robot"]["parameters"] = "lagrangian"
     with pytest.raises(DescriptionError, match="robot.parameters"):

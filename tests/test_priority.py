@@ -1,4 +1,4 @@
-"""The k-level priority resolution (ramgen/priority.py) against an independent NumPy recursion.
+"""The k-level priority resolution (ramgen/control/priority.py) against an independent NumPy recursion.
 
 The NumPy side below uses numpy.linalg.eigh for each level's SRI and stacked projector
 and numpy.linalg.pinv for the primary level, so it shares no code with the CasADi graph.  On random stacks (1 to 4 levels, 1 to 3 rows each, up to 6 rows in
@@ -22,8 +22,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.laws import LAMBDA_B_C, _split_tasks, levels
-from ramgen.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
+from ramgen.control.laws import LAMBDA_B_C, _split_tasks, levels
+from ramgen.control.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
 
 GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01}
 STACKS = [(2, 1), (2, 1, 1), (3, 2, 1), (1, 1, 1, 1), (2, 2), (3, 2), (2, 3, 1), (1, 6)]
@@ -266,7 +266,7 @@ def test_lower_levels_never_disturb_higher_ones(rows):
 def test_stacked_projector_is_bounded_at_rank_loss():
     """N_2 of the bounded update: symmetric, eigenvalues in [0, 1], exact projector when
     every singular value of J2 N1 is >= sigma_r, and |J2 N2| <= sigma_r when one is below."""
-    from ramgen.priority import pinv_rows, projector_weight, spectral_apply
+    from ramgen.control.priority import pinv_rows, projector_weight, spectral_apply
     n, rows = 5, (2, 2)
     J = ca.SX.sym("J", sum(rows), n)
     sr = ca.SX.sym("sr")

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.metrics import compute_metrics, main_singular_window
-from ramgen.scenario import load_scenario
-from ramgen.simulate import simulate
+from ramgen.report.metrics import compute_metrics, main_singular_window
+from ramgen.scenario.parse import load_scenario
+from ramgen.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios/paper.toml"

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.cbackend import library, simulate_c
-from ramgen.model import load_model
-from ramgen.physical import derived, evaluate, physical_values
-from ramgen.plant import plant_layout, plant_params
-from ramgen.scenario import ScenarioError, load_scenario, scenario_from_dict
-from ramgen.sensing import Sensing
-from ramgen.laws import diag_layout, state_layout
-from ramgen.simulate import drive_inputs, gains_vector, initial_state, plant_vector, simulate
+from ramgen.sim.cbackend import library, simulate_c
+from ramgen.model.loader import load_model
+from ramgen.model.physical import derived, evaluate, physical_values
+from ramgen.sim.plant import plant_layout, plant_params
+from ramgen.scenario.parse import ScenarioError, load_scenario, scenario_from_dict
+from ramgen.scenario.sensing import Sensing
+from ramgen.control.laws import diag_layout, state_layout
+from ramgen.sim.simulate import drive_inputs, gains_vector, initial_state, plant_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios/paper.toml"
@@ -126,7 +126,7 @@ def test_camera_semantics_latency_rate_noise(latency, every):
     noise = sc.sensing.noise(sc.steps, sc.model.m)
     K = sc.steps
     cam = np.empty_like(r.x)
-    for k in range(K):      # the camera model of ramgen.sensing, written out
+    for k in range(K):      # the camera model of ramgen.scenario.sensing, written out
         cam[k] = r.x[k] + noise[k] if k % every == 0 else cam[k - 1]
     expect = np.array([cam[max(k - latency, 0)] for k in range(K)])
     # x_d - (x_d - x_m) loses a few ulps of x_d
@@ -237,7 +237,7 @@ def test_sensed_driver_under_sanitizers(tmp_path):
     sc = short(scenario_from_dict(data, str(PAPER)), duration=0.1)
     gm, se = sc.model, sc.sensing
     K = sc.steps
-    from ramgen.simulate import sensing_inputs
+    from ramgen.sim.simulate import sensing_inputs
     noise, s0 = sensing_inputs(sc)
     t, xd, xv, xa = drive_inputs(sc)
     W = np.vstack([t, xd.T, xv.T, xa.T]).T

@@ -21,9 +21,9 @@ import pinocchio as pin
 import pytest
 
 from ramgen.derive.baseparams import RowReducer
-from ramgen.derive.robot import load_robot
+from ramgen.describe.load import load_robot
 from ramgen.derive.spatial import derive_spatial, dynamic_reduction
-from ramgen.model import load_model
+from ramgen.model.loader import load_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 import pin_arm as pin_arm_module  # noqa: E402  (the same construction the benchmark uses)

@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from ramgen.model import load_model
+from ramgen.model.loader import load_model
 from test_codegen import (c_lib, cmodel, sanitizer_ok, test_c_matches_casadi,  # noqa: F401
                           test_every_manifest_function_is_exported,
                           test_header_is_self_contained_and_guarded, test_header_prototypes_match_manifest,
@@ -49,9 +49,9 @@ def test_controllers_are_structured(gmodel):
 
 
 def test_controller_header_documents_the_spatial_task_rows():
-    """The Panda's C header lists x's rows as ramgen.model.task_rows names them (the names
+    """The Panda's C header lists x's rows as ramgen.model.loader.task_rows names them (the names
     metrics.json and the CSV use), each with what it is and its unit."""
-    from ramgen.metrics import task_rows
+    from ramgen.report.metrics import task_rows
     gm = load_model("panda")
     head = (gm.folder / "panda_ram.h").read_text()
     for line in ("x1_0: position of tool, row 0 [m]", "x2_1: axis of tool, component 1 [1]",
@@ -63,7 +63,7 @@ def test_controller_header_documents_the_spatial_task_rows():
 
 def test_controllers_evaluate_cos_and_sin_of_q_once(gmodel):
     """Every structured controller computes cos q and sin q in one place, for all its model
-    Functions (ramgen.laws.trig_inputs): one loop of each, no other call of either."""
+    Functions (ramgen.control.laws.trig_inputs): one loop of each, no other call of either."""
     import re
     for tag in ("ram", "ram_paper", "ch"):
         code = (gmodel.folder / f"panda_{tag}.c").read_text()

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from ramgen.derive.emit import op_counts
-from ramgen.laws import (LawOptions, build_step, diag_layout, input_layout, state_layout,
+from ramgen.control.laws import (LawOptions, build_step, diag_layout, input_layout, state_layout,
                          structured_code)
-from ramgen.model import load_model
-from ramgen.chains import chain_scenario, chain_toml
-from ramgen.scenario import load_scenario, scenario_from_dict
-from ramgen.simulate import gains_vector, initial_state
+from ramgen.model.loader import load_model
+from ramgen.scenario.chains import chain_scenario, chain_toml
+from ramgen.scenario.parse import load_scenario, scenario_from_dict
+from ramgen.sim.simulate import gains_vector, initial_state
 
 from test_cbackend import _random_inputs as _inputs
 from test_other_robots import scenario as other_arm_scenario
@@ -158,7 +158,7 @@ def test_grid_coupling_terms_equal_the_regressor(used, rng):
     states, G and theta_dk; G dense, and G with structurally zero columns (the bounded
     resolution's: only the primary task's 3 used, so W = G Y_k goes through a 3-row factor)."""
     import casadi as ca
-    from ramgen.laws import coupling_grid, coupling_terms
+    from ramgen.control.laws import coupling_grid, coupling_terms
     gm = load_model("panda")
     assert coupling_grid(gm) is not None
     n, m, pdk = gm.n, gm.m, len(gm.manifest["coupling"])
@@ -198,7 +198,7 @@ def test_trig_inputs_replays_the_function(name, rng):
     derivative, whose derivative nodes are cos and sin of q too), with no cos or sin of an
     entry of q left in it."""
     import casadi as ca
-    from ramgen.laws import trig_inputs
+    from ramgen.control.laws import trig_inputs
     gm = load_model("panda")
     if name == "dJ":
         q, th, dq = ca.SX.sym("q", gm.n), ca.SX.sym("th", len(gm.theta_k)), ca.SX.sym("dq", gm.n)
@@ -220,7 +220,7 @@ def test_grid_projection_equals_the_product_form(rng):
     formed, |P| = |theta_k| |theta_d,I|) against the product-function form, inside and outside
     the ball."""
     import casadi as ca
-    from ramgen.laws import consistent_coupling
+    from ramgen.control.laws import consistent_coupling
     gm = load_model("panda")
     p, pd, pk = len(gm.manifest["coupling"]), len(gm.theta_d), len(gm.theta_k)
     f = {}
@@ -243,7 +243,7 @@ def test_structured_bgf_period_equals_the_information_form(p, r, rng):
     """P/c - B B^T (Cholesky factor) against the symmetrized information form, and exactly
     symmetric for a symmetric P, so that no pass has to symmetrize it."""
     import casadi as ca
-    from ramgen.laws import _bgf
+    from ramgen.control.laws import _bgf
     P, W, R = ca.MX.sym("P", p, p), ca.MX.sym("W", r, p), ca.MX.sym("R", r, r)
     lam, k0, h = ca.MX.sym("lam"), ca.MX.sym("k0"), ca.MX.sym("h")
     fs = ca.Function("s", [P, W, R, lam, k0, h], [_bgf(P, W, R, lam, k0, h, "default", True)])
@@ -275,7 +275,7 @@ def test_regressor_staircase_and_its_product(rng):
     for bit for such a W (the skipped terms add exact zeros); a W whose staircase saves less
     than a quarter goes through the full product."""
     import casadi as ca
-    from ramgen.laws import regressor_staircase, staircase_product
+    from ramgen.control.laws import regressor_staircase, staircase_product
     gm = load_model("panda")
     first = regressor_staircase(gm)
     n, p = gm.n, len(gm.theta_d)
@@ -315,7 +315,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     zeros included: one product's operands are all -0.0 and 0.0), strict flags clean."""
     import casadi as ca
     from ramgen.derive import emit
-    from ramgen.laws import sumsqr
+    from ramgen.control.laws import sumsqr
     shapes = [(1, 3, 1), (2, 1, 2), (7, 20, 41), (20, 6, 6), (43, 7, 1), (43, 43, 7), (43, 7, 43), (5, 5, 3)]
     a = ca.MX.sym("a")
     ins, outs = [a], []
@@ -327,7 +327,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
                  ca.mac(X, Y, T), T, 2 * ca.mac(X, Y, a * (Z + 2))]   # (z scaled in place: into the output, or not)
     v, u = ca.MX.sym("v", 301), ca.MX.sym("u", 301)
     ins += [v, u]
-    # sums of squares (ramgen.laws.sumsqr): of an input, of a temporary squared in place, and a
+    # sums of squares (ramgen.control.laws.sumsqr): of an input, of a temporary squared in place, and a
     # square with a second consumer (its pass must stay)
     Q = ca.MX.sym("Q", 43, 43)
     ins.append(Q)

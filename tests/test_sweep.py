@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen import sweep
-from ramgen.cbackend import simulate_c
-from ramgen.metrics import compute_metrics
-from ramgen.scenario import ScenarioError
+from ramgen.sweep.run import run as sweep
+from ramgen.sim.cbackend import simulate_c
+from ramgen.report.metrics import compute_metrics
+from ramgen.scenario.parse import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = (ROOT / "scenarios/paper.toml").read_text()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ramgen.errors import DescriptionError
-from ramgen.scenario import scenario_from_dict
+from ramgen.scenario.parse import scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = tomllib.loads((ROOT / "scenarios/paper.toml").read_text())

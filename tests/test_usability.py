@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen import cbackend
+from ramgen.sim import cbackend
 from ramgen.cli import _parser
-from ramgen.laws import LawOptions, state_layout
-from ramgen.metrics import compute_metrics, main_singular_window
-from ramgen.model import load_model
-from ramgen.scenario import load_scenario
-from ramgen.simulate import controller_function, gains_vector, initial_state, simulate
+from ramgen.control.laws import LawOptions, state_layout
+from ramgen.report.metrics import compute_metrics, main_singular_window
+from ramgen.model.loader import load_model
+from ramgen.scenario.parse import load_scenario
+from ramgen.sim.simulate import controller_function, gains_vector, initial_state, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "generated"
@@ -75,7 +75,7 @@ def reach_scenario(gen: Path) -> str:
     lambda_fk as the one-entry list of its one task row."""
     data = tomllib.loads(PAPER.read_text())
     man = json.loads((gen / "reach2" / "manifest.json").read_text())
-    from ramgen.laws import gains_layout
+    from ramgen.control.laws import gains_layout
     known = {b.name for b in gains_layout(load_model("reach2", gen), LawOptions("ram")).blocks}
     g = {k: v for k, v in dict(data["gains"], lambda_fk=[20.0]).items() if k in known}  # no subtask gains
     lines = ['[scenario]\nrobot = "reach2"\nduration = 2.0\nrate = 1000.0\n',
@@ -201,7 +201,7 @@ def test_save_every_over_the_memory_budget_refused(tmp_path):
 
 def test_storage_plan_keeps_long_runs_under_the_budget():
     from ramgen.cli import STORE_BUDGET_MB, storage_plan
-    from ramgen.simulate import row_bytes
+    from ramgen.sim.simulate import row_bytes
     sc = load_scenario(PAPER).with_overrides(duration=1000.0)
     k = storage_plan(sc, None)
     assert k > 1 and -(-sc.steps // k) * row_bytes(sc) <= STORE_BUDGET_MB * 1e6
@@ -256,7 +256,7 @@ def test_diverged_run_exits_3_with_results(tmp_path):
 def test_figures_shade_each_runs_own_window_and_mark_divergence():
     import matplotlib.pyplot as plt
 
-    from ramgen import plots
+    from ramgen.report import plots
     sc = load_scenario(PAPER).with_overrides(duration=6.5)
     runs = [cbackend.simulate_c(sc), cbackend.simulate_c(sc.with_overrides(scheme="ch"))]
     wins = [main_singular_window(r, float(sc.gains["eps"][0, 0])) for r in runs]
@@ -452,7 +452,7 @@ def test_step_bench_prints_the_robots_torques(tmp_path):
                        capture_output=True, text=True)
     assert b.returncode == 0, b.stderr
     gm = load_model("planar2")
-    from ramgen.laws import gains_layout, input_layout
+    from ramgen.control.laws import gains_layout, input_layout
     opts = LawOptions("ram", "default")   # the variant planar2_ram.c is (its law's own resolution)
     data = np.zeros(state_layout(gm, opts).size + gains_layout(gm, opts).size + input_layout(gm).size)
     data.astype("<f8").tofile(tmp_path / "d.bin")
@@ -477,7 +477,7 @@ def test_runtime_paths_follow_the_override(tmp_path, monkeypatch):
 
 
 def test_progress_bar_shows_eta(capsys):
-    from ramgen.simulate import Progress
+    from ramgen.sim.simulate import Progress
     bar = Progress(100, "ram_default 1000 Hz", enabled="force")
     bar.t0 -= 2.0                       # as if 2 s had passed
     bar.update(25)

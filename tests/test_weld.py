@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.cbackend import simulate_c
-from ramgen.scenario import load_scenario
-from ramgen.simulate import simulate
+from ramgen.sim.cbackend import simulate_c
+from ramgen.scenario.parse import load_scenario
+from ramgen.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 WELD = ROOT / "scenarios/panda_weld.toml"
@@ -58,7 +58,7 @@ def test_weld_run_on_mujoco_agrees(weld, run_c):
     """The same closed loop on the independent engine (robot written as MJCF from the URDF,
     the torch a welded body): both RK4 at the same sub-step, so the runs agree to round-off
     amplified by the loop (measured 1e-13 rad)."""
-    from ramgen.mujoco_plant import simulate_mujoco
+    from ramgen.sim.mujoco_plant import simulate_mujoco
     rm = simulate_mujoco(weld.with_overrides(engine="mujoco"), progress=False, backend="c")
     assert not rm.diverged
     assert np.max(np.abs(rm.q - run_c.q)) <= 1e-8
@@ -87,11 +87,11 @@ def test_panda_example_matches_the_c_backend(run_c, tmp_path):
 
 def test_weld_holds_with_derived_default_gains():
     """The welding scenario with no [gains] at all: every gain derived from the Panda's inertia
-    along the seam and the rate (ramgen.gaincheck.derive_gains; Km_i per level); the check
+    along the seam and the rate (ramgen.control.gaincheck.derive_gains; Km_i per level); the check
     passes and the run holds at 1 kHz (measured: tip RMS 0.48, 0.49, 0.53 mm after 1 s)."""
     import tomllib
-    from ramgen import gaincheck
-    from ramgen.scenario import scenario_from_dict
+    from ramgen.control import gaincheck
+    from ramgen.scenario.parse import scenario_from_dict
     d = tomllib.loads(WELD.read_text())
     d["gains"] = {}
     sc = scenario_from_dict(d, "<weld, derived gains>")

@@ -100,7 +100,7 @@ static const paper_arm_ram_gains GAINS = {
     .e_max = 0.05,                              /* clamp of the primary task error in xdot_r [m] */
 };
 
-/* Metrics accumulated over the run (the same definitions as ramgen.metrics). */
+/* Metrics accumulated over the run (the same definitions as ramgen.report.metrics). */
 typedef struct {
   double sq_err[2]; /* sum of squared primary task errors on t in [1, 10] s [m^2] */
   long n_err;
@@ -221,7 +221,7 @@ int main(int argc, char **argv) {
     printf("RMS primary task error on [1,10] s [m]: n/a (run shorter than 1 s)\n");
   printf("max |tau| [N m]:  %.6f %.6f %.6f\n", m.max_tau[0], m.max_tau[1], m.max_tau[2]);
   printf("sum |dtau| [N m]: %.6f %.6f %.6f\n", m.sum_dtau[0], m.sum_dtau[1], m.sum_dtau[2]);
-  /* After the last step (ramgen.metrics reports the state at the start of the last period). */
+  /* After the last step (ramgen.report.metrics reports the state at the start of the last period). */
   printf("final theta_d4 + theta_d6: %.6f (true %.6f)\n", st.theta_d[3] + st.theta_d[5],
          paper_arm_theta_d_true[3] + paper_arm_theta_d_true[5]);
   if (tau_file) {

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DescriptionError
-from .laws import diag_layout, state_layout
-from .model import GeneratedModel
-from .scenario import Scenario
-from .simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs
+from ramgen.errors import DescriptionError
+from ramgen.control.laws import diag_layout, state_layout
+from ramgen.model.loader import GeneratedModel
+from ramgen.scenario.parse import Scenario
+from ramgen.sim.simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 C_CHUNK = 20000   # periods per call into the C loop
@@ -82,7 +82,7 @@ def _ptr(a: np.ndarray | None):
 
 
 def simulate_c(sc: Scenario, progress=False, save_every: int = 1, states: bool = True):
-    """The closed-loop run of ramgen.simulate.simulate, in C; returns the same Result.
+    """The closed-loop run of ramgen.sim.simulate.simulate, in C; returns the same Result.
 
     The C loop runs chunk by chunk (each a multiple of the vision period, one period
     longer than the chunk to read the state it ends in: q, qd, the controller state and the

@@ -13,9 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from .metrics import identifiable_sums, main_singular_window  # noqa: E402
-from .model import task_rows  # noqa: E402
-from .simulate import Result  # noqa: E402
+from ramgen.report.metrics import identifiable_sums, main_singular_window  # noqa: E402
+from ramgen.model.loader import task_rows  # noqa: E402
+from ramgen.sim.simulate import Result  # noqa: E402
 
 STYLE = {"ram": dict(color="tab:blue", lw=1.3), "ch": dict(color="tab:red", lw=1.0, ls="--")}
 LABEL = {"ram": "RAM", "ch": "C-H"}

@@ -30,7 +30,8 @@ from pathlib import Path
 
 import mpmath
 
-from .robot import DescriptionError, _unknown_keys as _unknown, name_and_description, task_header
+from ramgen.describe.common import _unknown_keys as _unknown, name_and_description, task_header
+from ramgen.errors import DescriptionError
 
 SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance", "joint")
 AXIS_ROWS = {"x": 0, "y": 1, "z": 2}

@@ -10,8 +10,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .layout import Block, Layout
-from .model import GeneratedModel
+from ramgen.model.layout import NO_LIMIT, Block, Layout
+from ramgen.model.loader import GeneratedModel
+from ramgen.model.physical import derived, physical_values
 
 
 def plant_layout(gm: GeneratedModel) -> Layout:
@@ -28,8 +29,6 @@ def plant_layout(gm: GeneratedModel) -> Layout:
         Block("tau_limit", n, 1, "actuator torque limits [N m]: the applied torque is the command "
               "clipped to +-tau_limit (NO_LIMIT: none)")])
 
-
-NO_LIMIT = 1e300   # a torque limit no command reaches (the C API takes finite numbers only)
 
 
 def plant_params(gm: GeneratedModel, disturbance: dict, h: float, theta_d=None, tau_limit=None) -> np.ndarray:
@@ -92,3 +91,17 @@ def build_plant_step(gm: GeneratedModel, substeps: int) -> ca.Function:
         qk, vk = sub(qk, vk, tau, t0 + k * dt, dt, zp)
     return ca.Function(f"{gm.name}_plant_step", [q, qd, tau, t0, zp], [qk, vk],
                        ["q", "qd", "tau", "t", "plant"], ["q_next", "qd_next"])
+
+
+def apply_tool(sc, pp: np.ndarray) -> np.ndarray:
+    """The plant parameter vector ``pp`` with the tool of [plant.tool]: theta_kb of that
+    tool, and theta_d moved by the tool's change (on top of any other true theta_d)."""
+    if not sc.tool:
+        return pp
+    gm = sc.model
+    d = derived(gm, {**physical_values(gm), **sc.tool})
+    L = plant_layout(gm)
+    pp = np.array(pp, dtype=float)
+    pp[L.slice("theta_d")] = pp[L.slice("theta_d")] + (d["theta_d"] - gm.theta_d)
+    pp[L.slice("theta_kb")] = d["theta_kb"]
+    return pp

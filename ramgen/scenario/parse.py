@@ -13,15 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DescriptionError as ScenarioError
-from .laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout, levels
-from .model import GeneratedModel, ModelNotFound, load_model
-from .physical import parse_tool
-from .plant import NO_LIMIT
-from .sensing import Sensing, parse_sensing
+from ramgen.errors import DescriptionError as ScenarioError
+from ramgen.scenario.fields import gain_matrix, get_field, known_keys, number, sub_table, vector
+from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout, levels
+from ramgen.model.loader import GeneratedModel, ModelNotFound, load_model
+from ramgen.model.physical import DELTA_RTOL, TOOL_FIELDS, derived, physical_values
+from ramgen.model.layout import NO_LIMIT
+from ramgen.scenario.sensing import Sensing, parse_sensing
 
 SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
-ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.mujoco_plant)
+ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.sim.mujoco_plant)
 
 
 @dataclass
@@ -62,7 +63,7 @@ class Scenario:
                 out.pop(key, None)
         out.update(self.law_gains.get(law, {}))
         return out
-    derived: tuple = ()                      # gains the file omits, derived (ramgen.gaincheck.derive_gains)
+    derived: tuple = ()                      # gains the file omits, derived (ramgen.control.gaincheck.derive_gains)
     gain_check: str = "refuse"               # the sampled-loop check before a run: refuse | warn | off
 
     @property
@@ -148,82 +149,16 @@ def _engine(src, path, v) -> str:
     return v
 
 
-def _num(src, path, v, *, positive=False, nonneg=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ScenarioError(src, path, f"must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ScenarioError(src, path, f"must be finite, got {v!r}")
-    if positive and not v > 0:
-        raise ScenarioError(src, path, f"must be > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise ScenarioError(src, path, f"must be >= 0, got {v!r}")
-    return v
-
-
-def _vec(src, path, v, n, *, positive=False, nonneg=False):
-    if not isinstance(v, list):
-        raise ScenarioError(src, path, f"must be a list of {n} numbers, got {v!r}")
-    if len(v) != n:
-        raise ScenarioError(src, path, f"must have {n} entries, got {len(v)}")
-    return np.array([_num(src, f"{path}[{i}]", x, positive=positive, nonneg=nonneg)
-                     for i, x in enumerate(v)])
-
-
-def _get(src, table, where, key, default=...):
-    if key not in table:
-        if default is ...:
-            raise ScenarioError(src, f"{where}.{key}", "missing")
-        return default
-    return table[key]
-
-
-def _keys(src, where, table, allowed):
-    """Misspelt fields are errors, not silently ignored."""
-    for k in table:
-        if k not in allowed:
-            raise ScenarioError(src, f"{where}.{k}", f"unknown field (allowed: {', '.join(allowed)})")
-
-
-def _table(src, data, key, required=True):
-    if key not in data:
-        if required:
-            raise ScenarioError(src, key, "missing")
-        return {}
-    if not isinstance(data[key], dict):
-        raise ScenarioError(src, key, "must be a table")
-    return data[key]
-
-
-def _matrix(src, path, v, r, c, *, spd):
-    """A gain matrix: scalar s (s I), list of r numbers (diagonal) or r x c nested list."""
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        s = _num(src, path, v, positive=spd)
-        return s * np.eye(r) if r == c else np.full((r, c), s)
-    if isinstance(v, list) and v and all(not isinstance(x, list) for x in v):
-        d = _vec(src, path, v, r, positive=spd)
-        return np.diag(d) if r == c else d.reshape(r, 1)
-    if isinstance(v, list) and len(v) == r and all(isinstance(x, list) for x in v):
-        A = np.array([_vec(src, f"{path}[{i}]", row, c) for i, row in enumerate(v)])
-        if spd:
-            if not np.allclose(A, A.T, rtol=0, atol=1e-12 * max(1.0, np.abs(A).max())):
-                raise ScenarioError(src, path, "must be symmetric")
-            if np.linalg.eigvalsh(A).min() <= 0:
-                raise ScenarioError(src, path, "must be positive definite")
-        return A
-    raise ScenarioError(src, path, f"must be a number, {r} numbers or a {r}x{c} matrix, got {v!r}")
-
-
 def _parse_points(src, where, row):
     """A row given as points = [...] at times = [...] [s] (strictly increasing)."""
     for k in ("offset", "terms"):
         if k in row:
             raise ScenarioError(src, f"{where}.{k}", "give either offset/terms or points/times, not both")
-    pts, ts = _get(src, row, where, "points"), _get(src, row, where, "times")
+    pts, ts = get_field(src, row, where, "points"), get_field(src, row, where, "times")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ScenarioError(src, f"{where}.points", f"must be a list of at least 2 numbers, got {pts!r}")
-    values = _vec(src, f"{where}.points", pts, len(pts))
-    times = _vec(src, f"{where}.times", ts, len(pts))
+    values = vector(src, f"{where}.points", pts, len(pts))
+    times = vector(src, f"{where}.times", ts, len(pts))
     if np.any(np.diff(times) <= 0):
         raise ScenarioError(src, f"{where}.times", "must be strictly increasing")
     return ("points", times, values)
@@ -279,18 +214,18 @@ def _gains(src, where, table, known) -> dict:
         if b.rows == 1 and b.cols == 1:
             if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
                 v = v[0]   # the per-row list of a one-row task set
-            val = _num(src, f"{where}.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
+            val = number(src, f"{where}.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
             gains[key] = np.array([[val]])
         elif b.cols == 1:
             if isinstance(v, list):
                 if len(v) != b.rows:
                     raise ScenarioError(src, f"{where}.{key}", f"must be a number or a list of {b.rows} numbers "
                                         f"(one per row), got {len(v)}")
-                gains[key] = _vec(src, f"{where}.{key}", v, b.rows, positive=True).reshape(-1, 1)
+                gains[key] = vector(src, f"{where}.{key}", v, b.rows, positive=True).reshape(-1, 1)
             else:
-                gains[key] = np.full((b.rows, 1), _num(src, f"{where}.{key}", v, positive=True))
+                gains[key] = np.full((b.rows, 1), number(src, f"{where}.{key}", v, positive=True))
         else:
-            gains[key] = _matrix(src, f"{where}.{key}", v, b.rows, b.cols,
+            gains[key] = gain_matrix(src, f"{where}.{key}", v, b.rows, b.cols,
                                  spd=key in SPD_GAINS or re.fullmatch(r"Km[0-9]+", key) is not None)
     return gains
 
@@ -311,9 +246,9 @@ NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, esti
 def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
     """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
     loading generated/<robot> again (sweeps build many scenarios of one robot)."""
-    head = _table(src, data, "scenario")
-    _keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution", "gain_check"))
-    robot = _get(src, head, "scenario", "robot")
+    head = sub_table(src, data, "scenario")
+    known_keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution", "gain_check"))
+    robot = get_field(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
     try:
@@ -324,47 +259,47 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         raise ScenarioError(src, "scenario.robot", f"no controller for {robot!r}: "
                             f"{gm.manifest['controllers_unsupported']}")
     n, m = gm.n, gm.m
-    duration = _num(src, "scenario.duration", _get(src, head, "scenario", "duration"), positive=True)
-    rate = _num(src, "scenario.rate", _get(src, head, "scenario", "rate"), positive=True)
-    res = _get(src, head, "scenario", "resolution", None)
-    opts = _options(src, str(_get(src, head, "scenario", "scheme", "ram")),
-                    str(_get(src, head, "scenario", "law", "default")),
+    duration = number(src, "scenario.duration", get_field(src, head, "scenario", "duration"), positive=True)
+    rate = number(src, "scenario.rate", get_field(src, head, "scenario", "rate"), positive=True)
+    res = get_field(src, head, "scenario", "resolution", None)
+    opts = _options(src, str(get_field(src, head, "scenario", "scheme", "ram")),
+                    str(get_field(src, head, "scenario", "law", "default")),
                     None if res is None else str(res))
     if int(round(duration * rate)) < 1:
         raise ScenarioError(src, "scenario.duration", f"shorter than one control period (1/{rate:g} s)")
-    gain_check = _get(src, head, "scenario", "gain_check", "refuse")
+    gain_check = get_field(src, head, "scenario", "gain_check", "refuse")
     if gain_check not in GAIN_CHECK:
         raise ScenarioError(src, "scenario.gain_check", f"must be one of {', '.join(GAIN_CHECK)}, got {gain_check!r}")
 
-    ini = _table(src, data, "initial")
-    _keys(src, "initial", ini, ("q", "q_deg", "qd"))
+    ini = sub_table(src, data, "initial")
+    known_keys(src, "initial", ini, ("q", "q_deg", "qd"))
     if ("q" in ini) == ("q_deg" in ini):
         raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
-    q0 = (_vec(src, "initial.q", ini["q"], n) if "q" in ini
-          else np.radians(_vec(src, "initial.q_deg", ini["q_deg"], n)))
-    qd0 = _vec(src, "initial.qd", _get(src, ini, "initial", "qd"), n)
+    q0 = (vector(src, "initial.q", ini["q"], n) if "q" in ini
+          else np.radians(vector(src, "initial.q_deg", ini["q_deg"], n)))
+    qd0 = vector(src, "initial.qd", get_field(src, ini, "initial", "qd"), n)
 
-    plant = _table(src, data, "plant")
-    _keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
+    plant = sub_table(src, data, "plant")
+    known_keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
     engine = _engine(src, "plant.engine", plant.get("engine", "builtin"))
-    substep = _num(src, "plant.substep", _get(src, plant, "plant", "substep"), positive=True)
-    ve = _get(src, plant, "plant", "vision_every", 1)
+    substep = number(src, "plant.substep", get_field(src, plant, "plant", "substep"), positive=True)
+    ve = get_field(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
-    sensing, ve_s = parse_sensing(src, _table(src, data, "sensing", required=False), n, m)
+    sensing, ve_s = parse_sensing(src, sub_table(src, data, "sensing", required=False), n, m)
     if ve_s is not None:
         if "vision_every" in plant:
             raise ScenarioError(src, "sensing.vision_every", "give one of plant.vision_every or sensing.vision_every")
         ve = ve_s
 
-    dist = _table(src, data, "disturbance", required=False)
-    _keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
+    dist = sub_table(src, data, "disturbance", required=False)
+    known_keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
     disturbance = {
-        "viscous": _vec(src, "disturbance.viscous", dist.get("viscous", [0.0] * n), n, nonneg=True),
-        "coulomb": _vec(src, "disturbance.coulomb", dist.get("coulomb", [0.0] * n), n, nonneg=True),
-        "bias": _vec(src, "disturbance.bias", dist.get("bias", [0.0] * n), n),
-        "amplitude": _vec(src, "disturbance.amplitude", dist.get("amplitude", [0.0] * n), n),
-        "frequency_hz": _num(src, "disturbance.frequency_hz", dist.get("frequency_hz", 0.0), nonneg=True),
+        "viscous": vector(src, "disturbance.viscous", dist.get("viscous", [0.0] * n), n, nonneg=True),
+        "coulomb": vector(src, "disturbance.coulomb", dist.get("coulomb", [0.0] * n), n, nonneg=True),
+        "bias": vector(src, "disturbance.bias", dist.get("bias", [0.0] * n), n),
+        "amplitude": vector(src, "disturbance.amplitude", dist.get("amplitude", [0.0] * n), n),
+        "frequency_hz": number(src, "disturbance.frequency_hz", dist.get("frequency_hz", 0.0), nonneg=True),
     }
 
     traj = data.get("trajectory")
@@ -377,11 +312,11 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         where = f"trajectory[{r}]"
         if not isinstance(row, dict):
             raise ScenarioError(src, where, "must be a table")
-        _keys(src, where, row, ("offset", "terms", "points", "times"))
+        known_keys(src, where, row, ("offset", "terms", "points", "times"))
         if "points" in row or "times" in row:
             trajectory.append(_parse_points(src, where, row))
             continue
-        off = _num(src, f"{where}.offset", _get(src, row, where, "offset"))
+        off = number(src, f"{where}.offset", get_field(src, row, where, "offset"))
         terms = []
         raw_terms = row.get("terms", [])
         if not isinstance(raw_terms, list):
@@ -391,14 +326,14 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
             tw = f"{where}.terms[{k}]"
             if not isinstance(tm, dict):
                 raise ScenarioError(src, tw, "must be a table")
-            _keys(src, tw, tm, ("amplitude", "frequency_hz", "phase_deg"))
-            a = _num(src, f"{tw}.amplitude", _get(src, tm, tw, "amplitude"))
-            f = _num(src, f"{tw}.frequency_hz", _get(src, tm, tw, "frequency_hz"), nonneg=True)
-            ph = _num(src, f"{tw}.phase_deg", tm.get("phase_deg", 0.0))
+            known_keys(src, tw, tm, ("amplitude", "frequency_hz", "phase_deg"))
+            a = number(src, f"{tw}.amplitude", get_field(src, tm, tw, "amplitude"))
+            f = number(src, f"{tw}.frequency_hz", get_field(src, tm, tw, "frequency_hz"), nonneg=True)
+            ph = number(src, f"{tw}.phase_deg", tm.get("phase_deg", 0.0))
             terms.append((a, 2 * math.pi * f, math.radians(ph)))
         trajectory.append((off, terms))
 
-    graw = _table(src, data, "gains")
+    graw = sub_table(src, data, "gains")
     known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
     _level_gains(src, "gains", graw, known, gm)
     gain_table = _gains(src, "gains", {k: v for k, v in graw.items() if k not in LAWS}, known)
@@ -412,33 +347,33 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
             law_gains[law] = _gains(src, f"gains.{law}", graw[law], known)
     gains = _law_gains(gain_table, law_gains, opts.law)
 
-    est = _table(src, data, "estimates")
-    _keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))
+    est = sub_table(src, data, "estimates")
+    known_keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))
     pd, pk = len(gm.theta_d), len(gm.theta_k)
     if ("theta_d" in est) == ("theta_d_scale" in est):
         raise ScenarioError(src, "estimates.theta_d", "give exactly one of theta_d or theta_d_scale")
-    theta_d0 = (_vec(src, "estimates.theta_d", est["theta_d"], pd) if "theta_d" in est
-                else _num(src, "estimates.theta_d_scale", est["theta_d_scale"], positive=True) * gm.theta_d)
-    theta_k0 = _vec(src, "estimates.theta_k", _get(src, est, "estimates", "theta_k"), pk)
+    theta_d0 = (vector(src, "estimates.theta_d", est["theta_d"], pd) if "theta_d" in est
+                else number(src, "estimates.theta_d_scale", est["theta_d_scale"], positive=True) * gm.theta_d)
+    theta_k0 = vector(src, "estimates.theta_k", get_field(src, est, "estimates", "theta_k"), pk)
     tdk = est.get("theta_dk", "product")
     if tdk == "product":
         theta_dk0 = np.asarray(gm.f("theta_dk")(theta_d0, theta_k0)).ravel()
     else:
-        theta_dk0 = _vec(src, "estimates.theta_dk", tdk, len(gm.manifest["coupling"]))
+        theta_dk0 = vector(src, "estimates.theta_dk", tdk, len(gm.manifest["coupling"]))
     estimates = {
         "theta_d": theta_d0, "theta_k": theta_k0, "theta_dk": theta_dk0,
-        "D": _vec(src, "estimates.D", est.get("D", [0.0] * n), n, nonneg=True),
-        "P_d": _matrix(src, "estimates.P_d", _get(src, est, "estimates", "P_d"), pd, pd, spd=True),
-        "P_k": _matrix(src, "estimates.P_k", _get(src, est, "estimates", "P_k"), pk, pk, spd=True),
+        "D": vector(src, "estimates.D", est.get("D", [0.0] * n), n, nonneg=True),
+        "P_d": gain_matrix(src, "estimates.P_d", get_field(src, est, "estimates", "P_d"), pd, pd, spd=True),
+        "P_k": gain_matrix(src, "estimates.P_k", get_field(src, est, "estimates", "P_k"), pk, pk, spd=True),
     }
-    lim = _table(src, data, "limits", required=False)
-    _keys(src, "limits", lim, ("tau_max", "torque"))
-    tau_max = _num(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
+    lim = sub_table(src, data, "limits", required=False)
+    known_keys(src, "limits", lim, ("tau_max", "torque"))
+    tau_max = number(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
     tau_limit = None
     if "torque" in lim:
         v = lim["torque"]
-        tau_limit = (np.full(n, _num(src, "limits.torque", v, positive=True)) if not isinstance(v, list)
-                     else _vec(src, "limits.torque", v, n, positive=True))
+        tau_limit = (np.full(n, number(src, "limits.torque", v, positive=True)) if not isinstance(v, list)
+                     else vector(src, "limits.torque", v, n, positive=True))
     for key in data:
         if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
                        "estimates", "limits", "sensing", "sweep"):
@@ -459,7 +394,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
 
 def derive_missing(sc: Scenario, names) -> Scenario:
     """The scenario with the gains ``names`` derived from the robot's inertia and the rate."""
-    from .gaincheck import derive_gains
+    from ramgen.control.gaincheck import derive_gains
     keep = {k: v for k, v in sc.gains.items() if k not in names}
     need = tuple(b.name for b in gains_layout(sc.model, sc.options).blocks
                  if b.name not in NOT_GAINS and b.name not in keep)
@@ -483,3 +418,28 @@ def load_scenario(path: str | Path, model: GeneratedModel | None = None) -> Scen
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, "<toml>", f"not valid TOML ({exc})") from None
     return scenario_from_dict(data, src, model)
+
+
+def parse_tool(src: str, gm, table) -> dict:
+    """[plant.tool] -> {symbol: value}; refused when the robot has no tool or when the
+    tool changes the equivalent link's COM angle (a constant of the generated model)."""
+    if not isinstance(table, dict):
+        raise ScenarioError(src, "plant.tool", "must be a table")
+    if not table:
+        return {}
+    known_keys(src, "plant.tool", table, tuple(TOOL_FIELDS))
+    if "equivalent_link" not in gm.manifest:
+        raise ScenarioError(src, "plant.tool", f"robot {gm.name!r} has no tool")
+    out = {}
+    for key, v in table.items():
+        x = number(src, f"plant.tool.{key}", v, positive=key != "deflection_deg")
+        out[TOOL_FIELDS[key]] = math.radians(x) if key == "deflection_deg" else x
+    nominal = physical_values(gm)
+    d0 = gm.manifest["equivalent_link"]["delta"]["value"]
+    d1 = derived(gm, {**nominal, **out})["equivalent_link"][f"delta{gm.n}e"]
+    if abs(d1 - d0) > DELTA_RTOL * max(1.0, abs(d0)):
+        key = next(k for k in table if k != "inertia" and k != "length")
+        raise ScenarioError(src, f"plant.tool.{key}",
+                            f"moves the equivalent link's COM angle delta{gm.n}e from {d0:.6g} to {d1:.6g} rad, "
+                            "a constant of the generated dynamics (generate a robot with that tool)")
+    return out

@@ -76,3 +76,6 @@ class Layout:
     def describe(self) -> list[dict]:
         return [{"name": b.name, "rows": b.rows, "cols": b.cols, "size": b.size, "offset": self.offsets[b.name],
                  "doc": b.doc} for b in self.blocks]
+
+
+NO_LIMIT = 1e300   # a torque limit no command reaches (the C API takes finite numbers only)

@@ -45,7 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import ScenarioError, scenario_from_dict
+from ramgen.scenario.parse import ScenarioError, scenario_from_dict
+from ramgen.sweep.stats import field_bins, primary_rms, wilson
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-uniform": ("low", "high"),
                  "choice": ("values",), "grid": ("values",)}
@@ -223,7 +224,7 @@ _CACHE: dict = {}
 
 
 def _model(robot):
-    from .model import load_model
+    from ramgen.model.loader import load_model
     if robot not in _CACHE:
         _CACHE[robot] = load_model(robot)
     return _CACHE[robot]
@@ -235,7 +236,7 @@ def build(job: dict, params: dict, scheme: str):
     robot = data.get("scenario", {}).get("robot") if isinstance(data.get("scenario"), dict) else None
     gm = None
     if isinstance(robot, str) and re.fullmatch(r"[a-z][a-z0-9_]*", robot):
-        from .model import ModelNotFound
+        from ramgen.model.loader import ModelNotFound
         try:
             gm = _model(robot)
         except ModelNotFound:   # scenario_from_dict says so in one line
@@ -247,13 +248,13 @@ def build(job: dict, params: dict, scheme: str):
 
 def run_metrics(r) -> dict:
     """The per-run metrics of metrics.json that a sweep keeps (the same function)."""
-    from .metrics import run_metrics as metrics_of_run
+    from ramgen.report.metrics import run_metrics as metrics_of_run
     return metrics_of_run(r)
 
 
 def run_one(job: dict, index: int, scheme: str) -> dict:
-    from .cbackend import simulate_c
-    from .simulate import simulate
+    from ramgen.sim.cbackend import simulate_c
+    from ramgen.sim.simulate import simulate
     params = sample(job["entries"], job["seed"], index)
     sc = build(job, params, scheme)
     t0 = time.perf_counter()
@@ -316,7 +317,7 @@ def plan(path: Path, samples: int, seed: int, schemes: tuple, backend: str, over
          check_samples: bool = True, sweep_file: Path | None = None) -> Plan:
     """Everything checked before anything runs or is written.  ``sweep_file``: a file with
     the [sweep] table to use instead of the scenario's own."""
-    from .scenario import load_scenario
+    from ramgen.scenario.parse import load_scenario
     src = str(path)
     if samples <= 0:
         raise SweepError(f"ramgen sweep: --samples must be >= 1, got {samples}")
@@ -474,7 +475,7 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
         else:
             from distributed import as_completed
             if p.backend == "c":
-                from .cbackend import library
+                from ramgen.sim.cbackend import library
                 library(_model(p.data["scenario"]["robot"]))  # once here; workers find it in the cache
             futs = [client.submit(run_batch, job, b, pure=False) for b in batches(todo, size)]
             try:
@@ -497,33 +498,10 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
 
 # --- summary and figures -----------------------------------------------------------------------
 
-def wilson(k: int, n: int, z: float = 1.959963984540054) -> list:
-    """The Wilson score interval of a binomial proportion k / n (95 % by default)."""
-    if n == 0:
-        return [None, None]
-    ph = k / n
-    den = 1 + z * z / n
-    c = (ph + z * z / (2 * n)) / den
-    hw = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / den
-    return [max(0.0, min(ph, c - hw)), min(1.0, max(ph, c + hw))]   # round-off kept off the wrong side
-
-
 def window_of(rows) -> str:
     """The headline window: [1,10] when the runs reach into it, else [0,10]."""
     r = rows[0]["task_errors"]
     return "[1,10]" if r.get("[1,10]", {}).get("rms", [None])[0] is not None else "[0,10]"
-
-
-def primary_rms(row, window, rows_primary) -> float:
-    """RMS of the primary task's error vector (x1: the tip distance) on the window; inf
-    when the run diverged or the window holds no finite sample."""
-    if row["diverged"]:
-        return math.inf
-    rms = row["task_errors"][window]["rms"]
-    vals = [rms[i] for i in rows_primary]
-    if any(v is None for v in vals):
-        return math.inf
-    return math.sqrt(sum(v * v for v in vals))
 
 
 def _quant(v) -> dict:
@@ -575,7 +553,7 @@ def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None
                           "median_ratio": _median_ratio([ea[i] for i in common], [eb[i] for i in common])}
     (out / "summary.json").write_text(json.dumps(summ, indent=2, sort_keys=True) + "\n")
     write_csv(rows, out / "runs.csv")
-    from .sweep_plots import sweep_figures
+    from ramgen.sweep.plots import sweep_figures
     sweep_figures(p, by, win, prim, out)
     return summ
 
@@ -583,19 +561,6 @@ def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None
 def _median_ratio(a, b):
     r = [x / y for x, y in zip(a, b) if math.isfinite(x) and math.isfinite(y) and y > 0]
     return float(np.median(r)) if r else None
-
-
-def field_bins(e: Entry, values):
-    """Group labels of a swept field's values: each value of grid/choice, else 6 quantile bins."""
-    if e.dist in ("grid", "choice"):
-        labels = [json.dumps(v) for v in values]
-        order = [json.dumps(v) for v in e.args["values"]]
-        return labels, list(dict.fromkeys(order))
-    v = np.asarray(values, dtype=float)
-    edges = np.unique(np.quantile(v, np.linspace(0, 1, 7)))
-    idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, max(0, len(edges) - 2))
-    names = [f"[{edges[i]:.4g}, {edges[i + 1]:.4g}]" for i in range(len(edges) - 1)] or [f"{v[0]:.4g}"]
-    return [names[i] for i in idx], names
 
 
 def _by_field(e: Entry, rs, ok) -> list:
@@ -661,8 +626,8 @@ def add_parser(sub, finite_positive):
 
 
 def cmd_sweep(args) -> int:
-    from .cli import check_out
-    from .scenario import load_scenario
+    from ramgen.output import check_out
+    from ramgen.scenario.parse import load_scenario
     check_out(args.out)
     if args.workers < 0:
         raise SweepError(f"ramgen sweep: --workers must be >= 0, got {args.workers}")

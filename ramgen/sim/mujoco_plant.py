@@ -1,6 +1,6 @@
 """The MuJoCo plant: the robot as an independent dynamics engine, ``[plant] engine = "mujoco"``.
 
-The robot is loaded into MuJoCo from the MJCF that ``ramgen.mjcf`` writes from its robot
+The robot is loaded into MuJoCo from the MJCF that ``ramgen.sim.mjcf`` writes from its robot
 file (the tool welded to the tip link, no geoms, no joint damping, armature, friction loss
 or contacts, the robot file's gravity).  Each control period holds the command (ZOH) on
 one torque motor per joint, clipped by MuJoCo to the actuator limits of ``[limits]
@@ -8,9 +8,9 @@ torque``, and advances with ``substeps`` calls of ``mj_step`` under MuJoCo's RK4
 integrator at dt = h / substeps.  The disturbance of eq. 69 enters as the generalized
 force ``qfrc_applied``, written by a control callback at every RK4 stage from that stage's
 time and velocity (as the built-in plant evaluates it), so both plants integrate the same
-ODE with the same method.  The task values are read from MuJoCo's sites (``ramgen.mjcf``
+ODE with the same method.  The task values are read from MuJoCo's sites (``ramgen.sim.mjcf``
 puts one at every frame a task reads) and pass through the same sensing model as the
-built-in plant's (``ramgen.simulate.sense``).
+built-in plant's (``ramgen.sim.simulate.sense``).
 
 The true inertial parameters are the robot file's, with ``[plant.tool]``'s true tool for
 a planar chain; a plant theta_d given only as a vector (no physical bodies behind it) has
@@ -28,11 +28,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from .errors import DescriptionError
-from .laws import diag_layout, state_layout
-from .mjcf import robot_file, robot_mjcf
-from .scenario import Scenario
-from .simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,
+from ramgen.errors import DescriptionError
+from ramgen.control.laws import diag_layout, state_layout
+from ramgen.sim.mjcf import robot_file, robot_mjcf
+from ramgen.scenario.parse import Scenario
+from ramgen.sim.simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,
                        period_inputs_size, sense, sensing_inputs)
 
 ENGINE = "mujoco"
@@ -59,7 +59,7 @@ def task_specs(gm) -> list[tuple]:
             else:
                 out.append(("squared_distance", (t["frame_from"], t["frame_to"]), (0,)))
         return out
-    from .derive.robot import load_robot
+    from ramgen.describe.load import load_robot
     robot = load_robot(robot_file(gm))
     out = []
     for t in robot.tasks:
@@ -93,7 +93,7 @@ class MujocoPlant:
         self.omega = 2 * np.pi * d["frequency_hz"]
         names = [self.model.site(i).name for i in range(self.model.nsite)]
         self.tasks = [(kind, [names.index(s) for s in sites], rows) for kind, sites, rows in task_specs(gm)]
-        self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.mjcf)
+        self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.sim.mjcf)
         self._qvel, self._applied = self.data.qvel, self.data.qfrc_applied   # views into mjData
         W = mj.mjtWarning
         self._bad = [self.data.warning[int(w)] for w in (W.mjWARN_BADQPOS, W.mjWARN_BADQVEL, W.mjWARN_BADQACC,
@@ -199,7 +199,7 @@ def c_controller(sc: Scenario):
     """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag);
     a status other than OK (non-finite input or result: tau = 0, state untouched) comes back as
     a non-finite tau, which the loop reports as a divergence as the built-in C loop does."""
-    from .cbackend import library
+    from ramgen.sim.cbackend import library
     gm, opts = sc.model, sc.options
     cvars = gm.manifest.get("c_controllers", {})
     if opts.tag not in cvars:
@@ -232,7 +232,7 @@ def casadi_controller(sc: Scenario, ctrl: ca.Function | None = None):
 
 def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int = 1, backend: str = "casadi",
                     ctrl: ca.Function | None = None):
-    """The closed loop of ramgen.simulate.simulate with the MuJoCo plant; the same Result
+    """The closed loop of ramgen.sim.simulate.simulate with the MuJoCo plant; the same Result
     (``meta["plant"] = "mujoco"``).  ``backend``: "casadi" (the controller's CasADi step,
     ``ctrl`` if given) or "c" (the generated C step)."""
     gm, opts = sc.model, sc.options
@@ -295,7 +295,7 @@ def open_loop_difference(gm, h: float, substeps: int, disturbance: dict, taus, q
     |q| difference, the largest |qd| difference relative to max(1, |qd|), and the built-in
     plant's final (q, qd).  ``pp``: the built-in plant's parameter vector (default: the
     model's true parameters with ``disturbance`` and ``tau_limit``)."""
-    from .plant import build_plant_step, plant_params
+    from ramgen.sim.plant import build_plant_step, plant_params
     plant = MujocoPlant(gm, h, substeps, disturbance, tau_limit, tool)
     step = build_plant_step(gm, substeps)
     pp = plant_params(gm, disturbance, h, tau_limit=tau_limit) if pp is None else pp

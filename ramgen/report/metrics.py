@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import task_rows as model_task_rows
-from .simulate import Result
+from ramgen.model.loader import task_rows as model_task_rows
+from ramgen.sim.simulate import Result
 
 WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
 
@@ -52,7 +52,7 @@ def task_error_stats(r: Result, t0: float, t1: float) -> dict:
 
 
 def task_rows(gm) -> list[tuple[str, str]]:
-    """(name, unit) of every task row (``ramgen.model.task_rows``)."""
+    """(name, unit) of every task row (``ramgen.model.loader.task_rows``)."""
     return [(r.name, r.unit) for r in model_task_rows(gm.tasks)]
 
 

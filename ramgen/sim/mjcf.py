@@ -41,8 +41,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .errors import DescriptionError
-from .paths import DATA
+from ramgen.errors import DescriptionError
+from ramgen.paths import DATA
 
 
 def _f(x) -> str:
@@ -152,8 +152,8 @@ def _mat(R) -> np.ndarray:
 
 def spatial_mjcf(robot_file: Path, substep: float, tau_limit=None) -> str:
     """MJCF of a URDF robot file (the robot TOML: URDF, base, tip, lock, gravity, tool)."""
-    from .derive.robot import load_robot
-    from .derive.urdf import _inertial, axis_rotation, parse_urdf, unit_circle
+    from ramgen.describe.load import load_robot
+    from ramgen.describe.urdf import _inertial, axis_rotation, parse_urdf, unit_circle
     robot = load_robot(robot_file)   # validates the file as the generator does
     import tomllib
     head = tomllib.loads(Path(robot_file).read_text(encoding="utf-8"))["robot"]

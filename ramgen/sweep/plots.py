@@ -11,12 +11,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ramgen.sweep.stats import field_bins, primary_rms, wilson  # noqa: E402
+
 COLOR = {"ram": "tab:blue", "ch": "tab:red"}
 LABEL = {"ram": "RAM", "ch": "C-H"}
 
 
 def sweep_figures(p, by: dict, win: str, prim: list, out: Path):
-    from .sweep import field_bins, primary_rms, wilson
     err = {s: np.array([primary_rms(r, win, prim) for r in rs]) for s, rs in by.items() if rs}
 
     fig, ax = plt.subplots(figsize=(7, 4))

@@ -103,7 +103,7 @@ class Sensing:
 
 
 def _int(src, path, v, lo):
-    from .scenario import ScenarioError
+    from ramgen.scenario.fields import ScenarioError
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         raise ScenarioError(src, path, f"must be an integer >= {lo}, got {v!r}")
     return v
@@ -111,8 +111,8 @@ def _int(src, path, v, lo):
 
 def parse_sensing(src: str, table: dict, n: int, m: int) -> tuple[Sensing, int | None]:
     """The [sensing] table -> (Sensing, vision_every or None when not given here)."""
-    from .scenario import ScenarioError, _keys, _num
-    _keys(src, "sensing", table, FIELDS)
+    from ramgen.scenario.fields import ScenarioError, known_keys, number
+    known_keys(src, "sensing", table, FIELDS)
 
     def per(key, size, what):
         v = table[key]
@@ -124,7 +124,7 @@ def parse_sensing(src: str, table: dict, n: int, m: int) -> tuple[Sensing, int |
 
     noise = ()
     if "vision_noise" in table:
-        noise = tuple(_num(src, f"sensing.vision_noise", x, nonneg=True) for x in per("vision_noise", m, "task rows"))
+        noise = tuple(number(src, f"sensing.vision_noise", x, nonneg=True) for x in per("vision_noise", m, "task rows"))
     lat = _int(src, "sensing.vision_latency", table.get("vision_latency", 0), 0)
     if lat > MAX_LATENCY:
         raise ScenarioError(src, "sensing.vision_latency", f"must be <= {MAX_LATENCY} periods, got {lat}")
@@ -134,6 +134,6 @@ def parse_sensing(src: str, table: dict, n: int, m: int) -> tuple[Sensing, int |
         counts = tuple(_int(src, "sensing.encoder_counts", c, 1) for c in per("encoder_counts", n, "joints"))
     fc = None
     if "velocity_cutoff_hz" in table:
-        fc = _num(src, "sensing.velocity_cutoff_hz", table["velocity_cutoff_hz"], positive=True)
+        fc = number(src, "sensing.velocity_cutoff_hz", table["velocity_cutoff_hz"], positive=True)
     seed = _int(src, "sensing.seed", table.get("seed", 0), 0)
     return Sensing(noise, lat, counts, fc, seed), every

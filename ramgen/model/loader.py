@@ -8,7 +8,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .paths import generated_dir
+from ramgen.paths import generated_dir
 
 
 class ModelNotFound(FileNotFoundError):

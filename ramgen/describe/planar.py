@@ -6,14 +6,11 @@ returns a frozen :class:`Robot`.  Nothing here assumes a particular number of li
 """
 from __future__ import annotations
 
-import hashlib
 import math
-import re
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
+from ramgen.describe.common import _number, _table, _unknown_keys, name_and_description, task_header  # noqa: F401
 
 TASK_KINDS = ("tip_position", "squared_distance", "joint")
 PARAMETER_SETS = ("minimal", "appendix2")
@@ -62,33 +59,6 @@ class Robot:
     def frames(self) -> tuple[str, ...]:
         """Points along the chain that tasks may refer to (joint1 is the base)."""
         return tuple(f"joint{i + 1}" for i in range(self.n)) + ("tip",)
-
-
-def _number(src: str, where: str, table: dict, key: str, *, positive: bool, allow_zero=False):
-    path = f"{where}.{key}"
-    if key not in table:
-        raise DescriptionError(src, path, "missing")
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise DescriptionError(src, path, f"must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise DescriptionError(src, path, f"must be finite, got {v!r}")
-    if positive and not (v > 0 or (allow_zero and v == 0)):
-        raise DescriptionError(src, path, f"must be {'>= 0' if allow_zero else '> 0'}, got {v!r}")
-    return v
-
-
-def _table(src: str, where: str, v) -> dict:
-    if not isinstance(v, dict):
-        raise DescriptionError(src, where, f"must be a table, got {type(v).__name__}")
-    return v
-
-
-def _unknown_keys(src: str, where: str, table: dict, allowed: tuple[str, ...]):
-    for k in table:
-        if k not in allowed:
-            raise DescriptionError(src, f"{where}.{k}", f"unknown field (allowed: {', '.join(allowed)})")
 
 
 def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> Robot:
@@ -200,32 +170,6 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
                  source_hash=source_hash)
 
 
-def name_and_description(src: str, head: dict) -> tuple[str, str]:
-    """The [robot] table's name (a C identifier) and one-line description, checked."""
-    name = head.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", name or ""):
-        raise DescriptionError(src, "robot.name", f"must be a lower-case C identifier, got {name!r}")
-    desc = head.get("description", "")
-    if not isinstance(desc, str) or not desc.isprintable():
-        raise DescriptionError(src, "robot.description", "must be a one-line string")
-    return name, desc
-
-
-def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):
-    """A task table's common fields, checked: (table, name, kind)."""
-    tk = _table(src, where, tk)
-    _unknown_keys(src, where, tk, allowed)
-    tname = tk.get("name")
-    if not isinstance(tname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", tname or ""):
-        raise DescriptionError(src, f"{where}.name", f"must be a lower-case identifier, got {tname!r}")
-    if tname in (t.name for t in tasks):
-        raise DescriptionError(src, f"{where}.name", f"duplicate task name {tname!r}")
-    kind = tk.get("kind")
-    if kind not in kinds:
-        raise DescriptionError(src, f"{where}.kind", f"unknown task {kind!r} (known: {', '.join(kinds)})")
-    return tk, tname, kind
-
-
 def _task_dim(t: Task) -> int:
     return 2 if t.kind == "tip_position" else 1
 
@@ -233,22 +177,3 @@ def _task_dim(t: Task) -> int:
 def task_dim(t: Task) -> int:
     """Dimension of a task's output."""
     return _task_dim(t)
-
-
-def load_robot(path: str | Path) -> Robot:
-    """Read and validate a robot TOML file."""
-    path = Path(path)
-    src = str(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DescriptionError(src, "<file>", f"cannot read ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DescriptionError(src, "<toml>", f"not valid TOML ({exc})") from None
-    head = data.get("robot")
-    if isinstance(head, dict) and "urdf" in head:  # a spatial arm described by a URDF
-        from .urdf import robot_from_urdf_dict
-        return robot_from_urdf_dict(data, path, src, hashlib.sha256(raw).hexdigest())
-    return robot_from_dict(data, src, hashlib.sha256(raw).hexdigest())

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
-from .model import GeneratedModel
-from .physical import apply_tool
-from .plant import build_plant_step, plant_layout, plant_params
-from .scenario import Scenario
-from .sensing import Sensing
+from ramgen.control.laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
+from ramgen.model.loader import GeneratedModel
+from ramgen.sim.plant import apply_tool
+from ramgen.sim.plant import build_plant_step, plant_layout, plant_params
+from ramgen.scenario.parse import Scenario
+from ramgen.scenario.sensing import Sensing
 
 CHUNK = 250
 MAX_STEPS = 10 ** 8   # periods in one run; longer requests are refused up front
@@ -115,7 +115,7 @@ def closed_loop(gm: GeneratedModel, opts: LawOptions, substeps: int, ctrl: ca.Fu
                 sensing: Sensing | None = None, h: float | None = None):
     """One period: (z = [q, qd, state, sensing state], w = [t, xd, xd', xd'', vision?, noise?],
     gains, plant).  The sensing state is the held image (ideal sensing), or the delay line
-    of the last ``vision_latency`` images, then the encoder filter (ramgen.sensing)."""
+    of the last ``vision_latency`` images, then the encoder filter (ramgen.scenario.sensing)."""
     n, m = gm.n, gm.m
     se = sensing or Sensing()
     SL, GL, PL = state_layout(gm, opts), gains_layout(gm, opts), plant_layout(gm)

@@ -109,7 +109,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .laws import LAMBDA_B_C
+from ramgen.control.laws import LAMBDA_B_C
 
 SAMPLES = 60
 PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run when shorter)
@@ -143,7 +143,7 @@ def plant_theta_d(sc) -> np.ndarray:
     gm = sc.model
     th = gm.theta_d if sc.plant_theta_d is None else np.asarray(sc.plant_theta_d, float)
     if sc.tool:
-        from .physical import derived, physical_values
+        from ramgen.model.physical import derived, physical_values
         th = th + (derived(gm, {**physical_values(gm), **sc.tool})["theta_d"] - gm.theta_d)
     return th
 

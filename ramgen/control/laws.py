@@ -133,10 +133,10 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .layout import Block, Layout
-from .model import GeneratedModel
-from .priority import MAX_LEVEL_ROWS, Config, damping_floor_sq, resolve, saturation_scale
-from .priority import sym_inv as _sym_inv
+from ramgen.model.layout import Block, Layout
+from ramgen.model.loader import GeneratedModel
+from ramgen.control.priority import MAX_LEVEL_ROWS, Config, damping_floor_sq, resolve, saturation_scale
+from ramgen.control.priority import sym_inv as _sym_inv
 
 SCHEMES = ("ram", "ch")
 LAWS = ("paper", "default")
@@ -324,7 +324,7 @@ def diag_layout(gm: GeneratedModel) -> Layout:
 
 class _Resolution:
     """Reference joint velocity qdr(q, theta_k, x, xd, xd_dot) and its diagnostics: the
-    recursive k-level resolution of ramgen/priority.py."""
+    recursive k-level resolution of ramgen/control/priority.py."""
 
     def __init__(self, gm: GeneratedModel, opts: LawOptions, g: dict):
         self.gm, self.opts, self.g = gm, opts, g

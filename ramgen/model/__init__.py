@@ -1,0 +1,1 @@
+"""A derived robot model as the runtime sees it: manifest, CasADi Functions, layouts, physical values."""

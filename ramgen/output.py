@@ -1,0 +1,52 @@
+"""Results folders: the ``--out`` check and staged publishing (nothing half-written)."""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from ramgen.errors import UsageError
+
+
+def check_out(out: Path) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"ramgen: --out: {out} exists and is not a folder")
+    return out
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def staged_output(out: Path):
+    """A temporary folder beside ``out`` (same filesystem), published into ``out`` only
+    when the block succeeds: a new ``out`` appears whole (one rename); into an existing
+    one the files are moved one by one."""
+    out = check_out(out)
+    parent = out.resolve().parent
+    made = []
+    for d in reversed([parent, *parent.parents]):
+        if not d.exists():
+            d.mkdir()
+            made.append(d)
+    tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a result folder follows the umask
+    try:
+        yield tmp
+        if not out.exists():
+            os.replace(tmp, out)
+        else:
+            for p in sorted(tmp.iterdir()):
+                os.replace(p, out / p.name)
+    except BaseException:
+        if made:  # the folders this run created hold nothing else
+            shutil.rmtree(made[0], ignore_errors=True)
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

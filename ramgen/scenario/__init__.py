@@ -1,0 +1,1 @@
+"""Scenario files: parsing and validation of a run (robot, trajectory, gains, sensing)."""

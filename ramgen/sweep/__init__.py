@@ -1,0 +1,1 @@
+"""Monte Carlo sweeps of a scenario on Dask."""
