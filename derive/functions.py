@@ -11,8 +11,6 @@ from dataclasses import dataclass
 import casadi as ca
 
 from .model import Model
-from .spatial import SpatialModel, SpatialSX
-from .sx import ModelSX
 
 
 @dataclass(frozen=True)
@@ -24,11 +22,10 @@ class FunctionSpec:
     function: ca.Function
 
 
-def model_functions(model: Model, msx: ModelSX | None = None, suffix: str = "") -> list[FunctionSpec]:
-    if msx is None:
-        msx = SpatialSX(model) if isinstance(model, SpatialModel) else ModelSX(model)
+def model_functions(model: Model, msx=None, suffix: str = "") -> list[FunctionSpec]:
+    msx = model.sx() if msx is None else msx
     S = msx.S
-    S_ybar = getattr(msx, "S_ybar", S)  # a spatial model evaluates Ybar as an MX graph
+    S_ybar = msx.S_ybar  # a spatial model evaluates Ybar as an MX graph
     n, m = model.n, model.m
     pd, pk, pb = len(model.theta_d), len(model.theta_k), len(model.kin_base)
     name = model.robot.name
@@ -45,13 +42,13 @@ def model_functions(model: Model, msx: ModelSX | None = None, suffix: str = "") 
         "tau": ("tau", n, 1, "joint torques [Nm]"),
     }
     dM_all = ca.horzcat(*msx.dM)
-    nle = getattr(msx, "nle", None)  # a spatial model has the recursion's own C qd + g
+    nle = msx.nle  # a spatial model has the recursion's own C qd + g
     if nle is None:
         nle = ca.mtimes(msx.C, S["qd"]) + msx.g
         Minv_rhs = ca.solve(msx.M, S["tau"] - ca.mtimes(msx.C, S["qd"]) - msx.g)
     else:
         Minv_rhs = ca.solve(msx.M, S["tau"] - nle)
-    options = getattr(msx, "function_options", {})
+    options = msx.function_options
     table = [
         ("M", "inertia matrix M(q)", ["q", "theta_d"], [("M", msx.M, "inertia matrix [kg m^2]")]),
         ("C", "Coriolis/centripetal matrix C(q, qd), Christoffel form", ["q", "qd", "theta_d"],

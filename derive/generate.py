@@ -18,21 +18,27 @@ from pathlib import Path
 import numpy as np
 
 from ramgen import __version__
-
-from . import emit
-from .provenance import generator_hash
-from .functions import model_functions
-from .model import Model, derive_model
-from ramgen.describe.load import load_robot
-from ramgen.errors import DescriptionError
-from .spatial import derive_spatial
 from ramgen.control.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
-                         input_layout, state_layout)
+                                 input_layout, state_layout)
+from ramgen.describe.load import load_robot
+from ramgen.describe.planar import Robot
+from ramgen.describe.urdf import SpatialRobot
+from ramgen.errors import DescriptionError
 from ramgen.model.loader import GeneratedModel
 from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
-from ramgen.sim.plant import build_plant_substep, plant_layout
 from ramgen.scenario.sensing import MAX_LATENCY
+from ramgen.sim.plant import build_plant_substep, plant_layout
+
+from . import emit
+from .functions import model_functions
+from .model import Model, derive_model
+from .provenance import generator_hash
+from .spatial import derive_spatial
+
+# one derivation per kind of robot description, each returning a model with the generator's
+# interface (sx(), physical_values(), manifest_extra(); derive.model.Model)
+DERIVATIONS = {Robot: derive_model, SpatialRobot: derive_spatial}
 
 
 def _rel(path: Path) -> str:
@@ -58,20 +64,6 @@ def _check_finite(model: Model, robot_file: Path):
 def _params(ps) -> list[dict]:
     return [{"name": p.name, "formula": str(p.formula), "value": float(p.value),
              "value_str": f"{p.value:.10g}", "value_c": _fmt(p.value)} for p in ps]
-
-
-def physical_values(robot) -> dict:
-    """Symbol -> value of the robot file's physical parameters (the names the parameter
-    formulas use), so the runtime can evaluate them for another tool without the generator."""
-    vals = {}
-    if getattr(robot, "spatial", False):   # URDF robots: their parameters are the URDF's
-        return vals
-    for i, lk in enumerate(robot.links, start=1):
-        vals.update({f"m{i}": lk.mass, f"I{i}": lk.inertia, f"l{i}": lk.length, f"lc{i}": lk.com})
-    if robot.tool is not None:
-        t = robot.tool
-        vals.update(me=t.mass, Ie=t.inertia, le=t.length, lce=t.com, de=t.deflection)
-    return vals
 
 
 def build_context(model: Model, robot_file: Path, gen_hash: str):
@@ -103,18 +95,13 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
         "theta_k": _params(model.theta_k),
         "kin_base": _params(model.kin_base),
         "theta_k_monomials": model.theta_k_monomials,
-        "physical_values": physical_values(model.robot),
+        "physical_values": model.physical_values(),
         "equivalent_link": {k: {"formula": str(p.formula), "value": p.value}
                             for k, p in model.equivalent.items()},
         "coupling": [{"name": c.name, "pairs": [list(p) for p in c.pairs]} for c in model.coupling],
         "functions": records,
     }
-    if getattr(model.robot, "spatial", False):
-        ctx["urdf"] = {"file": model.robot.urdf, "sha256": model.robot.urdf_hash,
-                       "base": model.robot.frames[0].name, "tip": model.robot.tip,
-                       "joints": [j.name for j in model.robot.joints],
-                       "locked": [list(x) for x in model.robot.locked],
-                       "standard_parameters": [p.name for p in model.theta_std]}
+    ctx.update(model.manifest_extra())
     return ctx, specs, kernels
 
 
@@ -340,7 +327,7 @@ def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
                                f"duplicate robot name {sorted(dup)[0]!r}")
     models = []
     for robot, path in zip(robots, robot_files):
-        model = derive_spatial(robot) if getattr(robot, "spatial", False) else derive_model(robot)
+        model = DERIVATIONS[type(robot)](robot)
         _check_finite(model, Path(path))
         models.append(model)
     gen_hash = generator_hash()

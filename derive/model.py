@@ -18,6 +18,8 @@ from .dynamics import derive_dynamics, equivalent_link, physical_symbols
 from .kinematics import Param, TaskModel, derive_tasks, kinematic_base
 from .baseparams import rational_state
 from ramgen.describe.planar import Robot
+
+from .sx import ModelSX
 from ramgen.describe.urdf import unit_circle
 
 
@@ -70,6 +72,26 @@ class Model:
     @property
     def J(self) -> sp.Matrix:
         return sp.Matrix.vstack(*[t.J for t in self.tasks])
+
+    # -- the model interface the generator uses (derive.spatial.SpatialModel has it too) --
+    def sx(self) -> ModelSX:
+        """The model's quantities as CasADi SX expressions."""
+        return ModelSX(self)
+
+    def physical_values(self) -> dict:
+        """Symbol -> value of the robot file's physical parameters (the names the parameter
+        formulas use), so the runtime can evaluate them for another tool without the generator."""
+        vals = {}
+        for i, lk in enumerate(self.robot.links, start=1):
+            vals.update({f"m{i}": lk.mass, f"I{i}": lk.inertia, f"l{i}": lk.length, f"lc{i}": lk.com})
+        if self.robot.tool is not None:
+            t = self.robot.tool
+            vals.update(me=t.mass, Ie=t.inertia, le=t.length, lce=t.com, de=t.deflection)
+        return vals
+
+    def manifest_extra(self) -> dict:
+        """Manifest entries of this kind of model only (none for a planar chain)."""
+        return {}
 
 
 class ExactEvaluator:

@@ -78,6 +78,21 @@ class SpatialModel:
     n = Model.n
     m = Model.m
 
+    # -- the model interface the generator uses (see derive.model.Model) --
+    def sx(self) -> SpatialSX:
+        """The model's quantities as CasADi SX graphs of the recursion."""
+        return SpatialSX(self)
+
+    def physical_values(self) -> dict:
+        """None: a URDF robot's parameters are the URDF's (the manifest names them)."""
+        return {}
+
+    def manifest_extra(self) -> dict:
+        r = self.robot
+        return {"urdf": {"file": r.urdf, "sha256": r.urdf_hash, "base": r.frames[0].name, "tip": r.tip,
+                         "joints": [j.name for j in r.joints], "locked": [list(x) for x in r.locked],
+                         "standard_parameters": [p.name for p in self.theta_std]}}
+
 
 def _std_symbols(n: int) -> list:
     return [sp.Symbol(f"{STD_NAMES[c]}{j + 1}", real=True) for j in range(n) for c in range(10)]

@@ -6,14 +6,13 @@ import casadi as ca
 import sympy as sp
 
 from .lower import Lowering
-from .model import Model
 
 
 def _sx(name, k):
     return ca.SX.sym(name, k)
 
 
-def build_symbols(model: Model):
+def build_symbols(model: "Model"):
     n, m = model.n, model.m
     return {
         "q": _sx("q", n), "qd": _sx("qd", n), "qdd": _sx("qdd", n),
@@ -25,7 +24,7 @@ def build_symbols(model: Model):
     }
 
 
-def _env(model: Model, S: dict) -> dict:
+def _env(model: "Model", S: dict) -> dict:
     env = {}
     for i in range(model.n):
         env[model.q[i]] = S["q"][i]
@@ -43,11 +42,19 @@ def _env(model: Model, S: dict) -> dict:
 
 
 class ModelSX:
-    """The model's quantities as SX expressions over the symbols of ``build_symbols``."""
+    """The model's quantities as SX expressions over the symbols of ``build_symbols``.
+
+    The interface every model's SX form has (:class:`derive.spatial.SpatialSX` too): the
+    symbols ``S``, the expressions ``M C g Yd Ya Yb Ydr dM x J Yk``, ``ybar`` and ``theta_dk``;
+    ``nle`` (C qd + g, None: formed from C and g), ``S_ybar`` (the symbols Ybar takes) and
+    ``function_options`` (of the CasADi Functions)."""
+
+    nle = None
+    function_options: dict = {}
 
     def __init__(self, model: Model):
         self.model = model
-        self.S = build_symbols(model)
+        self.S = self.S_ybar = build_symbols(model)
         low = Lowering(_env(model, self.S))
         n = model.n
         (self.M, self.C, self.g, self.Yd, self.Ya, self.Yb, self.Ydr) = low.lower_many(

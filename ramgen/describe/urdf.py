@@ -108,7 +108,6 @@ class SpatialRobot:
     locked: tuple[tuple[str, float], ...]
     source_hash: str = field(default="", compare=False)   # of the robot file
     urdf_hash: str = field(default="", compare=False)     # of the URDF it names
-    spatial: bool = True
 
     @property
     def n(self) -> int:
