@@ -109,6 +109,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ramgen.control import gains as gain_specs
 from ramgen.control.laws import LAMBDA_B_C
 
 SAMPLES = 60
@@ -116,11 +117,7 @@ PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run w
 WARN_MARGIN = 2.0
 REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
 DERIVE_MARGIN = 4.0
-PAPER = {"alpha": 10.0, "Km1": 0.5, "Km2": 0.1, "Rd": 5.0, "Rk": 0.8, "lambda_f": 2.0, "lambda_fk": 20.0,
-         "L_dk": 1.2, "S": 0.1, "L_r": 1.0, "N": 0.1, "zeta": 0.01, "lambda_d": 1.0, "lambda_k": 5.0,
-         "k0_d": 20.0, "k0_k": 10.0, "lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "T_shape": 0.01,
-         "nu": 5e-5, "rho_dk": 0.4, "b_max": 25.0, "v_max": 2.5, "e_max": 0.05, "T_v": 0.05,
-         "T_D": 0.05, "sigma_r": 0.01}
+PAPER = gain_specs.defaults()   # every gain's default (ramgen.control.gains)
 
 
 @dataclass
@@ -547,10 +544,9 @@ def derive_gains(sc, missing) -> dict:
             arr = np.atleast_2d(np.asarray(val, float))
             out[key] = g[key] = arr if arr.shape != (1, m) else arr.T
 
-    for key, val in PAPER.items():
-        if key not in ("alpha", "Km1", "Km2", "Km3", "Rd", "Rk", "lambda_f", "lambda_fk", "L_r", "k0_d", "k0_k",
-                       "T_shape", "nu", "T_v"):
-            put(key, val)
+    for s in gain_specs.SPECS:   # the gains whose design is their default (shapes and sizes, not rates)
+        if s.design == gain_specs.PAPER_VALUE and s.default is not None:
+            put(s.name, s.default)
     put("lambda_f", min(PAPER["lambda_f"], 0.1 / h))
     put("lambda_fk", np.full((m, 1), min(PAPER["lambda_fk"], 0.1 / h)))
     put("T_shape", max(PAPER["T_shape"], 10 * h))

@@ -133,6 +133,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from ramgen.control.gains import Variant
+from ramgen.control.gains import blocks as gain_blocks
 from ramgen.model.layout import Block, Layout
 from ramgen.model.loader import GeneratedModel
 from ramgen.control.priority import MAX_LEVEL_ROWS, Config, damping_floor_sq, resolve, saturation_scale
@@ -210,53 +212,9 @@ def lower_filtered(gm: GeneratedModel, opts: LawOptions) -> bool:
 
 
 def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
-    n, m = gm.n, gm.m
-    rows = _split_tasks(gm)
-    B = [Block("h", 1, 1, "control period [s]"),
-         Block("alpha", 1, 1, "task error gain alpha [1/s]"),
-         Block("Kp", n, n, "joint sliding gain K_p [N m s/rad]"),
-         Block("Km1", rows[0], rows[0], "primary task gain K_m1")]
-    if opts.scheme == "ram":
-        B += [Block(f"Km{i + 1}", r, r, f"level-{i + 1} task gain K_m{i + 1}" if len(rows) > 2 else "subtask gain K_m2")
-              for i, r in enumerate(rows) if i]
-    B += [Block("lambda_max", 1, 1, "maximum damping (Gaussian SRI) / gamma_max (C-H DLS)"),
-          Block("eps", 1, 1, "singular region size epsilon")]
-    if len(rows) > 2:
-        B.append(Block("sigma_r", 1, 1, "rank threshold of the stacked null-space projectors "
-                       "(levels 3 and below; below eps)"))
-    if opts.scheme == "ch":
-        B += [Block("Gamma_d", len(gm.theta_d), len(gm.theta_d), "constant gain for theta_d (P_d(0))"),
-              Block("Gamma_k", len(gm.theta_k), len(gm.theta_k), "constant gain for theta_k (P_k(0))")]
-        return Layout(f"{gm.name}_{opts.tag}_gains", B)
-    B += [Block("Delta", 1, 1, "dead-zone threshold Delta for mu"),
-          Block("Rd", n, n, "prediction-error weight R_d"),
-          Block("Rk", m, m, "prediction-error weight R_k"),
-          Block("lambda_f", 1, 1, "torque filter bandwidth lambda_f [1/s]"),
-          Block("lambda_fk", m, 1, "task filter bandwidths lambda_fk per task row [1/s]"),
-          Block("L_dk", 1, 1, "coupling adaptation gain L_dk"),
-          Block("S", 1, 1, "coupling leakage (fraktur S) [1/s]"),
-          Block("L_r", 1, 1, "robust bound adaptation gain L_r"),
-          Block("N", 1, 1, "robust bound leakage (fraktur N) [1/s]"),
-          Block("zeta", 1, 1, "tanh smoothing width zeta [rad/s]"),
-          Block("lambda_d", 1, 1, "BGF maximum forgetting rate for P_d [1/s]"),
-          Block("k0_d", 1, 1, "BGF bound on |P_d|_F"),
-          Block("lambda_k", 1, 1, "BGF maximum forgetting rate for P_k [1/s]"),
-          Block("k0_k", 1, 1, "BGF bound on |P_k|_F"),
-          Block("T_shape", 1, 1, "transition shaping time constant T [s]"),
-          Block("nu", 1, 1, "coupling-law normalization nu (default law only)"),
-          Block("tau_limit", n, 1, "actuator torque limits [N m] (larger than any torque: none)")]
-    if opts.law == "default":
-        B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
-                       "theta_dk(theta_d, theta_k) (default law)"))
-        B.append(Block("T_D", 1, 1, "time constant of the filter of s_q that drives the robust "
-                       "bound's adaptation [s] (default law)"))
-    if lower_filtered(gm, opts):
-        B += [Block("b_max", 1, 1, "bound on every lower level's damped-inverse gain |(J_i N_{i-1})*|"),
-              Block("v_max", 1, 1, "bound on each lower level's joint-velocity contribution [rad/s]"),
-              Block("T_v", 1, 1, "time constant of the lower levels' contribution filters [s]")]
-    if opts.resolution == "bounded" and opts.scheme == "ram":
-        B.append(Block("e_max", 1, 1, "clamp of the primary task error in the reference velocity "
-                       "(task units)"))
+    """The gains vector of a variant: the blocks of ``ramgen.control.gains.SPECS`` it has."""
+    v = Variant(opts.scheme, opts.law, opts.resolution, levels(gm), lower_filtered(gm, opts))
+    B = [Block(*b) for b in gain_blocks(v, gm.n, gm.m, _split_tasks(gm), len(gm.theta_d), len(gm.theta_k))]
     return Layout(f"{gm.name}_{opts.tag}_gains", B)
 
 

@@ -15,13 +15,14 @@ import numpy as np
 
 from ramgen.errors import DescriptionError as ScenarioError
 from ramgen.scenario.fields import gain_matrix, get_field, known_keys, number, sub_table, vector
+from ramgen.control.gains import SPECS as GAIN_SPECS
+from ramgen.control.gains import spec as gain_spec
 from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout, levels
 from ramgen.model.loader import GeneratedModel, ModelNotFound, load_model
 from ramgen.model.physical import DELTA_RTOL, TOOL_FIELDS, derived, physical_values
 from ramgen.model.layout import NO_LIMIT
 from ramgen.scenario.sensing import Sensing, parse_sensing
 
-SPD_GAINS = ("Kp", "Km1", "Km2", "Rd", "Rk")
 ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.sim.mujoco_plant)
 
 
@@ -210,11 +211,12 @@ def _gains(src, where, table, known) -> dict:
     for key, v in table.items():
         if key not in known or key in NOT_GAINS:
             raise ScenarioError(src, f"{where}.{key}", "unknown gain")
-        b = known[key]
+        b, s = known[key], gain_spec(key)
         if b.rows == 1 and b.cols == 1:
-            if isinstance(v, list) and len(v) == 1 and b.name in PER_ROW_GAINS:
+            if isinstance(v, list) and len(v) == 1 and s.shape == "m x 1":
                 v = v[0]   # the per-row list of a one-row task set
-            val = number(src, f"{where}.{key}", v, positive=key not in GAIN_NONNEG, nonneg=key in GAIN_NONNEG)
+            nonneg = s.constraint == "nonneg"
+            val = number(src, f"{where}.{key}", v, positive=not nonneg, nonneg=nonneg)
             gains[key] = np.array([[val]])
         elif b.cols == 1:
             if isinstance(v, list):
@@ -225,8 +227,7 @@ def _gains(src, where, table, known) -> dict:
             else:
                 gains[key] = np.full((b.rows, 1), number(src, f"{where}.{key}", v, positive=True))
         else:
-            gains[key] = gain_matrix(src, f"{where}.{key}", v, b.rows, b.cols,
-                                 spd=key in SPD_GAINS or re.fullmatch(r"Km[0-9]+", key) is not None)
+            gains[key] = gain_matrix(src, f"{where}.{key}", v, b.rows, b.cols, spd=s.constraint == "spd")
     return gains
 
 
@@ -237,10 +238,8 @@ def _law_gains(gain_table: dict, law_gains: dict, law: str) -> dict:
     return out
 
 
-GAIN_NONNEG = ("nu",)
 GAIN_CHECK = ("refuse", "warn", "off")
-PER_ROW_GAINS = ("lambda_fk",)   # one entry per task row: a list even when there is one row
-NOT_GAINS = ("h", "Gamma_d", "Gamma_k", "tau_limit")   # set by the period, estimates and [limits]
+NOT_GAINS = tuple(s.name for s in GAIN_SPECS if s.role != "gain")   # set by the period, estimates and [limits]
 
 
 def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
