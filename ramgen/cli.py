@@ -88,6 +88,19 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--force", action="store_true",
                        help="run even when the sampled-loop gain check refuses the gains (it then warns)")
+        if name == "simulate":
+            p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
+                           help="also render the run as a video (ramgen render's defaults)")
+    p = sub.add_parser("render", help="render a results folder of ramgen simulate as a video (MP4)",
+                       description="render a results folder of ramgen simulate as a video (MP4): the arm, "
+                       "the desired and actual task paths, the singular windows")
+    p.add_argument("results", type=Path, metavar="RESULTS_DIR", help="a folder that ramgen simulate wrote")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.mp4",
+                   help="the video, MP4 or (named .gif) GIF (default: RESULTS_DIR/video.mp4)")
+    p.add_argument("--fps", type=_finite_positive("--fps"), default=30.0, help="frames per second (default: 30)")
+    p.add_argument("--size", default="640x480", metavar="WxH", help="frame size in pixels (default: 640x480)")
+    p.add_argument("--scenario", type=Path, default=None, help="the run's scenario file (default: metrics.json's)")
+    p.add_argument("--generated", type=Path, default=None, metavar="DIR", help="folder of generated models")
     p = sub.add_parser("check-gains", help="the sampled-loop check of a scenario's gains at its rate",
                        description="the sampled-loop check of a scenario's gains at its rate: one row per "
                        "loop, exit 2 when a loop is unstable at the control period")
@@ -251,13 +264,19 @@ def cmd_simulate(args) -> int:
     from ramgen.report.plots import all_figures
     from ramgen.scenario.parse import load_scenario
     check_out(args.out)
+    if args.video:
+        from ramgen.report.video import check_video
+        check_video(args.video)   # before the run: an MP4 name, the encoder, an offscreen GL
     sc = load_scenario(args.scenario)
     r = _run(sc, args, args.scheme)
     with staged_output(args.out) as tmp:
         metrics = save_result(r, tmp)
         all_figures([r], tmp)
+        if args.video:
+            from ramgen.report.video import Run, write_video
+            write_video(Run.from_result(r, metrics), args.video)
     print(table([metrics]))
-    print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)")
+    print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)" + (f" and {args.video}" if args.video else ""))
     return _divergence_status([r])
 
 
@@ -287,6 +306,17 @@ def cmd_compare(args) -> int:
     return _divergence_status(runs)
 
 
+def cmd_render(args) -> int:
+    """ramgen render: the video of a results folder."""
+    from ramgen.report.video import Run, check_video, parse_size, write_video
+    out, size = args.out or args.results / "video.mp4", parse_size(args.size)
+    run = Run.from_folder(args.results, args.scenario)
+    check_video(out, "ramgen render", size, args.fps)
+    v = write_video(run, out, args.fps, size, "ramgen render")
+    print(f"wrote {out} ({v['frames']} frames, {size[0]}x{size[1]} at {args.fps:g} fps, {v['bytes'] / 1e6:.2f} MB)")
+    return 0
+
+
 def cmd_generate(args) -> int:
     """The generator, in a child process with PYTHONHASHSEED=0 (byte-identical output);
     the runtime itself never imports it."""
@@ -306,10 +336,12 @@ def main(argv=None) -> int:
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate, compare, check-gains, sweep or generate")
+            raise UsageError("ramgen: choose a command: simulate, compare, render, check-gains, sweep or generate")
         if args.command == "generate":
             return cmd_generate(args)
         set_generated(getattr(args, "generated", None))
+        if args.command == "render":
+            return cmd_render(args)
         if args.command == "check-gains":
             if args.law not in (None, "paper", "default"):
                 raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")

@@ -1,4 +1,4 @@
-"""Results folders: the ``--out`` check and staged publishing (nothing half-written)."""
+"""Results folders and files: the ``--out`` check and staged publishing (nothing half-written)."""
 from __future__ import annotations
 
 import contextlib
@@ -50,3 +50,19 @@ def staged_output(out: Path):
         raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def staged_file(path: Path):
+    """A temporary name beside ``path`` (same folder, same suffix), renamed to ``path`` only
+    when the block succeeds; removed otherwise."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.resolve().parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
