@@ -430,15 +430,26 @@ class Renderer:
         fwd = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         up = np.array([-math.sin(el) * math.cos(az), -math.sin(el) * math.sin(az), math.cos(el)])
         right = np.cross(fwd, up)
-        # centre the points' extent across the view, then back off until every point (and a
-        # capsule's width around it) lies within 85 % of the half-angles: x / (d + z) <= tan
+        # centre the points' extent across the view; back off until every point (and a
+        # capsule's width around it) lies within 90 % of the half-angles, |x| / depth <= tan,
+        # between the caption (the top quarter) and the legend (the bottom eighth)
         x, y = (pts - lo) @ right, (pts - lo) @ up
-        cam.lookat[:] = lo + right * (x.min() + x.max()) / 2 + up * (y.min() + y.max()) / 2
-        rel = pts - cam.lookat
-        ty = 0.85 * math.tan(math.radians(m.vis.global_.fovy) / 2)
-        tx = ty * self.width / self.height
+        centre = lo + right * (x.min() + x.max()) / 2 + up * (y.min() + y.max()) / 2
+        t_full = 0.9 * math.tan(math.radians(m.vis.global_.fovy) / 2)
+        tx, top, bottom = t_full * self.width / self.height, 0.5 * t_full, -0.75 * t_full
+        rel = pts - centre
         x, y, z = np.abs(rel @ right) + 2 * self.radius, np.abs(rel @ up) + 2 * self.radius, rel @ fwd
-        cam.distance = float(max(np.max(x / tx - z), np.max(y / ty - z), 4 * self.radius))
+        d = float(max(np.max(x / tx - z), np.max(y / ((top - bottom) / 2) - z), 4 * self.radius))
+        for _ in range(40):
+            lookat = centre - up * (top + bottom) / 2 * d
+            rel = pts - (lookat - d * fwd)
+            depth = rel @ fwd
+            xn, yn = (np.abs(rel @ right) + 2 * self.radius) / depth, rel @ up / depth
+            if xn.max() <= tx and (yn + 2 * self.radius / depth).max() <= top \
+                    and (yn - 2 * self.radius / depth).min() >= bottom:
+                break
+            d *= 1.05
+        cam.lookat[:], cam.distance = lookat, d
 
     def _in_window(self, t: float):
         for label, ws in self.run.windows:
@@ -490,7 +501,7 @@ class Renderer:
         mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, self.viewport, "\n".join(lines), "",
                        self.con)
         if (w := self._in_window(t)) is not None:
-            big = mj.mjtFont.mjFONT_BIG if self.width >= 480 else mj.mjtFont.mjFONT_NORMAL
+            big = mj.mjtFont.mjFONT_BIG if self.width >= 600 else mj.mjtFont.mjFONT_NORMAL
             mj.mjr_overlay(big, mj.mjtGridPos.mjGRID_TOPRIGHT, self.viewport, "singular", w[0], self.con)
         if self.path is not None:
             mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_BOTTOMLEFT, self.viewport,
@@ -551,10 +562,15 @@ def write_video(run: Run, path: Path, fps: float = FPS, size=SIZE, what: str = "
 
 
 def _gif(path: Path, frames: list, fps: float):
-    """An endless GIF of the frames on one palette of 96 colours (taken from every tenth
-    frame), undithered: the still background then compresses well."""
+    """An endless GIF of the frames on one palette of 128 colours (from every tenth frame and
+    the paths' colours), undithered: the still background then compresses well."""
     from PIL import Image
-    palette = Image.fromarray(np.vstack(frames[::10])).quantize(colors=96, method=Image.Quantize.MEDIANCUT)
+    w = frames[0].shape[1]
+    shades = np.linspace(0.4, 1.0, w)[:, None]   # the paths' colours, lit and in shade, kept apart
+    swatch = np.vstack([np.repeat((255 * shades * np.array(c[:3]))[None], 8, axis=0)
+                        for c in (DESIRED_RGBA, AHEAD_RGBA, ACTUAL_RGBA, SINGULAR_RGBA)]).astype(np.uint8)
+    palette = Image.fromarray(np.vstack(frames[::10] + [swatch] * 4)).quantize(colors=128,
+                                                                              method=Image.Quantize.MEDIANCUT)
     ims = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
     ims[0].save(path, format="GIF", save_all=True, append_images=ims[1:], duration=round(1000 / fps), loop=0)
 
