@@ -56,7 +56,8 @@ import casadi  # noqa: E402
 from ramgen.scenario.chains import chain_toml  # noqa: E402
 from ramgen.describe.load import load_robot  # noqa: E402
 from ramgen.sim.cbackend import library, simulate_c  # noqa: E402
-from ramgen.control.laws import LawOptions, diag_layout, input_layout, state_layout  # noqa: E402
+from ramgen.control.laws import LawOptions  # noqa: E402
+from ramgen.control.layouts import diag_layout, input_layout, state_layout  # noqa: E402
 from ramgen.model.loader import load_model  # noqa: E402
 from ramgen.scenario.parse import load_scenario  # noqa: E402
 from ramgen.sim.simulate import controller_function, gains_vector, simulate  # noqa: E402

@@ -1,12 +1,12 @@
 """The RAM / C-H controller step of ramgen, written by hand in plain NumPy for the paper arm.
 
 This is the baseline a user would otherwise write by hand, and an independent oracle for
-the CasADi graph ``ramgen.control.laws.build_step``: every model quantity below is a closed form
+the CasADi graph ``ramgen.control.step.build_step``: every model quantity below is a closed form
 derived from SPEC.md / Appendix 2 (no CasADi model Function, no ``derive`` code), and the
 exact time derivative of the reference velocity is computed analytically (derivatives of
 the pseudo-inverse, of the null-space projector and of the damped inverse), not by finite
 differences.  Only the *layouts* of the flat vectors (state, inputs, gains, diagnostics)
-are taken from ``ramgen.control.laws`` so that ``step`` reads and writes exactly the same vectors
+are taken from ``ramgen.control.layouts`` so that ``step`` reads and writes exactly the same vectors
 as the CasADi Function.
 
 Model (3 revolute joints, horizontal plane, equivalent link 3e = link 3 + tool):
@@ -41,7 +41,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ramgen.control.laws import LawOptions, diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
 from ramgen.model.loader import load_model
 
 ROBOT = "paper_arm"
@@ -226,7 +227,7 @@ def _inv2(B):
 
 
 def _sat_scale(r2, vmax):
-    """s(r)/r of ramgen.control.laws.saturation_scale."""
+    """s(r)/r of ramgen.control.priority.saturation_scale."""
     knee = vmax / 2
     if r2 <= knee ** 2:
         return 1.0
@@ -400,7 +401,7 @@ def _pack(blocks, vals):
 
 def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     """One controller period: (state_next, tau_cmd, diag), the same flat vectors as
-    ``ramgen.control.laws.build_step(gm, LawOptions(*variant))``."""
+    ``ramgen.control.step.build_step(gm, LawOptions(*variant))``."""
     opts = _opts(variant)
     SL, IL, GL, DL = _blocks(opts)
     s = _unpack(SL, np.asarray(state, dtype=float))

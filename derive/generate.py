@@ -26,8 +26,9 @@ from .model import Model, derive_model
 from ramgen.describe.load import load_robot
 from ramgen.errors import DescriptionError
 from .spatial import derive_spatial
-from ramgen.control.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
-                         input_layout, state_layout)
+from ramgen.control.laws import LawOptions, controller_support
+from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.step import build_step
 from ramgen.model.loader import GeneratedModel
 from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
@@ -314,7 +315,7 @@ def variants(gm: GeneratedModel) -> list[LawOptions]:
 
 
 def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
-    """Serialize the controller steps (ramgen/control/laws.py) built from the model just written;
+    """Serialize the controller steps (ramgen/control/step.py) built from the model just written;
     returns their manifest records and the Functions themselves, by variant tag."""
     out, steps = {}, {}
     for opts in variants(gm):

@@ -43,7 +43,7 @@ from .sx import ModelSX, build_symbols
 from .kinematics import Param
 from .model import CouplingEntry, Model
 from ramgen.describe.urdf import STD_NAMES, SpatialRobot
-from ramgen.control.laws import coupling_columns
+from ramgen.control.structured import coupling_columns
 
 DYN_SEED = 20261213
 KIN_SEED = 20261214

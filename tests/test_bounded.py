@@ -1,4 +1,4 @@
-"""The bounded priority resolution and the actuator limits (ramgen/control/laws.py).
+"""The bounded priority resolution and the actuator limits (ramgen/control/resolution.py, step.py).
 
 On random states of the paper's arm, near-singular and exactly singular ones included:
 the lower level's damped-inverse gain never exceeds b_max, the primary task is met exactly
@@ -16,8 +16,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.control.laws import (LAMBDA_B_C, LawOptions, _Resolution, damping_floor, diag_layout, gains_layout,
-                         reference_rate, saturation_scale, state_layout)
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, state_layout
+from ramgen.control.resolution import LAMBDA_B_C, Resolution, damping_floor, reference_rate
+from ramgen.control.priority import saturation_scale
 from ramgen.sim.simulate import gains_vector, simulate
 
 DRAWS = 400
@@ -31,7 +33,7 @@ def resolution_function(gm, opts=LawOptions("ram", "default", "bounded")):
     n, m = gm.n, gm.m
     q, th, x, xd, xv, vf = (ca.SX.sym(k, s) for k, s in (("q", n), ("th", 6), ("x", m), ("xd", m), ("xv", m),
                                                           ("vf", n)))
-    qdr, info = _Resolution(gm, opts, g)(q, th, x, xd, xv, vf)
+    qdr, info = Resolution(gm, opts, g)(q, th, x, xd, xv, vf)
     xr = reference_rate(xd - x, xv, g, 2, opts)   # xdot_r, the primary error clamped at e_max
     return ca.Function("res", [q, th, x, xd, xv, vf, zg],
                        [qdr, info["gain"], info["sigma"], info["v_target"], xr, gm.f("J")(q, th)]), GL
@@ -209,10 +211,11 @@ def test_primary_error_clamp(gm, scenario):
 def test_coupling_consistency_projection(gm):
     """theta_dk stays within rho |P| of P = theta_dk(theta_d, theta_k); inside the ball the
     projection is the identity, outside it lands on the sphere along the same direction."""
-    from ramgen.control.laws import consistent_coupling
+    from ramgen.control.adaptation import consistent_coupling
+    from ramgen.control.code import Unrolled
     p = len(gm.manifest["coupling"])
     a, b, c, rho = ca.SX.sym("a", p), ca.SX.sym("b", 7), ca.SX.sym("c", 6), ca.SX.sym("rho")
-    f = ca.Function("proj", [a, b, c, rho], [consistent_coupling(gm, a, b, c, rho)])
+    f = ca.Function("proj", [a, b, c, rho], [consistent_coupling(Unrolled(gm), gm, a, b, c, rho)])
     rng = np.random.default_rng(15)
     inside = outside = 0
     for _ in range(DRAWS):
@@ -240,7 +243,7 @@ def test_robust_driver_is_the_exact_filter():
     of the linear ODE integrated by scipy to 1e-12, and its steady state is s_q."""
     from scipy.integrate import solve_ivp
 
-    from ramgen.control.laws import robust_driver
+    from ramgen.control.adaptation import robust_driver
     sq, sf, h, T = ca.SX.sym("sq", 3), ca.SX.sym("sf", 3), ca.SX.sym("h"), ca.SX.sym("T")
     f = ca.Function("drv", [sq, sf, h, T], [robust_driver(sq, sf, h, T)])
     rng = np.random.default_rng(21)
@@ -258,7 +261,8 @@ def test_robust_driver_is_the_exact_filter():
 def test_robust_bound_learns_from_the_filtered_sliding_vector(gm, scenario):
     """Default law: D+ = exp(-N h) D + h L_r s_f+ tanh(s_f+/zeta) with s_f+ = robust_driver(s_q,
     s_f); the paper law keeps D' = L_r s_q tanh(s_q/zeta) - N D and has no s_f."""
-    from ramgen.control.laws import build_step, input_layout
+    from ramgen.control.layouts import input_layout
+    from ramgen.control.step import build_step
     opts = LawOptions("ram", "default")
     assert "s_f" in state_layout(gm, opts) and "T_D" in gains_layout(gm, opts)
     assert "s_f" not in state_layout(gm, LawOptions("ram", "paper"))

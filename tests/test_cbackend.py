@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from ramgen.sim.cbackend import library, simulate_c
-from ramgen.control.laws import LawOptions, diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
 from ramgen.model.loader import load_model
 from ramgen.sim.plant import build_plant_step, plant_params
 from ramgen.scenario.parse import load_scenario

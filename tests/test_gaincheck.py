@@ -16,7 +16,8 @@ import pytest
 
 from ramgen.control import gaincheck
 from ramgen.scenario.chains import chain_scenario, chain_toml
-from ramgen.control.laws import LawOptions, input_layout, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import input_layout, state_layout
 from ramgen.model.loader import load_model
 from ramgen.scenario.parse import scenario_from_dict
 from ramgen.sim.simulate import controller_function, gains_vector, initial_state, simulate
@@ -91,13 +92,13 @@ def test_joint_loop_is_the_steps_derivative(planar4):
 
 
 def diag_tau(gm):
-    from ramgen.control.laws import diag_layout
+    from ramgen.control.layouts import diag_layout
     s = diag_layout(gm).slice("tau")
     return slice(s.start, s.stop)
 
 
 def diag_mu(gm):
-    from ramgen.control.laws import diag_layout
+    from ramgen.control.layouts import diag_layout
     return diag_layout(gm).slice("mu").start
 
 
@@ -125,6 +126,25 @@ def lighter(sc, scale):
     """The same scenario on a plant whose masses and inertias are all times ``scale``
     (theta_d is linear in them)."""
     return replace(sc, plant_theta_d=scale * sc.model.theta_d)
+
+
+def test_path_damping_is_the_bounded_resolutions():
+    """The kinematic path's damped-inverse gains (``damped_gains``, NumPy over the singular
+    values) are the bounded resolution's own law (``priority.level_damping``: Gaussian SRI
+    plus the b_max floor) to round-off, from deep inside the floor (sigma << 2/b_max) through
+    the Gaussian region (sigma ~ eps) to far outside both, with the paper's and other gains."""
+    from ramgen.control.priority import Config, level_damping
+    from ramgen.control.resolution import LAMBDA_B_C
+    cfg = Config("ram", "bounded", LAMBDA_B_C)
+    sig = np.concatenate([[0.0, 1e-6], np.geomspace(1e-4, 3.0, 200)])
+    for g in ({"lambda_max": 0.1, "eps": 0.04, "b_max": 25.0}, {"lambda_max": 0.3, "eps": 0.1, "b_max": 8.0}):
+        den, _, _ = level_damping([float(x) ** 2 for x in sig], dict(g, Delta=2e-3), cfg)
+        want = sig / np.array([float(d) for d in den])
+        got = gaincheck.damped_gains(sig, g)
+        assert np.allclose(got, want, rtol=1e-13, atol=0), np.abs(got / want - 1).max()
+        assert got.max() <= g["b_max"] and got[0] == 0.0
+        far = sig > 1.0       # no damping at all: the exact inverse's gain 1/sigma
+        assert np.allclose(got[far], 1 / sig[far], rtol=2e-16, atol=0)
 
 
 def test_verdict_agrees_with_the_closed_loop(planar4):

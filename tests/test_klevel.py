@@ -10,7 +10,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.control.laws import LawOptions, _Resolution, diag_layout, gains_layout, reference_rate, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, state_layout
+from ramgen.control.resolution import Resolution, reference_rate
 from ramgen.model.loader import load_model
 from ramgen.scenario.parse import load_scenario
 from ramgen.sim.simulate import gains_vector, simulate
@@ -74,7 +76,7 @@ def test_priority_on_the_robot(gm5, sc5):
     q, th, x, xd, xv = (ca.SX.sym(k, s) for k, s in (("q", 5), ("th", len(gm5.theta_k)), ("x", 4), ("xd", 4),
                                                       ("xv", 4)))
     vf = ca.SX.sym("vf", 5, 2)
-    qdr, info = _Resolution(gm5, opts, g)(q, th, x, xd, xv, vf)
+    qdr, info = Resolution(gm5, opts, g)(q, th, x, xd, xv, vf)
     xr = reference_rate(xd - x, xv, g, 2, opts)
     F = ca.Function("r", [q, th, x, xd, xv, vf, zg], [qdr, xr, gm5.f("J")(q, th), info["sigma"]])
     gv = gains_vector(sc5)
@@ -131,7 +133,8 @@ def test_known_task_velocity_completes_the_coupling_term(gm5):
 def test_structured_step_equals_unrolled_on_three_levels(sc5, opts):
     """planar5's steps are structured (MX, five joints); the unrolled SX graph of the same
     law agrees to round-off over 60 consecutive periods of random inputs."""
-    from ramgen.control.laws import build_step, structured_code
+    from ramgen.control.code import structured_code
+    from ramgen.control.step import build_step
     from ramgen.sim.simulate import initial_state
     from test_cbackend import _random_inputs
     sc = sc5.with_overrides(scheme=opts.scheme, law=opts.law, resolution=opts.resolution)

@@ -273,7 +273,7 @@ def test_divergence_is_reported_as_on_the_builtin_plant(scenario, tmp_path, monk
 def test_c_step_status_becomes_a_nonfinite_torque(scenario):
     """The C step refuses a NaN input (status 1, tau = 0): on the MuJoCo plant that is a
     non-finite torque, a divergence, as in the built-in C loop."""
-    from ramgen.control.laws import input_layout
+    from ramgen.control.layouts import input_layout
     from ramgen.sim.mujoco_plant import c_controller
     from ramgen.sim.simulate import gains_vector, initial_state
     st0 = initial_state(scenario)

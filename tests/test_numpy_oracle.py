@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.control.laws import LawOptions, build_step, diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.step import build_step
 from ramgen.sim.simulate import gains_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -22,7 +22,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ramgen.control.laws import LAMBDA_B_C, _split_tasks, levels
+from ramgen.control.laws import _split_tasks, levels
+from ramgen.control.resolution import LAMBDA_B_C
 from ramgen.control.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
 
 GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01}

@@ -16,7 +16,7 @@ from ramgen.model.physical import derived, evaluate, physical_values
 from ramgen.sim.plant import plant_layout, plant_params
 from ramgen.scenario.parse import ScenarioError, load_scenario, scenario_from_dict
 from ramgen.scenario.sensing import Sensing
-from ramgen.control.laws import diag_layout, state_layout
+from ramgen.control.layouts import diag_layout, state_layout
 from ramgen.sim.simulate import drive_inputs, gains_vector, initial_state, plant_vector, simulate
 
 ROOT = Path(__file__).resolve().parent.parent

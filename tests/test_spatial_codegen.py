@@ -63,7 +63,7 @@ def test_controller_header_documents_the_spatial_task_rows():
 
 def test_controllers_evaluate_cos_and_sin_of_q_once(gmodel):
     """Every structured controller computes cos q and sin q in one place, for all its model
-    Functions (ramgen.control.laws.trig_inputs): one loop of each, no other call of either."""
+    Functions (ramgen.control.structured.trig_inputs): one loop of each, no other call of either."""
     import re
     for tag in ("ram", "ram_paper", "ch"):
         code = (gmodel.folder / f"panda_{tag}.c").read_text()

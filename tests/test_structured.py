@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 
 from ramgen.derive.emit import op_counts
-from ramgen.control.laws import (LawOptions, build_step, diag_layout, input_layout, state_layout,
-                         structured_code)
+from ramgen.control.code import structured_code
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, input_layout, state_layout
+from ramgen.control.step import build_step
 from ramgen.model.loader import load_model
 from ramgen.scenario.chains import chain_scenario, chain_toml
 from ramgen.scenario.parse import load_scenario, scenario_from_dict
@@ -158,7 +160,8 @@ def test_grid_coupling_terms_equal_the_regressor(used, rng):
     states, G and theta_dk; G dense, and G with structurally zero columns (the bounded
     resolution's: only the primary task's 3 used, so W = G Y_k goes through a 3-row factor)."""
     import casadi as ca
-    from ramgen.control.laws import coupling_grid, coupling_terms
+    from ramgen.control.code import Structured, Unrolled
+    from ramgen.control.structured import coupling_grid
     gm = load_model("panda")
     assert coupling_grid(gm) is not None
     n, m, pdk = gm.n, gm.m, len(gm.manifest["coupling"])
@@ -167,10 +170,11 @@ def test_grid_coupling_terms_equal_the_regressor(used, rng):
     G = Gs if used is None else ca.horzcat(Gs, ca.MX(n, m - used))
     Yk = gm.f("Yk")(q, qd)
 
-    def terms(structured):
-        th_, step, nrm2 = coupling_terms(gm, q, qd, Yk, G, th, s, structured, step=True)
-        return ca.Function("f", [q, qd, Gs, th, s, b, c], [th_, step(1, 0 * b), nrm2, step(c, b)])
-    grid, full = terms(True), terms(False)
+    def terms(code):
+        cpl = code.coupling(q, qd, Yk, G, th, s)
+        return ca.Function("f", [q, qd, Gs, th, s, b, c], [cpl.torque, cpl.grad, cpl.step(1, 0 * b), cpl.nrm2,
+                                                           cpl.step(c, b)])
+    grid, full = terms(Structured(gm)), terms(Unrolled(gm))
     for _ in range(10):
         a = [rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.normal(size=(n, used or m)), rng.normal(size=pdk),
              rng.normal(size=n), rng.normal(size=pdk), rng.normal()]
@@ -198,7 +202,7 @@ def test_trig_inputs_replays_the_function(name, rng):
     derivative, whose derivative nodes are cos and sin of q too), with no cos or sin of an
     entry of q left in it."""
     import casadi as ca
-    from ramgen.control.laws import trig_inputs
+    from ramgen.control.structured import trig_inputs
     gm = load_model("panda")
     if name == "dJ":
         q, th, dq = ca.SX.sym("q", gm.n), ca.SX.sym("th", len(gm.theta_k)), ca.SX.sym("dq", gm.n)
@@ -220,13 +224,16 @@ def test_grid_projection_equals_the_product_form(rng):
     formed, |P| = |theta_k| |theta_d,I|) against the product-function form, inside and outside
     the ball."""
     import casadi as ca
-    from ramgen.control.laws import consistent_coupling
+    from ramgen.control.adaptation import consistent_coupling
+    from ramgen.control.code import Structured, Unrolled
     gm = load_model("panda")
     p, pd, pk = len(gm.manifest["coupling"]), len(gm.theta_d), len(gm.theta_k)
+    assert Structured(gm).coupling_grid() is not None and Unrolled(gm).coupling_grid() is None
     f = {}
-    for X in (ca.MX, ca.SX):
+    for code in (Structured(gm), Unrolled(gm)):
+        X = code.X
         a, b, c, rho = X.sym("a", p), X.sym("b", pd), X.sym("c", pk), X.sym("rho")
-        f[X] = ca.Function("proj", [a, b, c, rho], [consistent_coupling(gm, a, b, c, rho)])
+        f[X] = ca.Function("proj", [a, b, c, rho], [consistent_coupling(code, gm, a, b, c, rho)])
     outside = 0
     for _ in range(40):
         td, tk = gm.theta_d * rng.uniform(0.2, 2, pd), gm.theta_k * rng.uniform(0.5, 1.5, pk)
@@ -243,11 +250,13 @@ def test_structured_bgf_period_equals_the_information_form(p, r, rng):
     """P/c - B B^T (Cholesky factor) against the symmetrized information form, and exactly
     symmetric for a symmetric P, so that no pass has to symmetrize it."""
     import casadi as ca
-    from ramgen.control.laws import _bgf
+    from ramgen.control.adaptation import Default
+    from ramgen.control.code import Structured, Unrolled
     P, W, R = ca.MX.sym("P", p, p), ca.MX.sym("W", r, p), ca.MX.sym("R", r, r)
     lam, k0, h = ca.MX.sym("lam"), ca.MX.sym("k0"), ca.MX.sym("h")
-    fs = ca.Function("s", [P, W, R, lam, k0, h], [_bgf(P, W, R, lam, k0, h, "default", True)])
-    fu = ca.Function("u", [P, W, R, lam, k0, h], [_bgf(P, W, R, lam, k0, h, "default", False)])
+    gm = load_model("panda")
+    fs = ca.Function("s", [P, W, R, lam, k0, h], [Default(Structured(gm), h).bgf(P, W, R, lam, k0)])
+    fu = ca.Function("u", [P, W, R, lam, k0, h], [Default(Unrolled(gm), h).bgf(P, W, R, lam, k0)])
     for _ in range(5):
         A, B = rng.normal(size=(p, p)), rng.normal(size=(r, r))
         args = [A @ A.T / p + np.eye(p), rng.normal(size=(r, p)), B @ B.T + np.eye(r), 0.5, 100.0, 1e-3]
@@ -275,7 +284,7 @@ def test_regressor_staircase_and_its_product(rng):
     for bit for such a W (the skipped terms add exact zeros); a W whose staircase saves less
     than a quarter goes through the full product."""
     import casadi as ca
-    from ramgen.control.laws import regressor_staircase, staircase_product
+    from ramgen.control.structured import regressor_staircase, staircase_product
     gm = load_model("panda")
     first = regressor_staircase(gm)
     n, p = gm.n, len(gm.theta_d)
@@ -315,7 +324,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     zeros included: one product's operands are all -0.0 and 0.0), strict flags clean."""
     import casadi as ca
     from ramgen.derive import emit
-    from ramgen.control.laws import sumsqr
+    from ramgen.control.structured import sumsqr
     shapes = [(1, 3, 1), (2, 1, 2), (7, 20, 41), (20, 6, 6), (43, 7, 1), (43, 43, 7), (43, 7, 43), (5, 5, 3)]
     a = ca.MX.sym("a")
     ins, outs = [a], []
@@ -327,7 +336,7 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
                  ca.mac(X, Y, T), T, 2 * ca.mac(X, Y, a * (Z + 2))]   # (z scaled in place: into the output, or not)
     v, u = ca.MX.sym("v", 301), ca.MX.sym("u", 301)
     ins += [v, u]
-    # sums of squares (ramgen.control.laws.sumsqr): of an input, of a temporary squared in place, and a
+    # sums of squares (ramgen.control.structured.sumsqr): of an input, of a temporary squared in place, and a
     # square with a second consumer (its pass must stay)
     Q = ca.MX.sym("Q", 43, 43)
     ins.append(Q)

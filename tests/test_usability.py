@@ -18,7 +18,8 @@ import pytest
 
 from ramgen.sim import cbackend
 from ramgen.cli import _parser
-from ramgen.control.laws import LawOptions, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import state_layout
 from ramgen.report.metrics import compute_metrics, main_singular_window
 from ramgen.model.loader import load_model
 from ramgen.scenario.parse import load_scenario
@@ -75,7 +76,7 @@ def reach_scenario(gen: Path) -> str:
     lambda_fk as the one-entry list of its one task row."""
     data = tomllib.loads(PAPER.read_text())
     man = json.loads((gen / "reach2" / "manifest.json").read_text())
-    from ramgen.control.laws import gains_layout
+    from ramgen.control.layouts import gains_layout
     known = {b.name for b in gains_layout(load_model("reach2", gen), LawOptions("ram")).blocks}
     g = {k: v for k, v in dict(data["gains"], lambda_fk=[20.0]).items() if k in known}  # no subtask gains
     lines = ['[scenario]\nrobot = "reach2"\nduration = 2.0\nrate = 1000.0\n',
@@ -452,7 +453,7 @@ def test_step_bench_prints_the_robots_torques(tmp_path):
                        capture_output=True, text=True)
     assert b.returncode == 0, b.stderr
     gm = load_model("planar2")
-    from ramgen.control.laws import gains_layout, input_layout
+    from ramgen.control.layouts import gains_layout, input_layout
     opts = LawOptions("ram", "default")   # the variant planar2_ram.c is (its law's own resolution)
     data = np.zeros(state_layout(gm, opts).size + gains_layout(gm, opts).size + input_layout(gm).size)
     data.astype("<f8").tofile(tmp_path / "d.bin")

@@ -13,7 +13,7 @@
 #include "planar2_ram.h"
 #include "planar2_model.h"
 
-/* ---- CasADi kernel of the step (ramgen/control/laws.py), unused parameters marked ---- */
+/* ---- CasADi kernel of the step (ramgen/control/step.py), unused parameters marked ---- */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)

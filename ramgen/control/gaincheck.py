@@ -109,7 +109,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ramgen.control.laws import LAMBDA_B_C
+from ramgen.control.adaptation import Exact, filtered_regressor, held
+from ramgen.control.priority import saturation_scale
+from ramgen.control.resolution import LAMBDA_B_C
 
 SAMPLES = 60
 PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run when shorter)
@@ -161,8 +163,8 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     fJ, fx = gm.f("J"), gm.f("x")
     pick = lambda key: _scalar(sc.gains, key) if key in sc.gains else PAPER[key]
     alpha = min(pick("alpha"), 0.25 / dt)
-    lam_max, eps, b_max, v_max = pick("lambda_max"), pick("eps"), pick("b_max"), pick("v_max")
-    decay = math.exp(-dt / pick("T_v"))
+    g = {key: pick(key) for key in ("lambda_max", "eps", "b_max")}
+    v_max, T_v = pick("v_max"), pick("T_v")
     q = np.array(sc.q0, float)
     v_f = np.zeros(gm.n)
     Q = np.empty((steps + 1, gm.n))
@@ -178,14 +180,9 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
         if gm.m > m1:
             N1 = np.eye(gm.n) - J1p @ J1
             U, sig, Vt = np.linalg.svd(J[m1:] @ N1, full_matrices=False)
-            lam2 = (lam_max * np.exp(-(sig / eps) ** 2)) ** 2
-            u2 = (sig * b_max / 2) ** 2
-            lam2 = lam2 + np.where(u2 < 1, LAMBDA_B_C / b_max ** 2 * (1 - u2) ** 2, 0.0)
-            v = N1 @ (Vt.T @ ((sig / (sig ** 2 + lam2)) * (U.T @ (r[m1:] - J[m1:] @ v1))))
-            nv = float(np.linalg.norm(v))
-            if nv > v_max / 2:
-                v = v * (v_max / 2) * (1 + math.tanh((nv - v_max / 2) / (v_max / 2))) / nv
-            v_f = v - decay * (v - v_f)
+            v = N1 @ (Vt.T @ (damped_gains(sig, g) * (U.T @ (r[m1:] - J[m1:] @ v1))))
+            v = v * float(saturation_scale(float(v @ v), v_max))
+            v_f = held(v, v_f, dt, T_v)
             v1 = v1 + N1 @ v_f
         q = q + dt * v1
     QD = np.gradient(Q, dt, axis=0)
@@ -195,19 +192,19 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     # the controller's filtered regressors along the whole path (its filters, exact over dt)
     N = steps + 1
     Ya, Yb, Yk = (_mapped(gm, f, Q, QD) for f in ("Ya", "Yb", "Yk"))
-    a_f = math.exp(-pick("lambda_f") * dt)
+    f_d = Exact(math.exp(-pick("lambda_f") * dt))
     lam_fk = np.asarray(sc.gains["lambda_fk"], float).ravel() if "lambda_fk" in sc.gains \
         else np.full(gm.m, PAPER["lambda_fk"])
-    a_k = np.exp(-lam_fk * dt)[:, None]
+    f_k = Exact(np.exp(-lam_fk * dt)[:, None])
     W1, W2, Wk = Ya[0].copy(), np.zeros_like(Yb[0]), np.zeros_like(Yk[0])
     keep = set(idx.tolist())
     for j in range(N):
         if j in keep:
-            P.Wd.append(pick("lambda_f") * (Ya[j] - W1) + W2)
+            P.Wd.append(filtered_regressor(Ya[j], W1, W2, pick("lambda_f")))
             P.Wk.append(Wk.copy())
-        W1 = a_f * W1 + (1 - a_f) * Ya[j]
-        W2 = a_f * W2 + (1 - a_f) * Yb[j]
-        Wk = a_k * Wk + (1 - a_k) * Yk[j]
+        W1 = f_d(W1, Ya[j])
+        W2 = f_d(W2, Yb[j])
+        Wk = f_k(Wk, Yk[j])
     for k in range(len(idx)):
         qk, vk, ak = P.q[k], P.qd[k], P.qdd[k]
         P.M.append(gm.eval("M", qk, th_d))
@@ -215,6 +212,20 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
         P.Yd.append(gm.eval("Yd", qk, vk, ak))
         P.Yk.append(gm.eval("Yk", qk, vk))
     return P
+
+
+def damped_gains(sig, g) -> np.ndarray:
+    """Per singular value sigma_j of the lower level's matrix, its damped inverse's gain
+    sigma_j / (sigma_j^2 + lambda_j^2), lambda_j^2 = lambda_G^2 + lambda_B^2: the bounded
+    resolution's damping (the Gaussian SRI and the b_max floor of
+    ``ramgen.control.priority.level_damping``, the same law: tests/test_gaincheck.py), vectorized
+    over the sigma_j in an order of operations of its own.  (Evaluated through level_damping
+    itself the check's numbers move in their last digits where the path nears a singularity:
+    the weld seam's h_c 0.012829600182513692 s becomes ...704.)"""
+    lam2 = (g["lambda_max"] * np.exp(-(sig / g["eps"]) ** 2)) ** 2
+    u2 = (sig * g["b_max"] / 2) ** 2
+    lam2 = lam2 + np.where(u2 < 1, LAMBDA_B_C / g["b_max"] ** 2 * (1 - u2) ** 2, 0.0)
+    return sig / (sig ** 2 + lam2)
 
 
 def _mapped(gm, name, Q, QD) -> np.ndarray:

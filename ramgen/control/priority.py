@@ -14,7 +14,7 @@ eq. 21/61.  ``(.)*`` is the level's singularity-robust inverse (SRI): with
     A* = A^T U diag(1/(w_j + lambda_j^2)) U^T
 
 per singular direction: ``lambda_j = lambda_G(sigma_j) = lambda_max exp(-(sigma_j/eps)^2)``
-(eq. 63, RAM), plus the bounded resolution's damping floor lambda_B^2(sigma_j) (laws.py),
+(eq. 63, RAM), plus the bounded resolution's damping floor lambda_B^2(sigma_j) (resolution.py),
 or C-H's variable damping gamma_j^2 = (1 - (sigma_j/eps)^2) lambda_max^2 for sigma_j < eps
 (eq. 60), or none ("exact").  mu_i (eq. 66) uses the level's largest lambda_G, i.e. that of
 its smallest singular value.
@@ -43,7 +43,7 @@ there, inside the region where level i is already damped (choose sigma_r below e
 metric M = J_i N_{i-1} J_i^T (rather than A A^T) is what keeps J_i N_i = 0 exact even where
 a higher level's direction is half released (N_{i-1} not idempotent).
 
-Bounded resolution (every lower level i >= 2, see laws.py for the derivations): the
+Bounded resolution (every lower level i >= 2, see resolution.py for the derivations): the
 damping floor bounds every singular direction's gain sigma_j/(w_j + lambda_j^2) by b_max;
 the level's contribution v_i = N_{i-1} A_i* (xdot_ir - J_i q_{i-1}) is saturated smoothly at
 v_max and followed by its own first-order filter state v_f,i, and
@@ -167,7 +167,7 @@ def _fmax(xs):
 
 
 def damping_floor_sq(w, b_max, c):
-    """lambda_B^2 of the bounded resolution in terms of w = sigma^2 (laws.damping_floor)."""
+    """lambda_B^2 of the bounded resolution in terms of w = sigma^2 (resolution.damping_floor)."""
     u2 = w * b_max ** 2 / 4
     return ca.if_else(u2 < 1, c / b_max ** 2 * (1 - u2) ** 2, 0)
 
@@ -192,7 +192,7 @@ class Config:
 
     scheme: str = "ram"             # "ram" | "ch"
     resolution: str = "gaussian"    # "bounded" | "gaussian" | "exact" | "alternative"
-    floor_c: float = 0.3            # damping-floor constant (laws.LAMBDA_B_C)
+    floor_c: float = 0.3            # damping-floor constant (resolution.LAMBDA_B_C)
 
     @property
     def filtered(self) -> bool:

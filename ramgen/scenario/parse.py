@@ -15,7 +15,8 @@ import numpy as np
 
 from ramgen.errors import DescriptionError as ScenarioError
 from ramgen.scenario.fields import gain_matrix, get_field, known_keys, number, sub_table, vector
-from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout, levels
+from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, levels
+from ramgen.control.layouts import gains_layout
 from ramgen.model.loader import GeneratedModel, ModelNotFound, load_model
 from ramgen.model.physical import DELTA_RTOL, TOOL_FIELDS, derived, physical_values
 from ramgen.model.layout import NO_LIMIT

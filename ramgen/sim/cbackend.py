@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ramgen.errors import DescriptionError
-from ramgen.control.laws import diag_layout, state_layout
+from ramgen.control.layouts import diag_layout, state_layout
 from ramgen.model.loader import GeneratedModel
 from ramgen.scenario.parse import Scenario
 from ramgen.sim.simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ramgen.errors import DescriptionError
-from ramgen.control.laws import diag_layout, state_layout
+from ramgen.control.layouts import diag_layout, state_layout
 from ramgen.sim.mjcf import robot_file, robot_mjcf
 from ramgen.scenario.parse import Scenario
 from ramgen.sim.simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ramgen.control.laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
+from ramgen.control.laws import LawOptions
+from ramgen.control.layouts import diag_layout, gains_layout, state_layout
+from ramgen.control.step import build_step
 from ramgen.model.loader import GeneratedModel
 from ramgen.sim.plant import apply_tool
 from ramgen.sim.plant import build_plant_step, plant_layout, plant_params

@@ -1,0 +1,121 @@
+"""The vectors a controller step reads and writes, as block layouts: its gains, its state, its
+inputs and its diagnostics (per law variant, ``ramgen/control/laws.py``).  The C API, the
+Python runtime and the scenario files name the blocks by these names."""
+from __future__ import annotations
+
+from ramgen.model.layout import Block, Layout
+from ramgen.model.loader import GeneratedModel
+from ramgen.control.laws import LawOptions, _split_tasks, levels, lower_filtered
+
+
+def gains_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
+    n, m = gm.n, gm.m
+    rows = _split_tasks(gm)
+    B = [Block("h", 1, 1, "control period [s]"),
+         Block("alpha", 1, 1, "task error gain alpha [1/s]"),
+         Block("Kp", n, n, "joint sliding gain K_p [N m s/rad]"),
+         Block("Km1", rows[0], rows[0], "primary task gain K_m1")]
+    if opts.scheme == "ram":
+        B += [Block(f"Km{i + 1}", r, r, f"level-{i + 1} task gain K_m{i + 1}" if len(rows) > 2 else "subtask gain K_m2")
+              for i, r in enumerate(rows) if i]
+    B += [Block("lambda_max", 1, 1, "maximum damping (Gaussian SRI) / gamma_max (C-H DLS)"),
+          Block("eps", 1, 1, "singular region size epsilon")]
+    if len(rows) > 2:
+        B.append(Block("sigma_r", 1, 1, "rank threshold of the stacked null-space projectors "
+                       "(levels 3 and below; below eps)"))
+    if opts.scheme == "ch":
+        B += [Block("Gamma_d", len(gm.theta_d), len(gm.theta_d), "constant gain for theta_d (P_d(0))"),
+              Block("Gamma_k", len(gm.theta_k), len(gm.theta_k), "constant gain for theta_k (P_k(0))")]
+        return Layout(f"{gm.name}_{opts.tag}_gains", B)
+    B += [Block("Delta", 1, 1, "dead-zone threshold Delta for mu"),
+          Block("Rd", n, n, "prediction-error weight R_d"),
+          Block("Rk", m, m, "prediction-error weight R_k"),
+          Block("lambda_f", 1, 1, "torque filter bandwidth lambda_f [1/s]"),
+          Block("lambda_fk", m, 1, "task filter bandwidths lambda_fk per task row [1/s]"),
+          Block("L_dk", 1, 1, "coupling adaptation gain L_dk"),
+          Block("S", 1, 1, "coupling leakage (fraktur S) [1/s]"),
+          Block("L_r", 1, 1, "robust bound adaptation gain L_r"),
+          Block("N", 1, 1, "robust bound leakage (fraktur N) [1/s]"),
+          Block("zeta", 1, 1, "tanh smoothing width zeta [rad/s]"),
+          Block("lambda_d", 1, 1, "BGF maximum forgetting rate for P_d [1/s]"),
+          Block("k0_d", 1, 1, "BGF bound on |P_d|_F"),
+          Block("lambda_k", 1, 1, "BGF maximum forgetting rate for P_k [1/s]"),
+          Block("k0_k", 1, 1, "BGF bound on |P_k|_F"),
+          Block("T_shape", 1, 1, "transition shaping time constant T [s]"),
+          Block("nu", 1, 1, "coupling-law normalization nu (default law only)"),
+          Block("tau_limit", n, 1, "actuator torque limits [N m] (larger than any torque: none)")]
+    if opts.law == "default":
+        B.append(Block("rho_dk", 1, 1, "relative radius of theta_dk's consistency ball around "
+                       "theta_dk(theta_d, theta_k) (default law)"))
+        B.append(Block("T_D", 1, 1, "time constant of the filter of s_q that drives the robust "
+                       "bound's adaptation [s] (default law)"))
+    if lower_filtered(gm, opts):
+        B += [Block("b_max", 1, 1, "bound on every lower level's damped-inverse gain |(J_i N_{i-1})*|"),
+              Block("v_max", 1, 1, "bound on each lower level's joint-velocity contribution [rad/s]"),
+              Block("T_v", 1, 1, "time constant of the lower levels' contribution filters [s]")]
+    if opts.resolution == "bounded" and opts.scheme == "ram":
+        B.append(Block("e_max", 1, 1, "clamp of the primary task error in the reference velocity "
+                       "(task units)"))
+    return Layout(f"{gm.name}_{opts.tag}_gains", B)
+
+
+def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
+    n, m = gm.n, gm.m
+    pd, pk = len(gm.theta_d), len(gm.theta_k)
+    pdk = len(gm.manifest["coupling"])
+    nl = max(levels(gm) - 1, 1)
+    B = [Block("theta_d", pd, 1, "estimate of theta_d"),
+         Block("theta_k", pk, 1, "estimate of theta_k")]
+    if opts.scheme == "ch":
+        return Layout(f"{gm.name}_{opts.tag}_state", B)
+    B += [Block("theta_dk", pdk, 1, "estimate of the coupling parameters theta_dk"),
+          Block("D", n, 1, "estimated disturbance bounds D_i [N m]"),
+          Block("P_d", pd, pd, "BGF gain for theta_d"),
+          Block("P_k", pk, pk, "BGF gain for theta_k"),
+          Block("y_d", n, 1, "filtered torque y_d"),
+          Block("W1", n, pd, "filter state of Y_a"),
+          Block("W2", n, pd, "filter state of Y_b"),
+          Block("x_f", m, 1, "filter state of the measured tasks"),
+          Block("W_k", m, pk, "filtered kinematic regressor W_k"),
+          Block("tau_prev", n, 1, "previous commanded torque [N m]"),
+          Block("shape", n, 1, "transition-shaping offset [N m]"),
+          Block("regime", nl, 1, "per lower level: 1 while its largest lambda_G exceeds Delta, else 0"),
+          Block("started", 1, 1, "0 before the first step, then 1")]
+    if lower_filtered(gm, opts):
+        B.append(Block("v_f", n, nl, "filtered joint-velocity contribution of each lower level "
+                       "(column i-1: level i) [rad/s]"))
+    if opts.law == "default":
+        B.append(Block("s_f", n, 1, "filtered joint sliding vector driving the robust bound's "
+                       "adaptation [rad/s] (default law)"))
+    return Layout(f"{gm.name}_{opts.tag}_state", B)
+
+
+def input_layout(gm: GeneratedModel) -> Layout:
+    n, m = gm.n, gm.m
+    return Layout(f"{gm.name}_inputs", [
+        Block("t", 1, 1, "time [s]"),
+        Block("q", n, 1, "joint angles [rad]"),
+        Block("qd", n, 1, "joint velocities [rad/s]"),
+        Block("x", m, 1, "measured tasks (vision)"),
+        Block("xd", m, 1, "desired tasks"),
+        Block("xd_dot", m, 1, "desired task velocities"),
+        Block("xd_ddot", m, 1, "desired task accelerations")])
+
+
+def diag_layout(gm: GeneratedModel) -> Layout:
+    n, m = gm.n, gm.m
+    nl = max(levels(gm) - 1, 1)   # per lower level i = 2..k (level 1 with a single task)
+    return Layout(f"{gm.name}_diagnostics", [
+        Block("sigma", nl, 1, "per level: smallest singular value of the matrix the priority resolution "
+              "inverts (J_i N_{i-1}; J_i for eq. 68; J1 with a single task)"),
+        Block("damping", nl, 1, "per level: largest damping factor (lambda_G, or gamma for C-H)"),
+        Block("mu", nl, 1, "per level: subtask activation mu"),
+        Block("xtilde", m, 1, "task errors x_d - x"),
+        Block("s_q", n, 1, "joint sliding vector qdr - qd"),
+        Block("tau", n, 1, "unshaped control torque [N m]"),
+        Block("qdr", n, 1, "reference joint velocity"),
+        Block("gain", nl, 1, "per level: gain of the level's damped inverse |(J_i N_{i-1})*| "
+              "(0 with one task)"),
+        Block("lower_norm", nl, 1, "per level: norm of its joint-velocity contribution before "
+              "saturation [rad/s]"),
+        Block("saturated", 1, 1, "1 while the command is clipped to tau_limit (RAM), else 0")])
