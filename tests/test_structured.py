@@ -43,6 +43,21 @@ def _scenario(robot):
     return other_arm_scenario("planar4", [0.3, 0.6, 0.5, 0.4])
 
 
+@pytest.mark.parametrize("robot", ["planar2", "paper_arm", "planar4", "planar5", "panda"])
+def test_steps_serialize_as_generated(robot):
+    """Every serialized controller step of a robot, built again from its loaded model, is the
+    file generated/ holds byte for byte (the unrolled and the structured code alike: the step
+    is composed in one order of operations, whatever module supplies each piece)."""
+    import json
+    manifest = json.loads((ROOT / "generated" / robot / "manifest.json").read_text())
+    gm = load_model(robot)
+    assert manifest["controllers"]
+    for rec in manifest["controllers"].values():
+        f = build_step(gm, LawOptions(rec["scheme"], rec["law"], rec["resolution"]))
+        assert f.name() == rec["function"] and ("structured" if f.is_a("MXFunction") else "unrolled") == rec["code"]
+        assert f.serialize() + "\n" == (ROOT / "generated" / robot / rec["file"]).read_text(), rec["file"]
+
+
 @pytest.mark.parametrize("robot", ["paper_arm", "planar4"])
 @pytest.mark.parametrize("opts", VARIANTS, ids=lambda o: o.tag)
 def test_structured_step_equals_unrolled(robot, opts, rng):

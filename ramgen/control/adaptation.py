@@ -66,6 +66,8 @@ The BGF norm is the Frobenius norm (an upper bound of the spectral norm, smooth 
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 
 
@@ -149,6 +151,27 @@ def consistent_coupling(code, gm, th_dk, th_d, th_k, rho):
     return ca.vec(ca.mac(th_k, ((1 - f) * tdI).T, f * Th))
 
 
+@dataclass
+class Period:
+    """What a RAM law's adaptation reads of one period."""
+    s_q: object             # joint sliding vector qdr - qd
+    free: object            # 0 while the command is clipped (anti-windup), else 1
+    tau_cmd: object         # the command applied (clipped)
+    Ydr: object             # Y_dr(q, qd, qdr, qddr)
+    coupling: object        # the coupling regressor's products (code.Coupling)
+    regressor: object       # the filtered regressor W_d and its filter (code.regressor_filter)
+    e_d: object             # the prediction error W_d theta_d - y_d
+    Yb: object              # the regressors of the filters (Y_a's: the regressor filter's)
+    Yk: object
+    x: object               # the measured tasks
+    x_f: object             # their filter state as read (x before the first step)
+    v_f: object             # the lower levels' filter states (n x (k-1))
+    v_target: object        # what they follow
+    v_f_rate: object        # their rate
+    filtered: bool          # whether there are such filters (the bounded resolution)
+    theta_k_rate: object
+
+
 class Paper:
     """The paper's laws, every internal state integrated by forward Euler at period h."""
 
@@ -190,6 +213,27 @@ class Paper:
     def project(self, gm, th_dk, th_d, th_k, g):
         """theta_dk after the period's update (the paper law: as updated)."""
         return th_dk
+
+    def advance(self, gm, s, g, p: Period) -> dict:
+        """The adapted states after the period: the estimates, the robust bound, the BGF gains
+        and the filters (state layout names)."""
+        code, h = self.code, self.h
+        th_d_rate = code.gradient(s["P_d"], p.Ydr, p.s_q, p.regressor.W_d, g["Rd"], p.e_d, p.free)
+        signal, driver_state = self.robust_signal(p.s_q, s, g)
+        grad_D = p.free * g["L_r"] * signal * ca.tanh(signal / g["zeta"])
+        f_d, f_k = self.lowpass(g["lambda_f"]), self.lowpass(g["lambda_fk"])
+        th_d_new, th_k_new = s["theta_d"] + h * th_d_rate, s["theta_k"] + h * p.theta_k_rate
+        th_dk_new = self.coupling(s["theta_dk"], p.coupling, p.free, g)
+        return {
+            "theta_d": th_d_new, "theta_k": th_k_new,
+            "theta_dk": self.project(gm, th_dk_new, th_d_new, th_k_new, g),
+            "D": self.bound(s["D"], grad_D, g["N"]),
+            "P_d": self.bgf(s["P_d"], p.regressor.W_d, g["Rd"], g["lambda_d"], g["k0_d"], code.staircase()),
+            "P_k": self.bgf(s["P_k"], s["W_k"], g["Rk"], g["lambda_k"], g["k0_k"]),
+            "y_d": f_d(s["y_d"], p.tau_cmd), "W1": p.regressor.next(f_d), "W2": f_d(s["W2"], p.Yb),
+            "x_f": f_k(p.x_f, p.x), "W_k": f_k.widened(p.Yk.size2())(s["W_k"], p.Yk),
+            "v_f": self.contribution(p.v_f, p.v_target, p.v_f_rate, g["T_v"] if p.filtered else None, p.filtered),
+            **driver_state}
 
 
 class Default(Paper):

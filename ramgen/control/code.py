@@ -12,10 +12,11 @@ operations (the serialized steps are built from exactly these expressions):
   resolution with G, J, theta_k's rate and the exact derivative qddr0 as one SX Function,
   and the law's linear algebra (the BGF gain propagation, the coupling products dM_i G Y_k,
   the torque sums) as matrix operations, which the C code generator emits as loops: code
-  size grows with the kinds of operations, not with p_d^2.  With ``fold`` (the default
-  law's step) it takes the fused forms that the exactly integrated filters allow (the
-  filtered regressor's switch on scalars, theta_dk's step accumulated onto its decay, the
-  staircase product of the regressor filter, no transposed copy of Y_dr).
+  size grows with the kinds of operations, not with p_d^2;
+* ``Folded`` (the structured default law's): ``Structured`` with the fused forms that the
+  exactly integrated filters allow (the filtered regressor's switch on scalars, theta_dk's
+  step accumulated onto its decay, the staircase product of the regressor filter, no
+  transposed copy of Y_dr).
 
 Both forms compute the same step (equal to round-off; tests/test_structured.py).
 """
@@ -107,7 +108,6 @@ class Unrolled:
     """The unrolled step's operations (module docstring)."""
 
     X = ca.SX
-    fold = False
 
     def __init__(self, gm: GeneratedModel):
         self.gm = gm
@@ -187,14 +187,12 @@ class Unrolled:
 
 class Structured(Unrolled):
     """The structured step's operations (module docstring).  ``q``: the step's joint angles,
-    whose cos and sin every model Function of q then reads (None: the Functions as they are);
-    ``fold``: the default law's fused forms."""
+    whose cos and sin every model Function of q then reads (None: the Functions as they are)."""
 
     X = ca.MX
 
-    def __init__(self, gm: GeneratedModel, q=None, fold: bool = False):
+    def __init__(self, gm: GeneratedModel, q=None):
         super().__init__(gm)
-        self.fold = fold
         self.trig = None if q is None else (ca.cos(q), ca.sin(q))
         self.replayed = {}
 
@@ -221,18 +219,6 @@ class Structured(Unrolled):
         """Y^T K x as ((K x)^T Y)^T, a row vector times Y (no transposed copy of Y)."""
         return ca.mtimes(ca.mtimes(K, x).T, Y).T
 
-    def gradient(self, P, Y, s, W, R, e, free):
-        """Folded: Y^T v as (v^T Y)^T, no transposed copy of Y."""
-        if not self.fold:
-            return super().gradient(P, Y, s, W, R, e, free)
-        return ca.mtimes(P, (free * ca.mtimes(s.T, Y) - ca.mtimes(ca.mtimes(R, e).T, W)).T)
-
-    def regressor_filter(self, Ya, W1, W2, started, lam_f):
-        return (_FoldedFilter if self.fold else _PlainFilter)(Ya, W1, W2, started, lam_f)
-
-    def staircase(self):
-        return regressor_staircase(self.gm) if self.fold else None
-
     def coupling(self, q, qd, Yk, G, th_dk, s_q, norm: bool = True) -> Coupling:
         """On a coupling grid without forming Ybar (``grid_coupling``), else from Ybar built
         of the dM slices (``coupling_regressor``)."""
@@ -240,13 +226,6 @@ class Structured(Unrolled):
         if grid is None:
             return _from_regressor(coupling_regressor(self.gm, q, Yk, G, self.call), th_dk, s_q, norm)
         return Coupling(*grid_coupling(self.gm, grid, q, Yk, G, th_dk, s_q, norm, self.call))
-
-    def coupling_update(self, cpl: Coupling, decayed, c_free, h, den):
-        """Folded: the step accumulated onto the decayed estimate, its factor c_free h / den
-        applied to the small factor."""
-        if not self.fold:
-            return super().coupling_update(cpl, decayed, c_free, h, den)
-        return cpl.step(c_free * h / den, decayed)
 
     def coupling_grid(self):
         return coupling_grid(self.gm)
@@ -283,3 +262,23 @@ class Structured(Unrolled):
         info = dict(zip(INFO, info))
         v_f_rate = filter_rate(info["v_target"], v_f, T_v) if ref.filtered else self.X.zeros(*v_f.shape)
         return qdr, G, info, J, th_k_rate, qddr0, v_f_rate
+
+
+class Folded(Structured):
+    """The structured default law's operations: the fused forms its exactly integrated filters
+    allow (module docstring).  (The paper law's structured step keeps the plain forms.)"""
+
+    def gradient(self, P, Y, s, W, R, e, free):
+        """Y^T v as (v^T Y)^T: no transposed copy of Y."""
+        return ca.mtimes(P, (free * ca.mtimes(s.T, Y) - ca.mtimes(ca.mtimes(R, e).T, W)).T)
+
+    def regressor_filter(self, Ya, W1, W2, started, lam_f):
+        return _FoldedFilter(Ya, W1, W2, started, lam_f)
+
+    def staircase(self):
+        return regressor_staircase(self.gm)
+
+    def coupling_update(self, cpl: Coupling, decayed, c_free, h, den):
+        """The step accumulated onto the decayed estimate, its factor c_free h / den applied
+        to the small factor."""
+        return cpl.step(c_free * h / den, decayed)
