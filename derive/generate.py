@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from ramgen import __version__
-from ramgen.control.laws import (LawOptions, build_step, controller_support, diag_layout, gains_layout,
-                                 input_layout, state_layout)
+from ramgen.control.laws import LawOptions, controller_support
+from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
+from ramgen.control.step import build_step
 from ramgen.describe.load import load_robot
 from ramgen.describe.planar import Robot
 from ramgen.describe.urdf import SpatialRobot
@@ -301,7 +302,7 @@ def variants(gm: GeneratedModel) -> list[LawOptions]:
 
 
 def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
-    """Serialize the controller steps (ramgen/control/laws.py) built from the model just written;
+    """Serialize the controller steps (ramgen/control/step.py) built from the model just written;
     returns their manifest records and the Functions themselves, by variant tag."""
     out, steps = {}, {}
     for opts in variants(gm):
