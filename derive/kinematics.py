@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
+from ramgen import tasks as registry
 from ramgen.describe.planar import Robot, Task, task_dim
 
 
@@ -98,19 +99,23 @@ def squared_norm(terms):
     return out
 
 
+class PlanarGeometry:
+    """The chain points a planar kind's ``planar_value`` builds its value from (ramgen.tasks):
+    absolute angles ``phi``, a frame's rotating-vector terms, a point, a squared norm."""
+
+    matrix = staticmethod(sp.Matrix)
+    point = staticmethod(point)
+    squared_norm = staticmethod(squared_norm)
+
+    def __init__(self, robot: Robot, base, phi):
+        self.robot, self.base, self.phi = robot, base, phi
+
+    def frame_terms(self, frame: str):
+        return frame_terms(self.robot, frame, self.base, self.phi)
+
+
 def task_value(robot: Robot, task: Task, base, phi) -> sp.Matrix:
-    if task.kind == "joint":   # q_j = phi_j - phi_{j-1}
-        j = int(task.frame_from[len("joint"):]) - 1
-        return sp.Matrix([phi[j] - (phi[j - 1] if j else 0)])
-    if task.kind == "tip_position":
-        return point(frame_terms(robot, "tip", base, phi))
-    if task.kind == "squared_distance":
-        a = frame_terms(robot, task.frame_from, base, phi)
-        b = frame_terms(robot, task.frame_to, base, phi)
-        # b - a: the shared leading terms cancel (a's terms are a prefix of b's)
-        assert b[:len(a)] == a
-        return sp.Matrix([squared_norm(b[len(a):])])
-    raise ValueError(f"unknown task kind {task.kind!r}")
+    return registry.kind(task.kind).planar_value(task, PlanarGeometry(robot, base, phi))
 
 
 def _monomial_key(expo):
@@ -128,7 +133,7 @@ def derive_tasks(robot: Robot, q, qd, base):
     polys = []
     for t, v in zip(robot.tasks, vels):
         rows = []
-        if t.kind == "joint":   # known exactly: no kinematic parameter, Y_k = 0
+        if registry.kind(t.kind).KNOWN:   # known exactly: no kinematic parameter, Y_k = 0
             polys.append(rows)
             continue
         for e in v:
@@ -157,7 +162,7 @@ def derive_tasks(robot: Robot, q, qd, base):
             for j, expo in enumerate(order):
                 if expo in coeffs:
                     Yk[r, j] = sp.expand(coeffs[expo])
-        J = x.jacobian(q) if t.kind == "joint" else (Yk * tk_syms).jacobian(qd)
+        J = x.jacobian(q) if registry.kind(t.kind).KNOWN else (Yk * tk_syms).jacobian(qd)
         tasks.append(TaskModel(t.name, t.kind, task_dim(t), x, Yk, J))
     monomial_names = ["*".join(f"{s}" if e == 1 else f"{s}^{e}" for s, e in zip(bsyms, expo) if e)
                       for expo in order]

@@ -42,6 +42,7 @@ from .baseparams import Reduction, rational_state, reduce_columns
 from .sx import ModelSX, build_symbols
 from .kinematics import Param
 from .model import CouplingEntry, Model
+from ramgen import tasks as registry
 from ramgen.describe.urdf import STD_NAMES, SpatialRobot
 from ramgen.control.laws import coupling_columns
 
@@ -104,9 +105,7 @@ def dynamic_reduction(robot: SpatialRobot) -> tuple[Reduction, list]:
 # ------------------------------------------------------------------ kinematic parameters
 
 def _task_frames(task) -> list:
-    if task.kind == "joint":
-        return []
-    return [task.frame_from, task.frame] if task.kind == "squared_distance" else [task.frame]
+    return registry.kind(task.kind).frames(task)
 
 
 def _kin_layout(robot: SpatialRobot):
@@ -136,7 +135,7 @@ def _kin_layout(robot: SpatialRobot):
         fr = robot.frame(robot.tip)
         for c in range(3):
             out.append((f"t{'xyz'[c]}", robot.tool.tip[c], "tool_tip", fr.body, fr.rotation, c))
-        if any(t.kind == "axis" for t in robot.tasks):
+        if any(registry.kind(t.kind).TOOL_AXIS for t in robot.tasks):
             for c in range(3):
                 out.append((f"a{'xyz'[c]}", robot.tool.axis[c], "tool_axis", fr.body, fr.rotation, c))
     return out
@@ -151,6 +150,10 @@ def _frame_uses(robot, frame: str, entry) -> bool:
     if kind == "offset":
         return name.startswith(fr.name.replace("-", "_") + "_")
     return kind == "tool_tip" and frame == "tool"
+
+
+def _sx(x):
+    return ca.SX(x) if isinstance(x, (int, float)) else x
 
 
 def _unit(c):
@@ -176,60 +179,63 @@ def _linear_columns(uses, layout, R0, w):
     return xs, vs
 
 
-def task_columns(robot: SpatialRobot, task, layout, R0, w):
-    """A task's value and velocity as columns over theta_kb: a list of 3-vectors each
-    (position: of the frame; axis: of the tool axis; squared_distance: of the difference
-    to - from, whose squared norm the task is)."""
-    if task.kind == "axis":
-        return _linear_columns(lambda e: e[2] == "tool_axis", layout, R0, w)
-    xb, vb = _linear_columns(lambda e: _frame_uses(robot, task.frame, e), layout, R0, w)
-    if task.kind == "position":
-        return xb, vb
-    xa, va = _linear_columns(lambda e: _frame_uses(robot, task.frame_from, e), layout, R0, w)
-    return ([rc.vadd(b, rc.vscale(-1, a)) for a, b in zip(xa, xb)],
-            [rc.vadd(b, rc.vscale(-1, a)) for a, b in zip(va, vb)])
+class TaskContext:
+    """What a spatial kind's derivation functions read (ramgen.tasks): the arm, theta_kb's
+    layout, the bodies' base-frame rotations R0 and angular velocities w (None where only
+    the layout matters), the scalar operations (``derive/recursion.py``: Fraction or SX),
+    and for the graphs the joint angles q, theta_kb and the SX functions a value may use
+    (sqrt, fmax, sumsqr, d/dq)."""
+
+    ops = rc
+
+    def __init__(self, robot: SpatialRobot, layout, R0=None, w=None, q=None, theta_kb=None):
+        self.robot, self.layout, self.R0, self.w, self.q, self.theta_kb = robot, layout, R0, w, q, theta_kb
+
+    def frame_uses(self, frame: str, entry) -> bool:
+        return _frame_uses(self.robot, frame, entry)
+
+    def linear(self, uses):
+        """(value, velocity) 3-vectors of every theta_kb entry ``uses`` selects (zero else)."""
+        return _linear_columns(uses, self.layout, self.R0, self.w)
+
+    def joint_index(self, name: str) -> int:
+        return [j.name for j in self.robot.joints].index(name)
+
+    def combine(self, xs):
+        """sum_e theta_kb,e xs_e as an SX 3-vector (xs: one 3-vector per entry)."""
+        D = ca.vertcat(*[ca.horzcat(*[_sx(v[r]) for v in xs]) for r in range(3)])
+        return ca.mtimes(D, self.theta_kb)
+
+    sumsqr = staticmethod(ca.sumsqr)
+    sqrt = staticmethod(ca.sqrt)
+    fmax = staticmethod(ca.fmax)
+
+    def derivative(self, expr) -> dict:
+        """{column: entry} of d expr / d q (SX), its structural nonzeros."""
+        g = ca.jacobian(expr, self.q)
+        return {c: g[0, c] for c in range(g.size2()) if g.sparsity().has_nz(0, c)}
 
 
 def kin_columns(robot: SpatialRobot, layout) -> list:
-    """The kinematic regressor's columns: ("lin", r) for theta_kb,r (position and axis
-    tasks), then ("quad", r, s), r <= s, for the products theta_kb,r theta_kb,s that a
-    squared distance's velocity 2 (D theta)^T (Ddot theta) can contain."""
+    """The kinematic regressor's columns: ("lin", r) for theta_kb,r, then the columns the
+    kinds add (a squared distance: ("quad", r, s), r <= s, for the products theta_kb,r
+    theta_kb,s that its velocity 2 (D theta)^T (Ddot theta) can contain)."""
     cols = [("lin", r) for r in range(len(layout))]
+    ctx = TaskContext(robot, layout)
     for t in robot.tasks:
-        if t.kind != "squared_distance":
-            continue
-        used = [r for r, e in enumerate(layout)
-                if _frame_uses(robot, t.frame, e) != _frame_uses(robot, t.frame_from, e)]
-        for a, r in enumerate(used):
-            for s_ in used[a:]:
-                if ("quad", r, s_) not in cols:
-                    cols.append(("quad", r, s_))
+        for c in registry.kind(t.kind).extra_columns(t, ctx):
+            if c not in cols:
+                cols.append(c)
     return cols
 
 
 def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w):
     """Rows of the kinematic regressor over ``cols`` (xdot = rows . columns' values)."""
     index = {c: k for k, c in enumerate(cols)}
+    ctx = TaskContext(robot, layout, R0, w)
     V = []
     for task in robot.tasks:
-        if task.kind == "joint":   # known exactly: Y_k = 0 (J is the unit row, SpatialSX)
-            V.append([0] * len(cols))
-            continue
-        xs, vs = task_columns(robot, task, layout, R0, w)
-        if task.kind != "squared_distance":
-            for r in task.rows:
-                row = [0] * len(cols)
-                for e, v in enumerate(vs):
-                    row[index[("lin", e)]] = v[r]
-                V.append(row)
-            continue
-        row = [0] * len(cols)   # 2 sum_{r,s} theta_r theta_s D_r . Ddot_s
-        for r in range(len(layout)):
-            for s_ in range(len(layout)):
-                key = ("quad", min(r, s_), max(r, s_))
-                if key in index:
-                    row[index[key]] = rc.add(row[index[key]], rc.mul(2, rc.dot(xs[r], vs[s_])))
-        V.append(row)
+        V += registry.kind(task.kind).regressor_rows(task, ctx, cols, index)
     return V
 
 
@@ -403,32 +409,28 @@ class SpatialSX:
         self.dM = [ca.reshape(dMv[:, i], n, n) for i in range(p)]
         # tasks
 
-        def sx(x):
-            return ca.SX(x) if isinstance(x, (int, float)) else x
         layout = _float_layout(model.kin_terms)
         poses = rc.poses(chain, self.cs, qv)
         R0 = [P[0] for P in poses]
         w = [[0, 0, 0]] + [v[2] for v in vel]
-        thkb = S["theta_kb"]
+        ctx = TaskContext(robot, layout, R0, w, q, S["theta_kb"])
         xs_rows = []
-        joint_rows = []   # (row, joint index) of the joint tasks
+        known = []   # (first row, task, its rows) of the tasks whose J is known exactly
         for task in robot.tasks:
-            if task.kind == "joint":
-                idx = [j.name for j in robot.joints].index(task.frame)
-                joint_rows.append((len(xs_rows), idx))
-                xs_rows.append(q[idx])
-                continue
-            xs, _ = task_columns(robot, task, layout, R0, w)
-            D = ca.vertcat(*[ca.horzcat(*[sx(v[r]) for v in xs]) for r in range(3)])
-            p = ca.mtimes(D, thkb)
-            xs_rows += [ca.sumsqr(p)] if task.kind == "squared_distance" else [p[r] for r in task.rows]
+            kind = registry.kind(task.kind)
+            rows = kind.value(task, ctx)
+            if kind.KNOWN:
+                known.append((len(xs_rows), task, rows))
+            xs_rows += rows
         self.x = ca.vertcat(*xs_rows)
         V = kinematic_rows(robot, layout, model.kin_columns, R0, w)
-        Vm = ca.vertcat(*[ca.horzcat(*[sx(x) for x in row]) for row in V])
+        Vm = ca.vertcat(*[ca.horzcat(*[_sx(x) for x in row]) for row in V])
         self.Yk = Vm[:, list(model.kin_reduction.pivots)]
         self.J = ca.jacobian(ca.mtimes(self.Yk, S["theta_k"]), qd)
-        for r, idx in joint_rows:
-            self.J[r, idx] = 1
+        for r0, task, rows in known:
+            for i, entries in enumerate(registry.kind(task.kind).jacobian(task, ctx, rows)):
+                for c, v in entries.items():
+                    self.J[r0 + i, c] = v
         self.S_ybar = {"q": ca.MX.sym("q", n), "qd": ca.MX.sym("qd", n), "G": ca.MX.sym("G", n, model.m)}
 
     def ybar(self, q, qd, G):

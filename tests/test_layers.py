@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Lowest first: a module may import its own layer and the layers before it.
 LAYERS = [
     ("foundation", ("ramgen", "ramgen.errors", "ramgen.paths", "ramgen.output")),
+    ("tasks", ("ramgen.tasks",)),
     ("describe", ("ramgen.describe",)),
     ("model", ("ramgen.model",)),
     ("control", ("ramgen.control",)),

@@ -133,6 +133,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from ramgen import tasks as registry
 from ramgen.model.layout import Block, Layout
 from ramgen.model.loader import GeneratedModel
 from ramgen.control.priority import MAX_LEVEL_ROWS, Config, damping_floor_sq, resolve, saturation_scale
@@ -198,8 +199,8 @@ def levels(gm: GeneratedModel) -> int:
 
 
 def known_rows(gm: GeneratedModel) -> list[int]:
-    """Task rows whose velocity is known exactly (``joint`` tasks: J a unit row, Y_k = 0)."""
-    return [t["row"] + r for t in gm.tasks if t["kind"] == "joint" for r in range(int(t["dim"]))]
+    """Task rows whose velocity is known exactly (their kind's KNOWN, ramgen.tasks: Y_k = 0)."""
+    return [t["row"] + r for t in gm.tasks if registry.known(t) for r in range(int(t["dim"]))]
 
 
 def lower_filtered(gm: GeneratedModel, opts: LawOptions) -> bool:

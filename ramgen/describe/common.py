@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 
+from ramgen import tasks as registry
 from ramgen.errors import DescriptionError
 
 
@@ -59,3 +60,14 @@ def task_header(src: str, where: str, tk, tasks, allowed: tuple, kinds: tuple):
     if kind not in kinds:
         raise DescriptionError(src, f"{where}.kind", f"unknown task {kind!r} (known: {', '.join(kinds)})")
     return tk, tname, kind
+
+
+def parse_task(ctx, where: str, name: str, kind: str, tk: dict, allowed: tuple, robots: str):
+    """A task table's kind-specific fields, checked by its kind (ramgen.tasks): a field
+    another kind uses is refused, then the kind's parser builds the task record."""
+    mod = registry.kind(kind)
+    for key in allowed[2:]:
+        if key in tk and key not in mod.FIELDS:
+            used = f" ({', '.join(mod.FIELDS)})" if mod.FIELDS else ""
+            raise DescriptionError(ctx.src, f"{where}.{key}", f"not used by {kind}{used}")
+    return getattr(mod, f"parse_{robots}")(ctx, where, name, tk)

@@ -10,9 +10,11 @@ import math
 from dataclasses import dataclass, field
 
 from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
-from ramgen.describe.common import _number, _table, _unknown_keys, name_and_description, task_header  # noqa: F401
+from ramgen.describe.common import _number, _table, _unknown_keys, name_and_description, parse_task, task_header  # noqa: F401
+from ramgen import tasks as registry
+from ramgen.tasks.base import PlanarContext, Task  # noqa: F401  (the task record, ramgen.tasks)
 
-TASK_KINDS = ("tip_position", "squared_distance", "joint")
+TASK_KINDS = tuple(k.NAME for k in registry.kinds("planar"))
 PARAMETER_SETS = ("minimal", "appendix2")
 
 
@@ -31,14 +33,6 @@ class Tool:
     length: float      # tool base (end of the last link) -> tool tip [m]
     com: float         # tool base -> tool centre of mass, along the tool axis [m]
     deflection: float  # angle of the tool axis from the last link's axis [rad]
-
-
-@dataclass(frozen=True)
-class Task:
-    name: str
-    kind: str
-    frame_from: str = ""
-    frame_to: str = ""
 
 
 @dataclass(frozen=True)
@@ -127,37 +121,12 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
     if not isinstance(raw_tasks, list) or not raw_tasks:
         raise DescriptionError(src, "tasks", "must be a non-empty array of tables")
     tasks = []
+    ctx = PlanarContext(src, n, frames)
+    allowed = registry.fields("planar")
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "from", "to", "joint"), TASK_KINDS)
-        if kind != "joint" and "joint" in tk:
-            raise DescriptionError(src, f"{where}.joint", f"not used by {kind}")
-        if kind == "joint":   # one joint angle (posture): x = q_j, J a unit row, Y_k = 0
-            j = tk.get("joint")
-            if j not in frames[:n]:
-                raise DescriptionError(src, f"{where}.joint",
-                                       f"unknown joint {j!r} (known: {', '.join(frames[:n])})")
-            for key in ("from", "to"):
-                if key in tk:
-                    raise DescriptionError(src, f"{where}.{key}", "not used by joint")
-            tasks.append(Task(tname, kind, j, j))
-        elif kind == "squared_distance":
-            a, b = tk.get("from"), tk.get("to")
-            for key, v in (("from", a), ("to", b)):
-                if v not in frames:
-                    raise DescriptionError(src, f"{where}.{key}",
-                                           f"unknown frame {v!r} (known: {', '.join(frames)})")
-            if frames.index(a) >= frames.index(b):
-                raise DescriptionError(src, f"{where}.to", "must lie further along the chain than 'from'")
-            if frames.index(b) - frames.index(a) < 2:
-                raise DescriptionError(src, f"{where}.to", f"{a} -> {b} spans one rigid body: the "
-                                       "distance is constant, not a task")
-            tasks.append(Task(tname, kind, a, b))
-        else:
-            for key in ("from", "to"):
-                if key in tk:
-                    raise DescriptionError(src, f"{where}.{key}", "not used by tip_position")
-            tasks.append(Task(tname, kind))
+        tk, tname, kind = task_header(src, where, tk, tasks, allowed, TASK_KINDS)
+        tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "planar"))
     if sum(_task_dim(t) for t in tasks) > n:
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {n} joints")
     for i, t in enumerate(tasks):
@@ -171,7 +140,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
 
 
 def _task_dim(t: Task) -> int:
-    return 2 if t.kind == "tip_position" else 1
+    return registry.kind(t.kind).PLANAR_DIM
 
 
 def task_dim(t: Task) -> int:

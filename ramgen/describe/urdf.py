@@ -4,9 +4,10 @@ A robot TOML file names a URDF (path relative to the TOML file), the ``base`` an
 links of the chain, joints to lock at given values, the gravity vector (3-D, base
 frame) and an optional rigid tool on the tip link.  The URDF is read with the standard
 library's XML parser: only ``<link>/<inertial>`` and ``<joint>`` (origin, axis, type,
-parent, child) are used; meshes, visuals, collisions, limits and dynamics tags are
-ignored.  Revolute (and continuous) and prismatic joints move; fixed joints, and the
-joints listed under ``[robot.lock]``, are rigid, and the bodies behind them are merged
+parent, child, and a moving joint's ``<limit>`` range, kept for the tasks that read it)
+are used; meshes, visuals, collisions and dynamics tags are ignored.  Revolute (and
+continuous) and prismatic joints move; fixed joints, and the joints listed under
+``[robot.lock]``, are rigid, and the bodies behind them are merged
 into the moving body they hang from (off-chain branches included, e.g. a gripper's
 fingers); a movable joint off the chain that is not locked is an error.
 
@@ -30,11 +31,12 @@ from pathlib import Path
 
 import mpmath
 
-from ramgen.describe.common import _unknown_keys as _unknown, name_and_description, task_header
+from ramgen import tasks as registry
+from ramgen.describe.common import _unknown_keys as _unknown, name_and_description, parse_task, task_header
 from ramgen.errors import DescriptionError
+from ramgen.tasks.base import SpatialContext, SpatialTask  # noqa: F401  (the task record)
 
-SPATIAL_TASK_KINDS = ("position", "axis", "squared_distance", "joint")
-AXIS_ROWS = {"x": 0, "y": 1, "z": 2}
+SPATIAL_TASK_KINDS = tuple(k.NAME for k in registry.kinds("spatial"))
 
 # Standard inertial parameters of one body, in Pinocchio's order: mass, first moments
 # m c (COM c in the body frame), inertia about the body frame's origin.
@@ -54,6 +56,8 @@ class Joint:
     rotation: Mat      # origin rotation, previous body frame -> joint frame
     translation: Vec   # origin translation, in the previous body frame [m]
     axis: Vec          # unit axis in the joint frame
+    lower: float | None = None   # the URDF's <limit> range [rad or m] (None: unlimited)
+    upper: float | None = None
 
 
 @dataclass(frozen=True)
@@ -73,23 +77,6 @@ class SpatialTool:
     inertia: Mat      # about the tool's COM, tip link axes [kg m^2]
     tip: Vec          # tool tip offset t in the tip link frame [m]
     axis: Vec         # tool axis a in the tip link frame (unit)
-
-
-@dataclass(frozen=True)
-class SpatialTask:
-    name: str
-    kind: str                 # "position" | "axis" | "squared_distance" | "joint"
-    frame: str                # a frame name, or "tool" (squared_distance: the "to" frame; joint: the joint)
-    rows: tuple[int, ...]     # rows of the 3-vector (squared_distance: (0,), one row)
-    frame_from: str = ""      # squared_distance: the "from" frame
-
-    @property
-    def dim(self) -> int:
-        return len(self.rows)
-
-    @property
-    def frame_to(self) -> str:  # the planar task record's field, for the manifest
-        return self.frame
 
 
 @dataclass(frozen=True)
@@ -302,6 +289,28 @@ class _UJoint:
     rotation: Mat
     translation: Vec
     axis: Vec
+    lower: float | None = None
+    upper: float | None = None
+
+
+def _limits(src, where, j, kind):
+    """A moving joint's <limit lower upper> as floats; (None, None) for a continuous joint
+    or a joint without both bounds."""
+    le = j.find("limit")
+    if kind not in ("revolute", "prismatic") or le is None or le.get("lower") is None or le.get("upper") is None:
+        return None, None
+    out = []
+    for key in ("lower", "upper"):
+        try:
+            v = float(le.get(key))
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v):
+            raise DescriptionError(src, f"{where}/limit@{key}", f"must be a finite number, got {le.get(key)!r}")
+        out.append(v)
+    if out[0] > out[1]:
+        raise DescriptionError(src, f"{where}/limit", f"lower {out[0]!r} exceeds upper {out[1]!r}")
+    return tuple(out)
 
 
 def parse_urdf(path: Path, src_name: str):
@@ -357,7 +366,7 @@ def parse_urdf(path: Path, src_name: str):
                 if all(x == 0 for x in a):
                     raise DescriptionError(src, f"{where}/axis@xyz", "zero axis")
                 axis = unit_vector(a)
-        joints[child] = _UJoint(name, kind, parent, child, R, t, axis)
+        joints[child] = _UJoint(name, kind, parent, child, R, t, axis, *_limits(src, where, j, j.get("type")))
     return links, joints
 
 
@@ -441,7 +450,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
             # the joint's origin, expressed from the current body's frame
             Rj = mat_mul(R, j.rotation)
             tj = tuple(t[i] + mat_vec(R, j.translation)[i] for i in range(3))
-            jout.append(Joint(j.name, j.kind, Rj, tj, j.axis))
+            jout.append(Joint(j.name, j.kind, Rj, tj, j.axis, j.lower, j.upper))
             b += 1
             R, t = IDENTITY, (Fraction(0),) * 3
         else:
@@ -512,59 +521,16 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     if not isinstance(raw_tasks, list) or not raw_tasks:
         raise DescriptionError(src, "tasks", "must be a non-empty array of tables")
     tasks = []
+    ctx = SpatialContext(src, tuple(frame_names), tuple(jout), tool, head["tip"], robot_frame_body)
+    allowed = registry.fields("spatial")
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
-        tk, tname, kind = task_header(src, where, tk, tasks, ("name", "kind", "frame", "rows", "from", "to", "joint"),
-                                      SPATIAL_TASK_KINDS)
-        if kind != "joint" and "joint" in tk:
-            raise DescriptionError(src, f"{where}.joint", f"not used by {kind}")
-        if kind == "joint":   # one joint's value (posture): x = q_j, J a unit row, Y_k = 0
-            jn = tk.get("joint")
-            names = [j.name for j in jout]
-            if jn not in names:
-                raise DescriptionError(src, f"{where}.joint", f"unknown joint {jn!r} (known: {', '.join(names)})")
-            for key in ("frame", "rows", "from", "to"):
-                if key in tk:
-                    raise DescriptionError(src, f"{where}.{key}", "not used by joint (joint)")
-            tasks.append(SpatialTask(tname, kind, jn, (0,), jn))
-            continue
-        if kind == "squared_distance":
-            ends = []
-            for key in ("from", "to"):
-                f = tk.get(key)
-                if f not in frame_names:
-                    raise DescriptionError(src, f"{where}.{key}", f"unknown frame {f!r} (known: "
-                                           f"{', '.join(frame_names)})")
-                ends.append(f)
-            for key in ("frame", "rows"):
-                if key in tk:
-                    raise DescriptionError(src, f"{where}.{key}", "not used by squared_distance (from, to)")
-            body = [robot_frame_body(f) for f in ends]
-            if body[0] == body[1]:
-                raise DescriptionError(src, f"{where}.to", f"{ends[0]} and {ends[1]} are on one rigid body: "
-                                       "the distance is constant, not a task")
-            tasks.append(SpatialTask(tname, kind, ends[1], (0,), ends[0]))
-            continue
-        for key in ("from", "to"):
-            if key in tk:
-                raise DescriptionError(src, f"{where}.{key}", f"not used by {kind} (frame, rows)")
-        frame = tk.get("frame", "tool" if tool else head["tip"])
-        if frame not in frame_names:
-            raise DescriptionError(src, f"{where}.frame", f"unknown frame {frame!r} (known: "
-                                   f"{', '.join(frame_names)})")
-        if kind == "axis" and frame != "tool":
-            raise DescriptionError(src, f"{where}.frame", "the axis task points the tool's axis: frame = 'tool'")
-        rows = tk.get("rows", ["x", "y", "z"] if kind == "position" else ["x", "y"])
-        if (not isinstance(rows, list) or not rows or len(set(map(str, rows))) != len(rows)
-                or any(r not in AXIS_ROWS for r in rows)):
-            raise DescriptionError(src, f"{where}.rows", f"must be distinct names among x, y, z, got {rows!r}")
-        if kind == "axis" and len(rows) != 2:
-            raise DescriptionError(src, f"{where}.rows", "a pointing task takes two rows of the axis")
-        tasks.append(SpatialTask(tname, kind, frame, tuple(sorted(AXIS_ROWS[r] for r in rows))))
+        tk, tname, kind = task_header(src, where, tk, tasks, allowed, SPATIAL_TASK_KINDS)
+        tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "spatial"))
     for i, t in enumerate(tasks):
-        if t.kind == "joint":
+        ends = registry.kind(t.kind).frames(t)
+        if not ends:
             continue
-        ends = [t.frame_from, t.frame] if t.kind == "squared_distance" else [t.frame]
         for j in jout[:max(robot_frame_body(f) for f in ends)]:
             if j.kind != "revolute":
                 raise DescriptionError(src, f"tasks[{i}]", f"prismatic joint {j.name!r} on the task's path: "

@@ -8,6 +8,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ramgen import tasks as registry
 from ramgen.paths import generated_dir
 
 
@@ -29,26 +30,14 @@ class TaskRow:
 
 
 def task_rows(tasks: list[dict]) -> list[TaskRow]:
-    """Every row of a manifest's task list, in the order of x: a tip position's x and y [m],
-    a joint task's angle [rad], a spatial position's rows [m] or a unit axis' components [1]
-    (name_i, or the task's name for one row), a squared distance [m^2]."""
+    """Every row of a manifest's task list, in the order of x, named by its kind
+    (ramgen.tasks: e.g. a tip position's x1_x [m], a joint angle [rad], a unit axis'
+    components [1], a squared distance [m^2]; name_i, or the task's name for one row)."""
     out = []
     for t in tasks:
-        c, name, kind, dim = int(t["row"]), t["name"], t["kind"], int(t["dim"])
-        if kind == "tip_position":
-            out += [TaskRow(f"{name}_{a}", "m", f"tip {a}", c + i, name, kind) for i, a in enumerate("xy")]
-            continue
-        if kind == "joint":
-            unit, what = "rad", f"angle of {t['frame_from']}"
-        elif kind == "position":
-            unit, what = "m", f"position of {t['frame_to']}"
-        elif kind == "axis":
-            unit, what = "1", f"axis of {t['frame_to']}"
-        else:
-            unit, what = "m^2", f"squared distance {t['frame_from']} -> {t['frame_to']}"
-        part = "component" if kind == "axis" else "row"
-        out += [TaskRow(name if dim == 1 else f"{name}_{i}", unit, what if dim == 1 else f"{what}, {part} {i}",
-                        c + i, name, kind) for i in range(dim)]
+        c = int(t["row"])
+        out += [TaskRow(name, unit, what, c + i, t["name"], t["kind"])
+                for i, (name, unit, what) in enumerate(registry.task_rows(t))]
     return out
 
 

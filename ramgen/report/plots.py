@@ -15,6 +15,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 
 from ramgen.report.metrics import identifiable_sums, main_singular_window  # noqa: E402
 from ramgen.model.loader import task_rows  # noqa: E402
+from ramgen import tasks as registry  # noqa: E402
 from ramgen.sim.simulate import Result  # noqa: E402
 
 STYLE = {"ram": dict(color="tab:blue", lw=1.3), "ch": dict(color="tab:red", lw=1.0, ls="--")}
@@ -68,17 +69,14 @@ def _mark(ax, runs: list[Result]):
                        label=f"{LABEL[sch]} diverged, t = {r.diverged_at:.3f} s")
 
 
-# the unit a task row's error is plotted in, and its scale from SI, by task kind (spatial
-# positions in mm, axis components in degrees: the small-angle reading of a unit axis')
-_PLOT_UNIT = {"tip_position": ("m", 1.0), "joint": ("rad", 1.0), "position": ("mm", 1e3),
-              "axis": ("deg", 180 / np.pi), "squared_distance": ("m²", 1.0)}
-
-
 def _rows(gm):
     """(title, axis label, unit, column, scale) of every task row: the error plotted is
-    scale * (x_d - x)[:, column]."""
-    return [(f"task {r.task} ({r.what})", f"x̃ ({r.name})", _PLOT_UNIT[r.kind][0], r.column, _PLOT_UNIT[r.kind][1])
-            for r in task_rows(gm.tasks)]
+    scale * (x_d - x)[:, column], in its kind's plotted unit (ramgen.tasks: PLOT)."""
+    out = []
+    for r in task_rows(gm.tasks):
+        unit, scale = registry.kind(r.kind).PLOT
+        out.append((f"task {r.task} ({r.what})", f"x̃ ({r.name})", unit, r.column, scale))
+    return out
 
 
 def fig5(runs: list[Result], path: Path):
@@ -86,7 +84,7 @@ def fig5(runs: list[Result], path: Path):
     the tip position."""
     gm = runs[0].scenario.model
     rows = _rows(gm)
-    tip = next((t["row"] for t in gm.tasks if t["kind"] == "tip_position"), None)
+    tip = next((t["row"] for t in gm.tasks if registry.kind(t["kind"]).PLANE_PATH), None)
     panels = len(rows) + (tip is not None)
     ncol = 1 if panels == 1 else 2
     nrow = -(-panels // ncol)

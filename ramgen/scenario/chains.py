@@ -9,6 +9,8 @@ inertia (links and tool), so a lighter or heavier arm of the same geometry.
 """
 from __future__ import annotations
 
+from ramgen.tasks import squared_distance, tip_position
+
 
 def chain_name(n: int, scale: float = 1.0) -> str:
     return f"chain{n}" if scale == 1.0 else f"chain{n}_s{round(scale * 100):d}"
@@ -23,8 +25,8 @@ def chain_toml(n: int, scale: float = 1.0) -> str:
             f"gravity = [1.5, -9.0]\n\n{links}"
             f"[tool]\nmass = {scale * 0.5:.6g}\ninertia = {scale * 0.004:.6g}\nlength = 0.15\ncom = 0.06\n"
             "deflection_deg = -20.0\n\n"
-            '[[tasks]]\nname = "x1"\nkind = "tip_position"\n\n'
-            + (f'[[tasks]]\nname = "x2"\nkind = "squared_distance"\nfrom = "joint{n - 1}"\nto = "tip"\n'
+            f'[[tasks]]\nname = "x1"\nkind = "{tip_position.NAME}"\n\n'
+            + (f'[[tasks]]\nname = "x2"\nkind = "{squared_distance.NAME}"\nfrom = "joint{n - 1}"\nto = "tip"\n'
                if n >= 3 else ""))
 
 

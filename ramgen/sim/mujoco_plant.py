@@ -28,6 +28,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from ramgen import tasks as registry
 from ramgen.errors import DescriptionError
 from ramgen.control.laws import diag_layout, state_layout
 from ramgen.sim.mjcf import robot_file, robot_mjcf
@@ -48,28 +49,14 @@ def _mujoco():
 
 
 def task_specs(gm) -> list[tuple]:
-    """Per task: (kind, site names, rows) to read from MuJoCo's sites, in the model's order."""
+    """Per task: (kind, site names, rows) to read from MuJoCo's sites, in the model's order
+    (its kind's mujoco_planar / mujoco_spatial, ramgen.tasks)."""
     if "urdf" not in gm.manifest:
-        out = []
-        for t in gm.tasks:
-            if t["kind"] == "tip_position":
-                out.append(("position", ("tip",), (0, 1)))
-            elif t["kind"] == "joint":   # x = q_j, read from qpos
-                out.append(("joint", (), (int(t["frame_from"][len("joint"):]) - 1,)))
-            else:
-                out.append(("squared_distance", (t["frame_from"], t["frame_to"]), (0,)))
-        return out
+        return [(t["kind"], *registry.kind(t["kind"]).mujoco_planar(t)) for t in gm.tasks]
     from ramgen.describe.load import load_robot
     robot = load_robot(robot_file(gm))
-    out = []
-    for t in robot.tasks:
-        if t.kind == "squared_distance":
-            out.append(("squared_distance", (t.frame_from, t.frame), (0,)))
-        elif t.kind == "joint":
-            out.append(("joint", (), ([j.name for j in robot.joints].index(t.frame),)))
-        else:
-            out.append((t.kind, (t.frame,), t.rows))
-    return out
+    names = [j.name for j in robot.joints]
+    return [(t.kind, *registry.kind(t.kind).mujoco_spatial(t, names)) for t in robot.tasks]
 
 
 class MujocoPlant:
@@ -92,8 +79,8 @@ class MujocoPlant:
         self._rows = list(zip(*per_joint))   # (viscous, coulomb, bias, amplitude) per joint
         self.omega = 2 * np.pi * d["frequency_hz"]
         names = [self.model.site(i).name for i in range(self.model.nsite)]
-        self.tasks = [(kind, [names.index(s) for s in sites], rows) for kind, sites, rows in task_specs(gm)]
-        self.axis_row = 2   # the tool site's z axis is the tool axis (ramgen.sim.mjcf)
+        self.tasks = [(registry.kind(kind).mujoco_read, [names.index(s) for s in sites], rows)
+                      for kind, sites, rows in task_specs(gm)]
         self._qvel, self._applied = self.data.qvel, self.data.qfrc_applied   # views into mjData
         W = mj.mjtWarning
         self._bad = [self.data.warning[int(w)] for w in (W.mjWARN_BADQPOS, W.mjWARN_BADQVEL, W.mjWARN_BADQACC,
@@ -158,17 +145,8 @@ class MujocoPlant:
         mj, d = self.mj, self.data
         mj.mj_kinematics(self.model, d)
         out = []
-        for kind, sites, rows in self.tasks:
-            if kind == "position":
-                v = d.site_xpos[sites[0]]
-            elif kind == "axis":
-                v = d.site_xmat[sites[0]].reshape(3, 3)[:, self.axis_row]
-            elif kind == "joint":
-                v = d.qpos
-            else:
-                diff = d.site_xpos[sites[1]] - d.site_xpos[sites[0]]
-                v = np.array([diff @ diff])
-            out.extend(v[list(rows)])
+        for read, sites, rows in self.tasks:
+            out.extend(read(d, sites, rows))
         return np.array(out)
 
     def advance(self, tau, t: float) -> bool:
