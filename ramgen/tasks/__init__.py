@@ -40,6 +40,7 @@ from ramgen.tasks import (  # noqa: F401  KINDS: the kinds, in the order the rob
     squared_distance,
     joint,
     orientation,
+    joint_limits,
 )
 
 _MODULES = {m.NAME: m for m in list(globals().values()) if isinstance(m, ModuleType) and hasattr(m, "ROBOTS")}
