@@ -31,7 +31,7 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from ramgen.sweep.run import run as sweep  # noqa: E402
+from ramgen.sweep import run as sweep  # noqa: E402
 
 SWEEP = '\n[sweep]\n"estimates.theta_d_scale" = { dist = "uniform", low = 0.4, high = 0.6 }\n'
 

@@ -13,7 +13,8 @@ import pytest
 
 from ramgen.control import gains
 from ramgen.control.gaincheck import PAPER
-from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, gains_layout
+from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions
+from ramgen.control.layouts import gains_layout
 from ramgen.model.loader import load_model
 from ramgen.scenario.parse import NOT_GAINS, load_scenario
 
