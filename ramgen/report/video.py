@@ -46,7 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ramgen import tasks as registry
 from ramgen.errors import UsageError
+from ramgen.tasks.base import mujoco_position
 
 BACKENDS = ("egl", "osmesa")
 FPS, SIZE = 30, (640, 480)
@@ -313,7 +315,7 @@ def _path_task(gm):
     """(columns of x, MuJoCo site name) of the first position task, or None."""
     from ramgen.sim.mujoco_plant import task_specs
     for t, (kind, sites, rows) in zip(gm.tasks, task_specs(gm)):
-        if kind == "position":
+        if registry.kind(kind).mujoco_read is mujoco_position:   # a site's position (ramgen.tasks)
             return int(t["row"]), list(rows), sites[0]
     return None
 
