@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ROBOTS := $(sort $(wildcard robots/*.toml))
 
-.PHONY: all venv generate test clean
+.PHONY: all venv generate test test-fast clean
 
 all: test
 
@@ -19,8 +19,19 @@ venv: $(VENV)/.installed
 generate: venv
 	PYTHONHASHSEED=0 $(PY) -m ramgen.derive --out generated $(ROBOTS)
 
+# make test: the whole suite (but the `slow` marker, as pyproject's addopts say) on TEST_WORKERS
+# xdist workers; the tests that share a built fixture run on one worker (tests/conftest.py).
+# make test-fast: the `fast` tier for the edit loop (under a minute), on the same workers.
+# pytest's exit 5 (no test collected) fails either, saying so.
+TEST_WORKERS ?= 2
+PYTEST = rc=0; $(PY) -m pytest -q $(1) || rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "$@: pytest collected no test (exit 5)" >&2; fi; exit $$rc
+
 test: venv
-	$(PY) -m pytest -q
+	$(call PYTEST,-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder $(PYTEST_ARGS))
+
+test-fast: venv
+	$(call PYTEST,-n $(TEST_WORKERS) -m "fast and not slow" $(PYTEST_ARGS))
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -105,18 +105,25 @@ def test_structured_c_compiles_strict(chain5, compiler, tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
 
 
+@pytest.fixture(scope="module")
+def chain5_lib(chain5, tmp_path_factory):
+    """The three controllers and the model of chain5 in one library, built once for the three
+    variants below (each translation unit compiled alone, as when linked one by one)."""
+    srcs = [chain5.folder / rec["source"] for _, rec in sorted(chain5.manifest["c_controllers"].items())]
+    lib_path = tmp_path_factory.mktemp("chain5_lib") / "lib.so"
+    r = subprocess.run([CC, "-std=c99", "-O2", "-fPIC", "-shared", "-o", str(lib_path), *map(str, srcs),
+                        str(chain5.folder / "chain5_model.c"), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return ctypes.CDLL(str(lib_path))
+
+
 @pytest.mark.skipif(CC is None, reason="gcc not installed")
 @pytest.mark.parametrize("tag", ["ram_default", "ram_paper", "ch"])
-def test_structured_c_equals_casadi(chain5, tag, tmp_path, rng):
+def test_structured_c_equals_casadi(chain5, tag, chain5_lib, rng):
     """The structured C step against the serialized CasADi step: 300 periods of random
     inputs, 1e-12 relative (same operations in the same order, up to the C compiler)."""
     rec = chain5.manifest["c_controllers"][tag]
-    lib_path = tmp_path / "lib.so"
-    r = subprocess.run([CC, "-std=c99", "-O2", "-fPIC", "-shared", "-o", str(lib_path),
-                        str(chain5.folder / rec["source"]), str(chain5.folder / "chain5_model.c"), "-lm"],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
-    lib = ctypes.CDLL(str(lib_path))
+    lib = chain5_lib
     step = getattr(lib, f"{rec['c_name']}_step_flat")
     step.restype = ctypes.c_int
     opts = {"ram_default": LawOptions("ram", "default"), "ram_paper": LawOptions("ram", "paper"),
