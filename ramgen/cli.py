@@ -140,7 +140,7 @@ def save_result(r, folder: Path, prefix: str = ""):
 
 
 def _run(sc, args, scheme=None):
-    from ramgen.sim.simulate import simulate
+    from ramgen.sim.run import run
     kw = {"rate": args.rate, "duration": args.duration}
     if scheme:
         kw["scheme"] = scheme
@@ -151,13 +151,7 @@ def _run(sc, args, scheme=None):
     sc = sc.with_overrides(**kw)
     every = storage_plan(sc, args.save_every)
     gate_gains(sc, force=args.force)
-    if sc.engine == "mujoco":
-        from ramgen.sim.mujoco_plant import simulate_mujoco
-        return simulate_mujoco(sc, progress=not args.no_progress, save_every=every, backend=args.backend)
-    if args.backend == "c":
-        from ramgen.sim.cbackend import simulate_c
-        return simulate_c(sc, progress=not args.no_progress, save_every=every)
-    return simulate(sc, progress=not args.no_progress, save_every=every)
+    return run(sc, backend=args.backend, progress=not args.no_progress, save_every=every)
 
 
 def _gain_lines(sc):
@@ -229,7 +223,7 @@ def storage_plan(sc, save_every: int | None) -> int:
     """The decimation of the stored series: ``--save-every`` if given (refused when the
     stored rows would exceed STORE_BUDGET_MB), else the smallest that fits the budget.
     Runs longer than MAX_STEPS periods are refused up front."""
-    from ramgen.sim.simulate import MAX_STEPS, row_bytes
+    from ramgen.sim.driver import MAX_STEPS, row_bytes
     src = f"{sc.source}: --duration"
     if sc.steps > MAX_STEPS:
         raise UsageError(f"{src}: {sc.duration:g} s at {sc.rate:g} Hz is {sc.steps:.3g} periods; "

@@ -131,7 +131,7 @@ def test_missing_scenario_file(tmp_path):
 
 
 def test_runtime_never_imports_sympy():
-    code = ("import sys, ramgen.cli, ramgen.sim.simulate, ramgen.sim.cbackend, ramgen.report.plots\n"
+    code = ("import sys, ramgen.cli, ramgen.sim.run, ramgen.report.plots\n"
             "from ramgen.scenario.parse import load_scenario\n"
             "load_scenario('scenarios/paper.toml')\n"
             "print('sympy' in sys.modules or any(k.startswith('ramgen.derive') for k in sys.modules))")

@@ -146,5 +146,5 @@ def test_the_cycle_finder_finds_cycles(graph, expected):
 
 def test_the_graph_sees_lazy_and_relative_imports():
     # ramgen.cli imports the simulation inside a function; derive/generate imports .emit
-    assert "ramgen.sim.simulate" in GRAPH["ramgen.cli"]
+    assert "ramgen.sim.run" in GRAPH["ramgen.cli"]
     assert "ramgen.derive.emit" in GRAPH["ramgen.derive.generate"]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ramgen.sweep.run import run as sweep
+from ramgen.sweep import run as sweep
 from ramgen.sim.cbackend import simulate_c
 from ramgen.report.metrics import compute_metrics
 from ramgen.scenario.parse import ScenarioError

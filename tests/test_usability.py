@@ -201,7 +201,7 @@ def test_save_every_over_the_memory_budget_refused(tmp_path):
 
 def test_storage_plan_keeps_long_runs_under_the_budget():
     from ramgen.cli import STORE_BUDGET_MB, storage_plan
-    from ramgen.sim.simulate import row_bytes
+    from ramgen.sim.driver import row_bytes
     sc = load_scenario(PAPER).with_overrides(duration=1000.0)
     k = storage_plan(sc, None)
     assert k > 1 and -(-sc.steps // k) * row_bytes(sc) <= STORE_BUDGET_MB * 1e6
@@ -477,7 +477,7 @@ def test_runtime_paths_follow_the_override(tmp_path, monkeypatch):
 
 
 def test_progress_bar_shows_eta(capsys):
-    from ramgen.sim.simulate import Progress
+    from ramgen.sim.driver import Progress
     bar = Progress(100, "ram_default 1000 Hz", enabled="force")
     bar.t0 -= 2.0                       # as if 2 s had passed
     bar.update(25)

@@ -3,7 +3,8 @@
 The shared library is cached under ``$RAMGEN_CACHE`` (default ``~/.cache/ramgen``),
 keyed by the sha256 of the sources and the compiler command, so a changed source or
 flag builds a new library and an unchanged one is reused.  The whole closed loop runs
-in C (``<robot>_<variant>_simulate``): no Python call per period or sub-step.
+in C (``<robot>_<variant>_simulate_sensed``, ``CLoop``, a ``ramgen.sim.driver.Plant``):
+no Python call per period or sub-step.
 """
 from __future__ import annotations
 
@@ -13,16 +14,15 @@ import os
 import shutil
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from ramgen.errors import DescriptionError
-from ramgen.control.laws import diag_layout, state_layout
 from ramgen.model.loader import GeneratedModel
 from ramgen.scenario.parse import Scenario
-from ramgen.sim.simulate import Progress, Recorder, drive_inputs, gains_vector, initial_state, plant_vector, sensing_inputs
+from ramgen.sim.driver import Result, Segment, drive, widths
+from ramgen.sim.simulate import gains_vector, initial_state, period_inputs, plant_vector, sensing_inputs
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 C_CHUNK = 20000   # periods per call into the C loop
@@ -75,78 +75,67 @@ def library(gm: GeneratedModel, cc: str | None = None) -> ctypes.CDLL:
     return lib
 
 
-def _ptr(a: np.ndarray | None):
-    if a is None:
-        return None
-    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+def ptr(a: np.ndarray | None):
+    """A double* to a contiguous float array (NULL for None)."""
+    return None if a is None else a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
-def simulate_c(sc: Scenario, progress=False, save_every: int = 1, states: bool = True):
-    """The closed-loop run of ramgen.sim.simulate.simulate, in C; returns the same Result.
-
-    The C loop runs chunk by chunk (each a multiple of the vision period, one period
-    longer than the chunk to read the state it ends in: q, qd, the controller state and the
-    sensing state), so memory stays bounded.  ``states=False`` records only
-    [tau, diagnostics, x] per period (what the metrics of a sweep read): q, qd and the
-    controller state come back as arrays of width 0."""
-    gm, opts = sc.model, sc.options
-    cvars = gm.manifest.get("c_controllers", {})
-    if opts.tag not in cvars:
+def c_function(sc: Scenario, suffix: str, restype):
+    """``<robot>_<variant><suffix>`` of the scenario's variant in the robot's C library."""
+    cvars = sc.model.manifest.get("c_controllers", {})
+    if sc.options.tag not in cvars:
         raise DescriptionError(sc.source, "--backend",
-                               f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
-    lib = library(gm)
-    fn = getattr(lib, f"{cvars[opts.tag]['c_name']}_simulate_sensed")
-    fn.restype = ctypes.c_long
-    n, m = gm.n, gm.m
-    SL, DL = state_layout(gm, opts), diag_layout(gm)
-    K = sc.steps
-    se = sc.sensing
-    nz, ny = 2 * n + SL.size + se.state_size(n, m), n + DL.size + m
-    chunk = max(1, C_CHUNK // sc.vision_every) * sc.vision_every
-    rec = Recorder(sc, nz if states else 0, ny, save_every)
-    st = np.ascontiguousarray(initial_state(sc))
-    g = np.ascontiguousarray(gains_vector(sc))
-    pp = np.ascontiguousarray(plant_vector(sc))
-    noise, s_sense = sensing_inputs(sc)
-    noise = None if noise is None else np.ascontiguousarray(noise)
-    res = np.ascontiguousarray(se.resolution()) if se.quantized else None
-    s_sense = np.ascontiguousarray(s_sense)
-    vel_a = se.filter_coefficient(sc.h) if se.filtered else -1.0
-    q, qd = np.ascontiguousarray(sc.q0, dtype=float), np.ascontiguousarray(sc.qd0, dtype=float)
-    reason = ctypes.c_int(0)
-    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (C)", progress)
-    wall0 = time.perf_counter()
-    k, diverged, when, why = 0, False, None, ""
-    while k < K:
-        c = min(chunk, K - k)
-        run = c + 1 if k + c < K else c   # the extra period's Z row is the next chunk's start
-        t, xd, xv, xa = drive_inputs(sc, k, run)
-        W = np.ascontiguousarray(np.vstack([t, xd.T, xv.T, xa.T]).T)
-        Z = np.full((run, nz), np.nan) if states or run > c else None
-        Y = np.full((run, ny), np.nan)
-        w_noise = None if noise is None else np.ascontiguousarray(noise[k:k + run])
-        done = fn(ctypes.c_long(run), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
-                  ctypes.c_int(se.vision_latency), ctypes.c_double(sc.tau_max), _ptr(st), _ptr(g), _ptr(pp),
-                  _ptr(q), _ptr(qd), _ptr(W), _ptr(w_noise), _ptr(res), ctypes.c_double(vel_a),
-                  ctypes.c_double(sc.h), _ptr(s_sense), _ptr(Z), _ptr(Y), ctypes.byref(reason))
+                               f"the C backend has {', '.join(sorted(cvars))}; not {sc.options.tag}")
+    fn = getattr(library(sc.model), cvars[sc.options.tag]["c_name"] + suffix)
+    fn.restype = restype
+    return fn
+
+
+class CLoop:
+    """The generated C loop (controller, RK4 plant and sensing in C), chunk by chunk: each
+    chunk a multiple of the vision period, run one period longer to read the state it ends
+    in (q, qd, the controller state and the sensing state), so memory stays bounded.
+    ``states=False`` records only [tau, diagnostics, x] per period (what the metrics of a
+    sweep read): q, qd and the controller state come back as arrays of width 0."""
+    label, meta = " (C)", {"backend": "c"}
+
+    def __init__(self, sc: Scenario, states: bool = True):
+        se, c = sc.sensing, np.ascontiguousarray
+        self.sc, self.states, self.fn = sc, states, c_function(sc, "_simulate_sensed", ctypes.c_long)
+        self.ns, self.ny = widths(sc)
+        self.nzc = self.ns + se.state_size(sc.model.n, sc.model.m)
+        self.nz, self.chunk = self.nzc if states else 0, max(1, C_CHUNK // sc.vision_every) * sc.vision_every
+        self.st, self.g, self.pp = c(initial_state(sc)), c(gains_vector(sc)), c(plant_vector(sc))
+        noise, s_sense = sensing_inputs(sc)
+        self.noise, self.s_sense = None if noise is None else c(noise), c(s_sense)
+        self.res = c(se.resolution()) if se.quantized else None
+        self.vel_a = se.filter_coefficient(sc.h) if se.filtered else -1.0
+        self.q, self.qd, self.reason = c(sc.q0, dtype=float), c(sc.qd0, dtype=float), ctypes.c_int(0)
+
+    def advance(self, k0: int, count: int) -> Segment:
+        sc, se, c = self.sc, self.sc.sensing, count
+        run = c + 1 if k0 + c < sc.steps else c   # the extra period's Z row is the next chunk's start
+        W = np.ascontiguousarray(period_inputs(sc, k0, run, None)[:1 + 3 * sc.model.m].T)
+        Z = np.full((run, self.nzc), np.nan) if self.states or run > c else None
+        Y = np.full((run, self.ny), np.nan)
+        noise = None if self.noise is None else np.ascontiguousarray(self.noise[k0:k0 + run])
+        done = self.fn(ctypes.c_long(run), ctypes.c_int(sc.substeps), ctypes.c_int(sc.vision_every),
+                       ctypes.c_int(se.vision_latency), ctypes.c_double(sc.tau_max), ptr(self.st), ptr(self.g),
+                       ptr(self.pp), ptr(self.q), ptr(self.qd), ptr(W), ptr(noise), ptr(self.res),
+                       ctypes.c_double(self.vel_a), ctypes.c_double(sc.h), ptr(self.s_sense), ptr(Z), ptr(Y),
+                       ctypes.byref(self.reason))
         if done < 0:
-            raise CBackendError(f"{cvars[opts.tag]['c_name']}_simulate refused its arguments")
-        rows = lambda j: Z[:j] if states else np.empty((j, 0))  # noqa: E731
-        if reason.value != 0 and done <= c:
-            diverged, when = True, float(t[done - 1])
-            why = {1: "non-finite value", 2: f"|tau| > {sc.tau_max:g} N m"}.get(reason.value, "error")
-            rec.add(k, rows(done), Y[:done])
-            break
-        rec.add(k, rows(c), Y[:c])
-        if run > c:
-            zn = Z[c]
-            q = np.ascontiguousarray(zn[:n])
-            qd = np.ascontiguousarray(zn[n:2 * n])
-            st = np.ascontiguousarray(zn[2 * n:2 * n + SL.size])
-            s_sense = np.ascontiguousarray(zn[2 * n + SL.size:])
-        k += c
-        bar.update(k)
-    bar.close()
-    r = rec.result(diverged, when, why, time.perf_counter() - wall0)
-    r.meta["backend"] = "c"
-    return r
+            raise CBackendError(f"{self.fn.__name__} refused its arguments")
+        stopped = self.reason.value != 0 and done <= c   # (a stop in the extra period: the next chunk's)
+        rows = max(done, 1) if stopped else c
+        ok = np.ones(rows, bool)
+        ok[-1] = not (stopped and self.reason.value == 1)   # 1: non-finite, or an error status of a C step
+        if not stopped and run > c:
+            zn, n, ns = Z[c].copy(), sc.model.n, self.ns
+            self.q, self.qd, self.st, self.s_sense = zn[:n], zn[n:2 * n], zn[2 * n:ns], zn[ns:]
+        return Segment(Z[:rows] if self.states else np.empty((rows, 0)), Y[:rows], ok)
+
+
+def simulate_c(sc: Scenario, progress=False, save_every: int = 1, states: bool = True) -> Result:
+    """The closed-loop run of ramgen.sim.simulate.simulate in C (``CLoop``); the same Result."""
+    return drive(sc, lambda: CLoop(sc, states), progress, save_every)

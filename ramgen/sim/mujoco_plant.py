@@ -16,24 +16,25 @@ The true inertial parameters are the robot file's, with ``[plant.tool]``'s true 
 a planar chain; a plant theta_d given only as a vector (no physical bodies behind it) has
 no MuJoCo model and is refused.  The controller runs either as its CasADi step
 (``backend="casadi"``) or as the generated C step (``backend="c"``, ``<ctrl>_step_flat``
-through ctypes); the loop itself is Python, one MuJoCo call per sub-step.
+through ctypes); the loop itself (``MujocoLoop``, a ``ramgen.sim.driver.Plant``) is
+Python, one MuJoCo call per sub-step.
 """
 from __future__ import annotations
 
 import contextlib
 import ctypes
 import math
-import time
 
 import casadi as ca
 import numpy as np
 
+from ramgen.control.laws import diag_layout
 from ramgen.errors import DescriptionError
-from ramgen.control.laws import diag_layout, state_layout
-from ramgen.sim.mjcf import robot_file, robot_mjcf
 from ramgen.scenario.parse import Scenario
-from ramgen.sim.simulate import (CHUNK, Progress, Recorder, controller_function, drive_inputs, gains_vector, initial_state,
-                       period_inputs_size, sense, sensing_inputs)
+from ramgen.sim.driver import Result, Segment, Verdict, drive, widths
+from ramgen.sim.mjcf import robot_file, robot_mjcf
+from ramgen.sim.simulate import (CHUNK, controller_function, gains_vector, initial_state, period_inputs,
+                                 period_inputs_size, sense, sensing_inputs)
 
 ENGINE = "mujoco"
 
@@ -198,24 +199,14 @@ def sensing_function(sc: Scenario) -> ca.Function:
 def c_controller(sc: Scenario):
     """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag);
     a status other than OK (non-finite input or result: tau = 0, state untouched) comes back as
-    a non-finite tau, which the loop reports as a divergence as the built-in C loop does."""
-    from ramgen.sim.cbackend import library
-    gm, opts = sc.model, sc.options
-    cvars = gm.manifest.get("c_controllers", {})
-    if opts.tag not in cvars:
-        raise DescriptionError(sc.source, "--backend", f"the C backend has {', '.join(sorted(cvars))}; not {opts.tag}")
-    fn = getattr(library(gm), f"{cvars[opts.tag]['c_name']}_step_flat")
-    fn.restype = ctypes.c_int
-    n, nd = gm.n, diag_layout(gm).size
-    P = ctypes.POINTER(ctypes.c_double)
+    a non-finite tau, which the driver reports as a divergence as it does for the built-in C loop."""
+    from ramgen.sim.cbackend import ptr, c_function
+    fn, n, nd = c_function(sc, "_step_flat", ctypes.c_int), sc.model.n, diag_layout(sc.model).size
 
     def step(st, inputs, g):
-        st = np.array(st, dtype=float)
+        st, tau, diag = np.array(st, dtype=float), np.zeros(n), np.zeros(nd)
         inp, gg = np.ascontiguousarray(inputs, dtype=float), np.ascontiguousarray(g, dtype=float)
-        tau, diag = np.zeros(n), np.zeros(nd)
-        status = fn(st.ctypes.data_as(P), inp.ctypes.data_as(P), gg.ctypes.data_as(P), tau.ctypes.data_as(P),
-                    diag.ctypes.data_as(P))
-        if status != 0:
+        if fn(ptr(st), ptr(inp), ptr(gg), ptr(tau), ptr(diag)) != 0:
             tau[:] = np.nan
         return st, tau, diag
     return step
@@ -230,63 +221,50 @@ def casadi_controller(sc: Scenario, ctrl: ca.Function | None = None):
     return step
 
 
-def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int = 1, backend: str = "casadi",
-                    ctrl: ca.Function | None = None):
-    """The closed loop of ramgen.sim.simulate.simulate with the MuJoCo plant; the same Result
-    (``meta["plant"] = "mujoco"``).  ``backend``: "casadi" (the controller's CasADi step,
-    ``ctrl`` if given) or "c" (the generated C step)."""
-    gm, opts = sc.model, sc.options
-    n, m = gm.n, gm.m
-    K = sc.steps
-    wall0 = time.perf_counter()
-    plant = MujocoPlant.for_scenario(sc)
-    step = c_controller(sc) if backend == "c" else casadi_controller(sc, ctrl)
-    sensef = sensing_function(sc)
-    SL, DL = state_layout(gm, opts), diag_layout(gm)
-    g = gains_vector(sc)
-    noise, zs = sensing_inputs(sc)
-    st = initial_state(sc)
-    nz = 2 * n + SL.size + len(zs)
-    rec = Recorder(sc, nz, n + DL.size + m, save_every)
-    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz (MuJoCo)", progress)
-    plant.reset(sc.q0, sc.qd0)
-    o_tau = DL.offsets["tau"]
-    diverged, when, reason = False, None, ""
-    k = 0
-    with plant.active():
-        while k < K and not diverged:
-            c = min(CHUNK, K - k)
-            t, xd, xv, xa = drive_inputs(sc, k, c)
-            vis = ((k + np.arange(c)) % sc.vision_every == 0).astype(float)
-            W = np.vstack([t, xd.T, xv.T, xa.T, vis] + ([noise[k:k + c].T] if noise is not None else []))
-            Zc, Yc = np.full((c, nz), np.nan), np.full((c, n + DL.size + m), np.nan)
-            rows = c
-            for j in range(c):
+class MujocoLoop:
+    """The MuJoCo plant under the CasADi or C step, period by period in Python; a chunk stops
+    at the first diverged period (the driver's rule: MuJoCo's state cannot be rewound)."""
+    label, chunk = " (MuJoCo)", CHUNK
+
+    def __init__(self, sc: Scenario, backend: str = "casadi", ctrl: ca.Function | None = None):
+        self.sc, self.meta, self.verdict = sc, {"plant": ENGINE, "backend": backend}, Verdict(sc)
+        self.plant = MujocoPlant.for_scenario(sc)
+        self.step = c_controller(sc) if backend == "c" else casadi_controller(sc, ctrl)
+        self.sensef, self.g, self.st = sensing_function(sc), gains_vector(sc), initial_state(sc)
+        self.noise, self.zs = sensing_inputs(sc)
+        ns, self.ny = widths(sc)
+        self.nz = ns + len(self.zs)
+        self.plant.reset(sc.q0, sc.qd0)
+
+    def advance(self, k0: int, count: int) -> Segment:
+        plant, finite = self.plant, np.isfinite
+        W = period_inputs(self.sc, k0, count, self.noise)
+        Z, Y = np.full((count, self.nz), np.nan), np.full((count, self.ny), np.nan)
+        ok, note = np.ones(count, bool), ""
+        with plant.active():
+            for j in range(count):
                 q, qd = plant.q, plant.qd
                 x = plant.task_values()
-                Zc[j] = np.concatenate([q, qd, st, zs])
-                inputs, zs_next = sensef(q, qd, x, zs, W[:, j])
-                st_next, tau, diag = step(st, np.asarray(inputs).ravel(), g)
-                Yc[j] = np.concatenate([tau, diag, x])
-                law = diag[o_tau:o_tau + n]
-                bad = not (np.isfinite(Yc[j]).all() and np.isfinite(st_next).all())
-                if bad or (np.abs(tau) > sc.tau_max).any() or (np.abs(law) > sc.tau_max).any():
-                    diverged, when = True, float(t[j])
-                    reason = "non-finite value" if bad else f"|tau| > {sc.tau_max:g} N m"
-                    rows = j + 1
-                    break
-                if not plant.advance(tau, float(t[j])):
-                    diverged, when, rows = True, float(t[j]), j + 1
-                    reason = f"non-finite value (MuJoCo: {plant.last_warning or 'bad state'})"
-                    break
-                st, zs = st_next, np.asarray(zs_next).ravel()
-            rec.add(k, Zc[:rows], Yc[:rows])
-            k += rows
-            bar.update(k)
-    bar.close()
-    r = rec.result(diverged, when, reason, time.perf_counter() - wall0)
-    r.meta.update(plant=ENGINE, backend=backend)
-    return r
+                Z[j] = np.concatenate([q, qd, self.st, self.zs])
+                inputs, zs_next = self.sensef(q, qd, x, self.zs, W[:, j])
+                st_next, tau, diag = self.step(self.st, np.asarray(inputs).ravel(), self.g)
+                zs_next = np.asarray(zs_next).ravel()
+                Y[j] = np.concatenate([tau, diag, x])
+                ok[j] = finite(Y[j]).all() and finite(st_next).all() and finite(zs_next).all()
+                if ok[j] and not plant.advance(tau, float(W[0, j])):   # (MuJoCo takes no non-finite command)
+                    ok[j], note = False, f"MuJoCo: {plant.last_warning or 'bad state'}"
+                if self.verdict(Segment(Z[j:j + 1], Y[j:j + 1], ok[j:j + 1])) is not None:
+                    return Segment(Z[:j + 1], Y[:j + 1], ok[:j + 1], note)
+                self.st, self.zs = st_next, zs_next
+        return Segment(Z, Y, ok)
+
+
+def simulate_mujoco(sc: Scenario, progress: bool | str = True, save_every: int = 1, backend: str = "casadi",
+                    ctrl: ca.Function | None = None) -> Result:
+    """The closed loop of ramgen.sim.simulate.simulate with the MuJoCo plant (``MujocoLoop``);
+    the same Result (``meta["plant"] = "mujoco"``).  ``backend``: "casadi" (the controller's
+    CasADi step, ``ctrl`` if given) or "c" (the generated C step)."""
+    return drive(sc, lambda: MujocoLoop(sc, backend, ctrl), progress, save_every)
 
 
 def open_loop_difference(gm, h: float, substeps: int, disturbance: dict, taus, q0, qd0, tau_limit=None,

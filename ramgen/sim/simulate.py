@@ -1,45 +1,25 @@
-"""Closed-loop simulation: controller step (ZOH, period h) + RK4 plant + vision sampling.
+"""The built-in plant's closed loop in CasADi, and the scenario's vectors every plant reads.
 
-The controller, the plant step and the vision model are composed into one CasADi
-Function per control period; ``mapaccum`` runs it over chunks of periods, so Python
-is called once per chunk, not per period or sub-step.
+The controller step (ZOH, period h), the RK4 plant step and the sensing model are
+composed into one CasADi Function per control period (``closed_loop``); ``mapaccum``
+runs it over chunks of periods (``BuiltinLoop``, a ``ramgen.sim.driver.Plant``), so
+Python is called once per chunk, not per period or sub-step.  The scenario's initial
+controller state, gains, plant parameters, sensing inputs and per-period inputs are
+built here for every plant (``ramgen.sim.cbackend``, ``ramgen.sim.mujoco_plant``).
 """
 from __future__ import annotations
-
-import sys
-import time
-from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from ramgen.control.laws import LawOptions, build_step, diag_layout, gains_layout, state_layout
+from ramgen.control.laws import LawOptions, build_step, gains_layout, state_layout
 from ramgen.model.loader import GeneratedModel
-from ramgen.sim.plant import apply_tool
-from ramgen.sim.plant import build_plant_step, plant_layout, plant_params
 from ramgen.scenario.parse import Scenario
 from ramgen.scenario.sensing import Sensing
+from ramgen.sim.driver import Result, Segment, drive
+from ramgen.sim.plant import apply_tool, build_plant_step, plant_layout, plant_params
 
-CHUNK = 250
-MAX_STEPS = 10 ** 8   # periods in one run; longer requests are refused up front
-
-
-@dataclass
-class Result:
-    scenario: Scenario
-    t: np.ndarray            # (K,) time at the start of each period
-    q: np.ndarray            # (K, n)
-    qd: np.ndarray
-    x: np.ndarray            # (K, m) true task values
-    xd: np.ndarray           # (K, m) desired
-    tau: np.ndarray          # (K, n) commanded torque
-    diag: dict               # name -> (K, ...) controller diagnostics
-    state: dict              # name -> (K, ...) controller state at the start of each period
-    diverged: bool = False
-    diverged_at: float | None = None
-    divergence_reason: str = ""
-    wall_time: float = 0.0
-    meta: dict = field(default_factory=dict)
+CHUNK = 250   # periods per call into a plant that runs Python per chunk or per period
 
 
 def controller_function(gm: GeneratedModel, opts: LawOptions) -> ca.Function:
@@ -148,125 +128,6 @@ def sensing_inputs(sc: Scenario):
     return noise, se.initial(x0, n0, sc.q0, sc.qd0, sc.h)
 
 
-class Progress:
-    """A one-line progress bar on stderr (elapsed time and ETA), shown only for runs longer
-    than a second."""
-
-    def __init__(self, total: float, label: str, enabled: bool = True):
-        self.total, self.label, self.enabled = total, label, enabled and sys.stderr.isatty() or enabled == "force"
-        self.t0 = time.perf_counter()
-        self.shown = False
-
-    def update(self, done: float):
-        if not self.enabled:
-            return
-        el = time.perf_counter() - self.t0
-        if el < 1.0 and not self.shown:
-            return
-        self.shown = True
-        frac = min(1.0, done / self.total)
-        bar = "#" * int(30 * frac)
-        eta = el * (1 - frac) / frac if frac > 0 else float("nan")
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  {el:6.1f} s, ETA {eta:6.1f} s ")
-        sys.stderr.flush()
-
-    def close(self):
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
-class Recorder:
-    """Collects the per-period rows Z = [q, qd, state, x_held] and Y = [tau, diag, x] chunk
-    by chunk: keeps every ``save_every``-th period (memory bounded by the stored rows, not
-    by the run's length) and the torque statistics of every period."""
-
-    def __init__(self, sc: Scenario, nz: int, ny: int, save_every: int = 1):
-        self.sc, self.every, self.n = sc, int(save_every), sc.model.n
-        rows = -(-sc.steps // self.every)
-        self.idx = np.arange(rows) * self.every
-        self.t = self.idx * sc.h
-        self.xd = sc.desired(self.t)[0]
-        self.Z = np.full((rows, nz), np.nan)
-        self.Y = np.full((rows, ny), np.nan)
-        self.tau_max = np.zeros(self.n)
-        self.tau_dsum = np.zeros(self.n)
-        self.tau_last = None
-
-    def add(self, k0: int, Zc: np.ndarray, Yc: np.ndarray):
-        """Rows of periods k0, k0 + 1, ... (period-major)."""
-        first = (-k0) % self.every
-        sel = slice(first, len(Zc), self.every)
-        r0 = (k0 + first) // self.every
-        zs, ys = Zc[sel], Yc[sel]
-        self.Z[r0:r0 + len(zs)] = zs
-        self.Y[r0:r0 + len(ys)] = ys
-        tau = Yc[:, :self.n]
-        tau = tau[np.isfinite(tau).all(axis=1)]
-        if len(tau):
-            self.tau_max = np.maximum(self.tau_max, np.abs(tau).max(axis=0))
-            seq = tau if self.tau_last is None else np.vstack([self.tau_last, tau])
-            self.tau_dsum += np.abs(np.diff(seq, axis=0)).sum(axis=0)
-            self.tau_last = tau[-1:]
-
-    def result(self, diverged, when, reason, wall) -> "Result":
-        r = assemble(self.sc, self.t, self.xd, self.Z, self.Y, diverged, when, reason, wall)
-        r.meta.update(save_every=self.every, max_abs_tau=self.tau_max.tolist(),
-                      sum_abs_dtau=self.tau_dsum.tolist())
-        return r
-
-
-def row_bytes(sc: Scenario) -> int:
-    """Bytes a stored period takes (t, x_d, Z and Y rows)."""
-    gm, opts = sc.model, sc.options
-    SL, DL = state_layout(gm, opts), diag_layout(gm)
-    return 8 * (1 + gm.m + (2 * gm.n + SL.size + gm.m) + (gm.n + DL.size + gm.m))
-
-
-def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None = None,
-             save_every: int = 1) -> Result:
-    gm, opts = sc.model, sc.options
-    n, m = gm.n, gm.m
-    K = sc.steps
-    wall0 = time.perf_counter()
-    loop, nz = closed_loop(gm, opts, sc.substeps, ctrl, sc.sensing, sc.h)
-    DL = diag_layout(gm)
-    g = gains_vector(sc)
-    pp = plant_vector(sc)
-    noise, s0 = sensing_inputs(sc)
-    z = np.concatenate([sc.q0, sc.qd0, initial_state(sc), s0])
-    rec = Recorder(sc, nz, n + DL.size + m, save_every)
-    maps = {}
-    bar = Progress(K, f"{opts.tag} {sc.rate:g} Hz", progress)
-    diverged, when, reason = False, None, ""
-    k = 0
-    while k < K:
-        c = min(CHUNK, K - k)
-        if c not in maps:
-            maps[c] = loop.mapaccum(f"loop{c}", c)
-        t, xd, xv, xa = drive_inputs(sc, k, c)
-        vis = ((k + np.arange(c)) % sc.vision_every == 0).astype(float)
-        W = np.vstack([t, xd.T, xv.T, xa.T, vis] + ([noise[k:k + c].T] if noise is not None else []))
-        zs, ys = maps[c](z, W, g, pp)
-        zs, ys = np.asarray(zs), np.asarray(ys)
-        Zc = np.vstack([z[None, :], zs[:, :-1].T])
-        z = zs[:, -1]
-        tau_c = np.vstack([ys[:n], ys[n + DL.offsets["tau"]:n + DL.offsets["tau"] + n]])  # command, law
-        bad = ~np.isfinite(ys).all(axis=0) | (np.abs(tau_c) > sc.tau_max).any(axis=0) | \
-            ~np.isfinite(zs).all(axis=0)
-        if bad.any():
-            j = int(np.argmax(bad))
-            diverged, when = True, float(t[j])
-            reason = ("non-finite value" if not (np.isfinite(ys[:, j]).all() and np.isfinite(zs[:, j]).all())
-                      else f"|tau| > {sc.tau_max:g} N m")
-            rec.add(k, Zc[:j + 1], ys[:, :j + 1].T)
-            break
-        rec.add(k, Zc, ys.T)
-        k += c
-        bar.update(k)
-    bar.close()
-    return rec.result(diverged, when, reason, time.perf_counter() - wall0)
-
 
 def drive_inputs(sc: Scenario, k0: int = 0, count: int | None = None):
     """Per-period inputs of the closed loop for periods k0 .. k0 + count - 1 (default: all):
@@ -277,20 +138,38 @@ def drive_inputs(sc: Scenario, k0: int = 0, count: int | None = None):
     return t, xd, xv, xa
 
 
-def assemble(sc: Scenario, t, xd, Z, Y, diverged, when, reason, wall) -> Result:
-    """A Result from the period times, the desired tasks and the per-period rows
-    Z = [q, qd, state, x_held] and Y = [tau, diag, x]."""
-    gm, opts = sc.model, sc.options
-    n = gm.n
-    SL, DL = state_layout(gm, opts), diag_layout(gm)
-    q, qd = Z[:, :n], Z[:, n:2 * n]
-    st = Z[:, 2 * n:2 * n + SL.size]
-    tau = Y[:, :n]
-    dg = Y[:, n:n + DL.size]
-    x_true = Y[:, n + DL.size:]
-    diag = {b.name: dg[:, DL.slice(b.name)] for b in DL.blocks}
-    state = {b.name: st[:, SL.slice(b.name)] for b in SL.blocks}
-    return Result(scenario=sc, t=t, q=q, qd=qd, x=x_true, xd=xd, tau=tau, diag=diag, state=state,
-                  diverged=diverged, diverged_at=when, divergence_reason=reason, wall_time=wall,
-                  meta={"substeps": sc.substeps, "scheme": opts.scheme, "law": opts.law,
-                        "resolution": opts.resolution, "rate": sc.rate})
+def period_inputs(sc: Scenario, k0: int, count: int, noise: np.ndarray | None) -> np.ndarray:
+    """W = [t, xd, xd', xd'', vision?, noise?] of periods k0 .. k0 + count - 1, one column
+    a period (vision: 1 where the camera takes an image)."""
+    t, xd, xv, xa = drive_inputs(sc, k0, count)
+    vis = ((k0 + np.arange(count)) % sc.vision_every == 0).astype(float)
+    return np.vstack([t, xd.T, xv.T, xa.T, vis] + ([noise[k0:k0 + count].T] if noise is not None else []))
+
+
+class BuiltinLoop:
+    """The built-in RK4 plant under the CasADi step: the period's Function (``closed_loop``)
+    mapped over CHUNK periods a call."""
+    label, chunk, meta = "", CHUNK, {}
+
+    def __init__(self, sc: Scenario, ctrl: ca.Function | None = None):
+        self.sc = sc
+        self.loop, self.nz = closed_loop(sc.model, sc.options, sc.substeps, ctrl, sc.sensing, sc.h)
+        self.g, self.pp = gains_vector(sc), plant_vector(sc)
+        self.noise, s0 = sensing_inputs(sc)
+        self.z = np.concatenate([sc.q0, sc.qd0, initial_state(sc), s0])
+        self.maps = {}
+
+    def advance(self, k0: int, count: int) -> Segment:
+        if count not in self.maps:
+            self.maps[count] = self.loop.mapaccum(f"loop{count}", count)
+        zs, ys = self.maps[count](self.z, period_inputs(self.sc, k0, count, self.noise), self.g, self.pp)
+        zs, ys = np.asarray(zs), np.asarray(ys)
+        Z = np.vstack([self.z[None, :], zs[:, :-1].T])
+        self.z = zs[:, -1]
+        return Segment(Z, ys.T, np.isfinite(zs).all(axis=0))
+
+
+def simulate(sc: Scenario, progress: bool | str = True, ctrl: ca.Function | None = None,
+             save_every: int = 1) -> Result:
+    """The closed-loop run on the built-in plant with the CasADi step (``ctrl`` if given)."""
+    return drive(sc, lambda: BuiltinLoop(sc, ctrl), progress, save_every)

@@ -253,12 +253,11 @@ def run_metrics(r) -> dict:
 
 
 def run_one(job: dict, index: int, scheme: str) -> dict:
-    from ramgen.sim.cbackend import simulate_c
-    from ramgen.sim.simulate import simulate
+    from ramgen.sim.run import run
     params = sample(job["entries"], job["seed"], index)
     sc = build(job, params, scheme)
     t0 = time.perf_counter()
-    r = simulate_c(sc, states=False) if job["backend"] == "c" else simulate(sc, progress=False)
+    r = run(sc, plant="builtin", backend=job["backend"], progress=False, states=False)
     row = {"index": index, "scheme": scheme, "params": params, **run_metrics(r)}
     row["run_time_s"] = time.perf_counter() - t0
     return row
