@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ramgen.control.laws import diag_layout
+from ramgen.control.layouts import diag_layout
 from ramgen.scenario.parse import load_scenario
 from ramgen.scenario.sensing import Sensing
 from ramgen.sim import cbackend

@@ -31,7 +31,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ramgen.control.laws import diag_layout, state_layout
+from ramgen.control.layouts import diag_layout, state_layout
 from ramgen.scenario.parse import Scenario
 
 MAX_STEPS = 10 ** 8   # periods in one run; longer requests are refused up front
