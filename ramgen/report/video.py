@@ -105,16 +105,17 @@ def offscreen_backend(what: str = "--video") -> str:
     tries = [given] if given else [bound] if bound else list(BACKENDS)
     why = []
     for b in tries:
+        name = f"{b}: " if len(tries) > 1 else ""
         if b not in BACKENDS:
             why.append(f"{b!r} is not an offscreen backend (egl, osmesa)")
             continue
         if len(tries) > 1 and (err := _probe(b)):
-            why.append(f"{b}: {err}")
+            why.append(name + err)
             continue
         try:
             _context(b, 16, 16).free()
         except Exception as exc:   # any failure of the GL stack: a missing library, no device
-            why.append(f"{b}: {_reason(f'{type(exc).__name__}: {exc}')}")
+            why.append(name + _reason(f"{type(exc).__name__}: {exc}"))
             continue
         _chosen = b
         return b
@@ -292,7 +293,7 @@ def render_mjcf(gm, tool: dict | None = None, size=SIZE) -> tuple[str, float]:
                   rgb1="0.32 0.42 0.52", rgb2="0.05 0.06 0.08")
     ET.SubElement(asset, "texture", name="grid", type="2d", builtin="checker", width="256", height="256",
                   rgb1="0.2 0.23 0.27", rgb2="0.26 0.29 0.33")
-    ET.SubElement(asset, "material", name="grid", texture="grid", texrepeat="8 8",)
+    ET.SubElement(asset, "material", name="grid", texture="grid", texrepeat="8 8")
     at = list(root).index(world)
     root.insert(at, asset)
     root.insert(at, vis)
@@ -310,7 +311,8 @@ def render_mjcf(gm, tool: dict | None = None, size=SIZE) -> tuple[str, float]:
 
 
 def _path_task(gm):
-    """(columns of x, MuJoCo site name) of the first position task, or None."""
+    """(first column in x, rows of the site position, MuJoCo site name) of the first position
+    task, or None."""
     from ramgen.sim.mujoco_plant import task_specs
     for t, (kind, sites, rows) in zip(gm.tasks, task_specs(gm)):
         if kind == "position":
@@ -396,16 +398,19 @@ class Renderer:
         desired = actual.copy()
         desired[:, rows] = self.xd[idx][:, col:col + len(rows)]
         ok = np.isfinite(desired).all(axis=1)
-        extent = float(np.ptp(np.vstack([actual, desired[ok]]), axis=0).max())
+        extent = float(np.ptp(np.vstack([actual, desired[ok]]), axis=0).max())   # actual: never empty
         ka = _thin(actual, max(extent / MAX_TRACE_POINTS, 0.1 * self.radius))
         # the desired path as beads at equal arc length, each with the time it is passed
         d, td = desired[ok], self.t[idx][ok]
+        self.site = sid
+        if len(d) == 0:
+            self.path = dict(t_actual=self.t[idx][ka], actual=actual[ka], beads=np.zeros((0, 3)), t_beads=td)
+            return
         arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(d, axis=0), axis=1))]
         gap = max(BEAD * self.radius * 3, arc[-1] / MAX_TRACE_POINTS)
         at = np.r_[np.arange(0.0, arc[-1], gap), arc[-1]] if arc[-1] > 0 else np.zeros(1)
         first = np.minimum(np.searchsorted(arc, at, side="left"), len(arc) - 1)   # the first pass
         beads = np.column_stack([np.interp(at, arc, d[:, i]) for i in range(3)]) if len(d) > 1 else d[:1]
-        self.site = sid
         self.path = dict(t_actual=self.t[idx][ka], actual=actual[ka], beads=beads, t_beads=td[first])
 
     def _camera(self):
@@ -439,17 +444,17 @@ class Renderer:
         tx, top, bottom = t_full * self.width / self.height, 0.5 * t_full, -0.75 * t_full
         rel = pts - centre
         x, y, z = np.abs(rel @ right) + 2 * self.radius, np.abs(rel @ up) + 2 * self.radius, rel @ fwd
-        d = float(max(np.max(x / tx - z), np.max(y / ((top - bottom) / 2) - z), 4 * self.radius))
+        dist = float(max(np.max(x / tx - z), np.max(y / ((top - bottom) / 2) - z), 4 * self.radius))
         for _ in range(40):
-            lookat = centre - up * (top + bottom) / 2 * d
-            rel = pts - (lookat - d * fwd)
+            lookat = centre - up * (top + bottom) / 2 * dist
+            rel = pts - (lookat - dist * fwd)
             depth = rel @ fwd
             xn, yn = (np.abs(rel @ right) + 2 * self.radius) / depth, rel @ up / depth
             if xn.max() <= tx and (yn + 2 * self.radius / depth).max() <= top \
                     and (yn - 2 * self.radius / depth).min() >= bottom:
                 break
-            d *= 1.05
-        cam.lookat[:], cam.distance = lookat, d
+            dist *= 1.05
+        cam.lookat[:], cam.distance = lookat, dist
 
     def _in_window(self, t: float):
         for label, ws in self.run.windows:
