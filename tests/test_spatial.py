@@ -290,7 +290,7 @@ TOML_MUTATIONS = [
     ("panda_finger_joint1 = 0.02\n", "", "robot.lock"),
     ("mass = 0.8 ", "mass = -0.8 ", "tool.mass"),
     ("inertia = [0.004, 0.004, 0.0008,", "inertia = [0.004, 0.004, 0.01,", "tool.inertia"),
-    ('kind = "axis"', 'kind = "orientation"', "tasks[1].kind"),
+    ('kind = "axis"', 'kind = "velocity"', "tasks[1].kind"),
     ('kind = "axis"\nframe = "tool"\nrows = ["x", "y"]', 'kind = "joint"\njoint = "panda_joint9"', "tasks[1].joint"),
     ('rows = ["x", "y"]', 'rows = ["x", "y"]\njoint = "panda_joint4"', "tasks[1].joint"),
     ('rows = ["z"]', 'rows = ["z"]\n\n[[tasks]]\nname = "x4"\nkind = "position"\nframe = "panda_link4"',
