@@ -131,9 +131,9 @@ def _cycles(graph: dict) -> list[list[str]]:
 
 
 def test_no_import_circles():
-    # a package's __init__ is imported by its modules; it imports none of them here
-    graph = {a: {b for b in deps if not a.startswith(b + ".")} for a, deps in GRAPH.items()}
-    assert _cycles(graph) == []
+    # a module importing its own package counts too: a circle when the package's __init__
+    # imports the module back (ramgen.tasks lists its kinds)
+    assert _cycles(GRAPH) == []
 
 
 @pytest.mark.parametrize("graph, expected", [

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ramgen.tasks import position
+import ramgen.tasks.position as position
 from ramgen.tasks.base import (SpatialTask, default_frame, fail, frame_field, named_rows, rows_field, selected_rows,
                                selected_value)
 
