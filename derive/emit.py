@@ -20,6 +20,7 @@ import sympy
 
 from ramgen.paths import TEMPLATES
 
+from .cgraph import added_in_order, dense_kernel
 from .functions import FunctionSpec
 
 DERIVE = Path(__file__).resolve().parent
@@ -141,82 +142,6 @@ _DENSE_CALL = re.compile(r"casadi_mtimes_dense\((\w+|\(&\w+\)), (\d+), (\d+), (\
                          r"(\w+|\(&\w+\)), 0\);")
 
 
-def _added_in_order(first: str, terms: list[str]) -> str:
-    """The C expression ((first + t_0) + t_1) + ...: the terms added one by one, in order."""
-    return "(" * (len(terms) - 1) + first + "".join(f" + {t}" + (")" if u < len(terms) - 1 else "")
-                                                    for u, t in enumerate(terms))
-
-
-def _dense_kernel(name: str, r: int, k: int, c: int, scaled: str = "", squared: bool = False,
-                  transposed: bool = False, ones: bool = False) -> str:
-    """z += x y for x r x k, y k x c, z r x c, all dense and column-major, with literal sizes.
-    A column of z takes four columns of x per pass (one load and store of z per four
-    multiply-adds; the last one to three together), over a fixed, even trip count (the last
-    odd row apart), which gcc and clang vectorize at -O2.  Every entry of z gets its products
-    added one by one in the order of CasADi's own kernel (k ascending), so the results are bit
-    for bit those of casadi_mtimes_dense.  ``scaled``: z = s a + x y, the scaling pass that
-    set z = s a just before folded into the first pass (two more arguments, s and a);
-    ``scaled="z"``: z = z a + x y, the pass scaled z in place (one more argument, a);
-    ``scaled="c"``: z = s + x y, a copy of s into z folded likewise (one more argument, s).
-    ``squared``: z += (x o x) y with x given unsquared, each square formed in the kernel as
-    CasADi's pass formed it, casadi_sq(s) = s * s (``_squared_operands``).  ``transposed``: y
-    given as its transpose (c x k), its entries read where the transposing pass read them
-    (``_transposed_operands``).  ``ones``: y is all ones, the fill that set it folded
-    (``_ones_operands``): the products by one (exact) are not formed and y is not read."""
-    even, k4 = r - r % 2, k - k % 4
-
-    def bq(terms: list[str], k0) -> str:
-        """The declarations of b_t = y[k0 + t, i], k0 a literal or the loop's "k"."""
-        if k0 == "k":
-            at = [f"yi[({e}) * {c}]" if transposed else f"yi[{e}]" for e in ["k" if t == "0" else f"k + {t}" for t in terms]]
-        else:
-            at = [f"yi[{e * c}]" if transposed else f"yi[{e}]" for e in [k0 + int(t) for t in terms]]
-        return ", ".join(f"b{t} = {a}" for t, a in zip(terms, at))
-
-    def bdecl(terms: list[str], k0) -> str:
-        return "" if ones else f"      const casadi_real {bq(terms, k0)};\n"
-
-    def rows(terms: list[str], ind: str, first: bool) -> str:
-        z0 = (lambda j: f"si[{j}]" if scaled == "c" else f"{scaled}i[{j}] * a") if first else (lambda j: f"zi[{j}]")
-        xt = (lambda t, j: f"x{t}[{j}] * x{t}[{j}]") if squared else (lambda t, j: f"x{t}[{j}]")
-        expr = lambda j: _added_in_order(z0(j), [f"{xt(t, j)}{'' if ones else f' * b{t}'}" for t in terms])
-        out = f"{ind}for (j = 0; j < {even}; ++j) zi[j] = {expr('j')};\n" if even else ""
-        if r % 2:
-            out += f"{ind}zi[{r - 1}] = {expr(str(r - 1))};\n"
-        return out
-
-    extra = {"": "", "z": ", casadi_real a", "s": ",\n    const casadi_real* RAMGEN_RESTRICT s, casadi_real a",
-             "c": ",\n    const casadi_real* RAMGEN_RESTRICT s"}[scaled]
-    body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
-    casadi_real* RAMGEN_RESTRICT z{extra}) {{
-  casadi_int i, j, k;
-{"  (void)y;" + chr(10) if ones else ""}  for (i = 0; i < {c}; ++i) {{
-    casadi_real* zi = z + i * {r};
-{"" if ones else f"    const casadi_real* yi = y + i{'' if transposed else f' * {k}'};" + chr(10)}"""
-    if scaled in ("s", "c"):
-        body += f"    const casadi_real* si = s + i * {r};\n"
-    start = 0
-    if scaled and k4:    # the first four columns on their own: their pass sets z
-        body += f"""    {{
-      const casadi_real *x0 = x, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
-{bdecl(["0", "1", "2", "3"], 0)}{rows(["0", "1", "2", "3"], "      ", True)}    }}
-"""
-        start = 4
-    if k4 > start:
-        body += f"""    for (k = {start}; k < {k4}; k += 4) {{
-      const casadi_real *x0 = x + k * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, *x3 = x2 + {r};
-{bdecl(["0", "1", "2", "3"], "k")}{rows(["0", "1", "2", "3"], "      ", False)}    }}
-"""
-    if k % 4:
-        t = [str(u) for u in range(k % 4)]
-        xs = ", ".join(f"*x{u} = x + {(k4 + int(u)) * r}" for u in t)
-        body += f"""    {{
-      const casadi_real {xs};
-{bdecl(t, k4)}{rows(t, "      ", scaled and not k4)}    }}
-"""
-    return body + "  }\n  (void)j;\n  (void)k;\n}\n"
-
-
 _DENSE_SPARSE_CALL = re.compile(r"casadi_mtimes_dense_sparse\((\w+|\(&\w+\)), (\d+), (\w+), (casadi_s\d+), (\w+)\);")
 
 
@@ -239,7 +164,7 @@ def _dense_sparse_kernel(name: str, r: int, sp: list[int]) -> str:
     even = r - r % 2
 
     def rows(t: int) -> str:
-        expr = lambda i: _added_in_order(f"zj[{i}]", [f"x{u}[{i}] * b{u}" for u in range(t)])
+        expr = lambda i: added_in_order(f"zj[{i}]", [f"x{u}[{i}] * b{u}" for u in range(t)])
         out = f"      for (i = 0; i < {even}; ++i) zj[i] = {expr('i')};\n" if even else ""
         return out + (f"      zj[{r - 1}] = {expr(r - 1)};\n" if r % 2 else "")
 
@@ -299,7 +224,7 @@ def _scaled_products(code: str) -> str:
     """A scaling pass ``for (i=0, rr=z, cr=s; i<n; ++i) (*rr++) = ((*cr++)*a);`` (or a*s), or a
     copy ``casadi_copy(s, n, z)``, that a dense product onto the whole of z follows, folded
     into that product (``_fold``'s conditions): the kernel adds its first products to s[j] * a
-    (or s[j]), the value z[j] held (``_dense_kernel(..., scaled="s")``, "z" for a pass in
+    (or s[j]), the value z[j] held (``dense_kernel(..., scaled="s")``, "z" for a pass in
     place, s = z, "c" for a copy).  The pass becomes the declaration of a constant that keeps
     a's value (CasADi reuses scalars)."""
     count = [0]
@@ -500,7 +425,7 @@ def _squared_operands(code: str) -> str:
     """A squaring pass ``for (i=0, rr=t, cs=s; i<n; ++i) *rr++ = casadi_sq( *cs++ );`` whose one
     consumer is the dense product that follows with x = t (a sum of squares: ``ramgen.control.laws.
     sumsqr``), folded into that product (``_fold``'s conditions): the kernel squares s itself
-    (``_dense_kernel(..., squared=True)``); the pass becomes ``(void)t;``."""
+    (``dense_kernel(..., squared=True)``); the pass becomes ``(void)t;``."""
     def parse(ln):
         m = _SQUARE.match(ln)
         return (m.group(1), m.group(2), int(m.group(3))) if m else None
@@ -522,7 +447,7 @@ def _ones_operands(code: str) -> str:
     """A fill with ones ``casadi_fill(t, n, 1.);`` whose one consumer is the dense product that
     follows with y = t (the ones vector of a sum: ``ramgen.control.laws.sumsqr``), folded into that
     product (``_fold``'s conditions): the kernel adds x's entries (or their squares) without
-    multiplying them by one (``_dense_kernel(..., ones=True)``); the fill becomes ``(void)t;``."""
+    multiplying them by one (``dense_kernel(..., ones=True)``); the fill becomes ``(void)t;``."""
     def parse(ln):
         m = _FILL1.match(ln)
         return (m.group(1), m.group(1), int(m.group(2))) if m else None
@@ -629,7 +554,7 @@ def specialize_kernels(code: str) -> str:
         x, y = x.split(_SQUARED)[-1], y.split(_TRANSPOSED)[-1].removesuffix(_ONES)
         name = (f"casadi_mtimes_dense_{r}x{k}x{c}{'_scaled' + kind if kind else ''}{'_squares' if squared else ''}"
                 f"{'_yt' if transposed else ''}{'_ones' if ones else ''}")
-        kernels[name] = _dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed,
+        kernels[name] = dense_kernel(name, int(r), int(k), int(c), scaled=kind, squared=squared, transposed=transposed,
                                       ones=ones)
         return f"{guard}{name}({x}, {y}, {', '.join([z, *extra])});"
 
