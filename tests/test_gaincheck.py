@@ -185,11 +185,14 @@ def test_verdict_on_lighter_planar4_with_the_paper_gains(scale):
 
 def test_unreachable_motion_is_flagged():
     """planar2 (two links) cannot follow the 0.15 m figure-eight from its pose: the check says
-    so first (a warning), instead of only blaming the loops its singular samples upset."""
+    so first (a warning), instead of only blaming the loops its singular samples upset.  (How
+    far it misses is not a stable number: the kinematic path runs through the arm's singular
+    pose, where the pseudo-inverse's last bits -- the LAPACK build's -- steer it: 4.1 cm on one
+    CPU, over 5 cm on another.  Twice the warning's bound is what the test holds to.)"""
     gm = load_model("planar2")
     sc = scenario_from_dict(chain_scenario(gm), "<planar2>", gm)
     f = gaincheck.check(sc)
-    assert f[0].loop == "path" and f[0].severity == "warn" and f[0].value > 0.05
+    assert f[0].loop == "path" and f[0].severity == "warn" and f[0].value > 2 * gaincheck.REACH_TOL
     assert "not reachable" in f[0].message("planar2")
     reachable = scenario_from_dict(chain_scenario(gm, amplitude=0.03), "<planar2>", gm)
     assert all(x.loop != "path" for x in gaincheck.check(reachable))

@@ -78,6 +78,27 @@ def test_eigen_routine_matches_eigh(m):
     assert max(worst.values()) <= 1e-12, worst
 
 
+@pytest.mark.parametrize("m", range(3, MAX_LEVEL_ROWS + 1))
+def test_eigen_routine_converges_on_clustered_spectra(m):
+    """Spectra of a few values, each repeated (three 1s and three 2.5s, say), in many random
+    bases: the class where noise-level pi/4 rotations inside a cluster made cyclic Jacobi only
+    halve the coupling entries per sweep.  At the routine's fixed sweep count the
+    decomposition reconstructs A to 1e-14 of its scale (1e-12 in the test above; here the
+    margin that a converged sweep gives, a few ulps of the scale per entry)."""
+    f = _eig_function(m)
+    rng = np.random.default_rng(7000 + m)
+    worst = 0.0
+    for k in range(400):
+        Q, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        values = rng.choice([0.0, 1.0, 2.5, -0.5], size=2, replace=False)
+        lam = np.sort(rng.choice(values, m)) if k % 2 else np.repeat(values, [m // 2, m - m // 2])
+        A = Q @ np.diag(lam) @ Q.T
+        A = (A + A.T) / 2
+        w, U = (np.asarray(v) for v in f(A))
+        worst = max(worst, np.abs(U @ np.diag(w.ravel()) @ U.T - A).max() / max(1.0, np.abs(lam).max()))
+    assert worst <= 1e-14, worst
+
+
 def test_eigen_routine_is_exact_on_diagonal_and_zero_matrices():
     for m in range(2, MAX_LEVEL_ROWS + 1):
         f = _eig_function(m)

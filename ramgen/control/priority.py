@@ -66,6 +66,7 @@ import casadi as ca
 MAX_LEVEL_ROWS = 6          # rows of one level (the SRI's eigenproblem size)
 JACOBI_SWEEPS = {1: 0, 2: 1, 3: 5, 4: 6, 5: 7, 6: 8}   # cyclic sweeps per size (tests: 1e-12 vs eigh)
 _TINY = 1e-300              # keeps the unused branch of a rotation finite (value and derivative)
+_NOISE = 2.0 ** -52         # a pair whose S_pq and S_qq - S_pp are both below this times ||S||_F is diagonal
 
 
 def sym_inv(A):
@@ -93,12 +94,20 @@ def sym_eig(S, sweeps: int | None = None):
     is already diagonal (S_pq = 0, repeated eigenvalues included) gets t = 0, the identity;
     zero eigenvalues need nothing special.  For 1x1 the decomposition is S itself, for 2x2
     one rotation is exact; larger sizes converge quadratically (JACOBI_SWEEPS).  Eigenvalues
-    are not sorted.  w is a list of SX scalars, U an SX matrix (columns: eigenvectors)."""
+    are not sorted.  w is a list of SX scalars, U an SX matrix (columns: eigenvectors).
+
+    From 3x3 on, a pair whose S_pq and S_qq - S_pp are both rounding noise (below 2^-52 ||S||_F)
+    inside a cluster of equal eigenvalues is left alone: rotating it by the pi/4 that such noise
+    asks for mixes the cluster's rows and undoes the last sweep's work on the entries coupling it
+    to the other clusters, which then only halve per sweep (measured: a 6x6 spectrum
+    {1, 1, 1, 2.5, 2.5, 2.5} at 5e-12 after the 8 sweeps instead of 1e-15 after 3).  Anywhere
+    else the rotation is the one above, bit for bit."""
     m = S.size1()
     if m > MAX_LEVEL_ROWS:
         raise ValueError(f"eigenproblem of size {m} > {MAX_LEVEL_ROWS}")
     a = [[S[i, j] for j in range(m)] for i in range(m)]
     V = [[ca.SX(1) if i == j else ca.SX(0) for j in range(m)] for i in range(m)]
+    noise = _NOISE * ca.sqrt(ca.sumsqr(S)) if m >= 3 else None
     for _ in range(JACOBI_SWEEPS[m] if sweeps is None else sweeps):
         for p in range(m - 1):
             for q in range(p + 1, m):
@@ -106,6 +115,8 @@ def sym_eig(S, sweeps: int | None = None):
                 d = a[q][q] - a[p][p]
                 sgn = ca.if_else(d >= 0, 1, -1)
                 t = 2 * apq * sgn / (ca.fabs(d) + ca.sqrt(ca.fmax(d * d + 4 * apq * apq, _TINY)))
+                if noise is not None:
+                    t = ca.if_else(ca.logic_and(ca.fabs(apq) <= noise, ca.fabs(d) <= noise), 0, t)
                 c = 1 / ca.sqrt(1 + t * t)
                 s = t * c
                 app, aqq = a[p][p] - t * apq, a[q][q] + t * apq
