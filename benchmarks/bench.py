@@ -63,6 +63,7 @@ from ramgen.scenario.parse import load_scenario  # noqa: E402
 from ramgen.sim.simulate import controller_function, gains_vector, simulate  # noqa: E402
 
 import numpy_step  # noqa: E402
+import text_emitter  # noqa: E402
 
 ROBOT = "paper_arm"
 SCENARIO = ROOT / "scenarios" / "paper.toml"
@@ -208,10 +209,11 @@ def _vp(a: np.ndarray) -> int:
 
 # ----------------------------------------------------------------------------- section 1
 
-def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None) -> tuple[Path, Path]:
-    """step_bench.c compiled (CFLAGS unless ``cflags``) against <robot>_ram.c, and its data
-    file (the recorded state, gains and inputs of ``rec``): (executable, data)."""
-    gen, robot = gm.folder, gm.name
+def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None, folder=None) -> tuple[Path, Path]:
+    """step_bench.c compiled (CFLAGS unless ``cflags``) against <robot>_ram.c (of ``folder``,
+    else the model's generated folder), and its data file (the recorded state, gains and
+    inputs of ``rec``): (executable, data)."""
+    gen, robot = Path(folder or gm.folder), gm.name
     exe = tmp / f"step_bench_{tag}"
     pick = [f'-DRAM_HEADER="{robot}_ram.h"', f"-DRAM_PREFIX={robot}_ram", f"-DRAM_MACRO={robot.upper()}_RAM"]
     p = run_cmd([CC, *(cflags or CFLAGS), *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{robot}_ram.c",
@@ -335,7 +337,9 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     """The Panda's structured RAM step (three levels, the welding scenario) timed in C beside
     the paper arm's: state and inputs of t = T_MID s of a simulate() run of panda_weld.
     Compiled with CFLAGS (the target's row) and, where the compiler takes it, with NATIVE
-    (vector units of this CPU), the two interleaved round by round."""
+    (vector units of this CPU), and, with CFLAGS, the same step as the previous emitter wrote it
+    (CasADi's C text rewritten by regular expressions: benchmarks/text_emitter.py), all
+    interleaved round by round; the builds' torques must agree bit for bit."""
     sc = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
     gm = sc.model
     rec = mid_run(sc)
@@ -347,6 +351,11 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
         builds[native] = build_step_bench(tmp, gm, rec, "panda_native", [*NATIVE, "-std=c99"])
     except RuntimeError as e:
         log(f"section 1b: no {native} build ({str(e).splitlines()[0]})")
+    text = f"{plain}, previous text emitter"
+    log("section 1b: the Panda generated with the previous text emitter ...")
+    text_emitter.generate(ROOT / "robots" / "panda.toml", tmp / "text_emitter")
+    builds[text] = build_step_bench(tmp, gm, rec, "panda_text", folder=tmp / "text_emitter" / "panda")
+    taus = {}
     S = {(k, kind): [] for k in builds for kind in ("restore", "replay")}
     calls = max(50, reps["c_calls"] // 20)
     for r in range(max(3, reps["step_rounds"] // 2)):
@@ -354,6 +363,7 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
             out = run_step_bench(*builds[key], len(rec["inp"]), max(2, reps["c_batches"] // 4), calls)
             for kind in ("restore", "replay"):
                 S[key, kind] += out[kind]
+            taus[key] = (out["tau_first"], out["tau_last"])
         log(f"section 1b: round {r + 1}")
     base = results.get("step_c")
     for key in builds:
@@ -361,7 +371,13 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
                 "paper arm C-in-C" if base else "", f"{len(S[key, 'restore'])} batches x {calls} calls")
         tab.row(f"Panda C timed in C ({key}): replay of {len(rec['inp'])} recorded periods", S[key, "replay"], base,
                 "paper arm C-in-C" if base else "", f"{len(S[key, 'replay'])} batches")
+    same = all(np.array_equal(a, b) for a, b in zip(taus[plain], taus[text]))
+    ratio = float(np.median(S[plain, "restore"]) / np.median(S[text, "restore"]))
+    tab.note(f"graph emitter / previous text emitter, Panda step ({plain}): {ratio:.3f}x the time; "
+             f"torques {'bit for bit equal' if same else 'DIFFER'}")
     results["step_c_panda"] = float(np.median(S[plain, "restore"]))
+    results["panda_graph_vs_text"] = ratio
+    results["panda_graph_text_same"] = same
     if native in builds:
         results["step_c_panda_native"] = float(np.median(S[native, "restore"]))
 
@@ -758,6 +774,10 @@ def main(argv=None) -> int:
         n_us = results["step_c_panda_native"] * 1e6
         tab.target(f"  the same, built {' '.join(NATIVE)}", f"{n_us:.1f} us", f"<= {TARGET_PANDA_STEP_US:g} us",
                    n_us <= TARGET_PANDA_STEP_US)
+    gv = results["panda_graph_vs_text"]
+    tab.target("Panda C step, graph emitter / previous text emitter (same torques)",
+               f"{gv:.3f}x ({'bit for bit' if results['panda_graph_text_same'] else 'torques DIFFER'})", "<= 1.00x",
+               gv <= 1.0 and results["panda_graph_text_same"])
     tab.target("NumPy step / C step (timed in C)", f"{speed:.0f}x", f">= {TARGET_SPEEDUP:g}x", speed >= TARGET_SPEEDUP)
     perf_ms, wall_ms = results["sim_c_1k_perf"] * 1e3, results["sim_c_1k_wall"] * 1e3
     tab.target("C backend, 10 s at 1 kHz (perf_counter; wall_time)",

@@ -17,11 +17,11 @@ CasADi's bit for bit under ISO C (no contraction into fused multiply-adds).
 An SX Function (a called model function, a factorization) is straight-line code: one
 assignment per instruction, in the instruction list's order.
 
-Status: tested against CasADi's evaluation (tests/test_emit_graph.py) and, on a branch of its
-own, bit for bit against the emitted controllers of every shipped robot; ``derive/emit.py``
-does not call it yet.  Wiring it in replaces the text rewriting of ``emit.casadi_c`` for MX
-Functions and renames the step's kernel functions, which the stack accounting of the C headers
-(and tests/test_usability.py's measured frames, keyed by ``<p>_gen_f0``) must follow first.
+``derive/emit.py`` emits every controller step that is an MX Function through it
+(``graph_c``); tests/test_emit_graph.py fuzzes it against CasADi's evaluation under ASan and
+UBSan, and every C-vs-CasADi test of the shipped robots holds bit for bit.  The previous
+emitter, CasADi's text rewritten by regular expressions, is kept in benchmarks/text_emitter.py
+as the reference that ``make bench`` times the Panda's step against.
 """
 from __future__ import annotations
 

@@ -385,15 +385,16 @@ def test_specialized_c_kernels_are_casadi_bit_for_bit(tmp_path, rng):
     outs.append(ca.mtimes(Dn, ca.MX(sp, ynz)))
     f = ca.Function("kern", ins, outs)
     code = emit.casadi_c("kt", [f])
-    assert "casadi_mtimes_dense_sparse_43_casadi_s" in code
+    assert "casadi_mtimes_dense_sparse_43_p" in code                        # over its literal pattern
     assert re.search(r"for \(i = 0; i < 300; \+\+i\) \{ p\d\[i\] [^}]*; p\d\[i\] [^}]*; po\[i\] = p\d\[i\]; \}",
                      code)                                                 # a fused run into its output
     assert "casadi_mtimes_dense_43x43x7(" in code and "casadi_copy_301(" in code and "RAMGEN_RESTRICT p0" in code
-    assert code.count("_squares") >= 4 and "casadi_sq( p1[i] )" in code    # 2 sums, one pass kept
+    assert code.count("_squares") >= 4 and re.search(r"p\d\[i\] = ramgen_sq\(p\d\[i\]\)", code)  # 2 sums, one pass kept
     assert code.count("_squares_ones(") >= 4                                # their ones vectors folded
-    assert code.count("_yt(") == 3 and "rr[i+j*20] = *cs++" in code        # 2 products, one pass kept
-    assert re.search(r"_scaleds\([^;]*res\[\d+\] \? res\[\d+\] \+ 301 : w", code)      # into the output
+    assert code.count("_yt(") == 3 and re.search(r"w\d+\[0 \+ j \* 20 \+ i\] = r\d+\[", code)  # 2 products, one pass kept
+    assert re.search(r"_scaleds\([^;]*res\[\d+\] \? res\[\d+\] \+ 301 : w", code)   # into its place in the output
     assert re.search(r"if \(res\[\d+\]\) casadi_mtimes_dense_\w+_scaleds\(", code)   # in place, into it
+    assert "__scaled_" not in code and "__into_res_" not in code and "casadi_mtimes_dense(" not in code
     for r, k, c in shapes[1:]:   # (1 x 1 z: a scalar, no pass)
         assert all(f"casadi_mtimes_dense_{r}x{k}x{c}_scaled{v}(" in code for v in "szc"), (r, k, c)
     src = tmp_path / "kt.c"

@@ -326,32 +326,46 @@ def test_header_documents_init_inputs_and_linking(header):
         assert "The first command is 0" in text and "nu < 0\n * is rejected" in text
 
 
-def _frames(src: Path, opt: str, tmp: Path) -> dict:
-    obj = tmp / f"{src.stem}{opt}.o"
-    subprocess.run([CC, "-std=c99", opt, "-fstack-usage", "-c", "-I", str(src.parent), str(src), "-o", str(obj)],
-                   check=True, capture_output=True)
-    frames = {}
-    for ln in obj.with_suffix(".su").read_text().splitlines():
-        loc, size, _ = ln.split("\t")
-        name = loc.rsplit(":", 1)[-1].split(".")[0]
-        frames[name] = max(frames.get(name, 0), int(size))
-    return frames
-
-
 @needs_cc
 @pytest.mark.parametrize("header", HEADERS, ids=lambda p: p.stem)
 def test_stack_figure_bounds_the_measured_frames(header, tmp_path):
-    """step + step_flat + kernel frames (gcc -fstack-usage) stay below the header's figure.
-    -O0 needs the most; planar4's and planar5's kernels take a minute each to optimize, so
-    they are measured at -O0 only (planar4 measured at -O2: 23840 and 27408 bytes, against
-    34144 and 39648 at -O0)."""
+    """The deepest chain of frames below ``<p>_step`` (gcc's call graph with each function's
+    -fstack-usage: the step, step_flat, the kernel and the kernels and Functions it calls) stays
+    below the header's figure.  -O0 needs the most; planar4's and planar5's kernels take a
+    minute each to optimize, so they are measured at -O0 only (planar4 measured at -O2: 23840
+    and 27408 bytes, against 34144 and 39648 at -O0)."""
     stated = int(re.search(r"at most (\d+) bytes", header.read_text()).group(1))
     p = header.stem
     for opt in ("-O0",) if header.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-Os"):
-        fr = _frames(header.with_suffix(".c"), opt, tmp_path)
-        used = fr[f"{p}_step"] + fr[f"{p}_step_flat"] + fr[f"{p}_gen_f0"]
+        frames, calls = _call_graph(header.with_suffix(".c"), opt, tmp_path)
+        used = _deepest(f"{p}_step", frames, calls)
+        assert used >= frames[f"{p}_step"] + frames[f"{p}_step_flat"] or opt != "-O0", (opt, used)
         print(f"[stack] {p:<22s} {opt}: {used} bytes (stated {stated})")
         assert used <= stated, (opt, used, stated)
+
+
+def _call_graph(src: Path, opt: str, tmp: Path) -> tuple[dict, dict]:
+    """Each function's frame and callees in gcc's call graph of src (-fcallgraph-info=su);
+    functions of other files (libm) have no frame here."""
+    obj = tmp / f"{src.stem}{opt}.o"
+    subprocess.run([CC, "-std=c99", opt, "-fcallgraph-info=su", "-c", "-I", str(src.parent), str(src), "-o", str(obj)],
+                   check=True, capture_output=True, cwd=tmp)
+    ci = next(tmp.glob(f"{src.stem}{opt}*.ci"))
+    frames, calls = {}, {}
+    name = lambda title: title.rsplit(":", 1)[-1].split(".")[0]
+    for ln in ci.read_text().splitlines():
+        node = re.match(r'node: \{ title: "([^"]+)" label: "[^"]*\\n(\d+) bytes', ln)
+        edge = re.match(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ln)
+        if node:
+            frames[name(node.group(1))] = max(frames.get(name(node.group(1)), 0), int(node.group(2)))
+        elif edge:
+            calls.setdefault(name(edge.group(1)), set()).add(name(edge.group(2)))
+    return frames, calls
+
+
+def _deepest(fn: str, frames: dict, calls: dict, seen: tuple = ()) -> int:
+    assert fn not in seen, ("recursion", seen)
+    return frames.get(fn, 0) + max((_deepest(c, frames, calls, seen + (fn,)) for c in calls.get(fn, ())), default=0)
 
 
 def test_readme_and_example_quote_the_headers_stack_figure():

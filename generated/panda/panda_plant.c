@@ -12,7 +12,9 @@
 
 #include "panda_plant.h"
 
-/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py), unused parameters marked ---- */
+/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py; CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -60,7 +62,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -70,7 +71,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 }
 
 casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
@@ -83,7 +83,6 @@ casadi_real casadi_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void panda_plant_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -97,7 +96,6 @@ static const casadi_int casadi_s2[3] = {113, 1, 1};
 
 /* panda_plant_substep_kernel:(q[7],qd[7],tau[7],t,dt,plant[113])->(q_next[7],qd_next[7]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -12021,7 +12019,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -12030,7 +12027,6 @@ CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void panda_plant_substep_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void panda_plant_substep_kernel_incref(void) {
@@ -12044,14 +12040,12 @@ CASADI_SYMBOL_EXPORT casadi_int panda_plant_substep_kernel_n_in(void) { return 6
 CASADI_SYMBOL_EXPORT casadi_int panda_plant_substep_kernel_n_out(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_real panda_plant_substep_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* panda_plant_substep_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -12064,7 +12058,6 @@ CASADI_SYMBOL_EXPORT const char* panda_plant_substep_kernel_name_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const char* panda_plant_substep_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q_next";
     case 1: return "qd_next";
@@ -12073,7 +12066,6 @@ CASADI_SYMBOL_EXPORT const char* panda_plant_substep_kernel_name_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* panda_plant_substep_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -12086,7 +12078,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plant_substep_kernel_sparsity_in(ca
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* panda_plant_substep_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -12095,7 +12086,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plant_substep_kernel_sparsity_out(c
 }
 
 CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6;
   if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
@@ -12104,7 +12094,6 @@ CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel_work(casadi_int *sz_arg, cas
 }
 
 CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -12113,6 +12102,7 @@ CASADI_SYMBOL_EXPORT int panda_plant_substep_kernel_work_bytes(casadi_int *sz_ar
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

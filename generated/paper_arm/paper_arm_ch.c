@@ -12,7 +12,9 @@
 
 #include "paper_arm_ch.h"
 
-/* ---- CasADi kernel of the step (ramgen/control/step.py), unused parameters marked ---- */
+/* ---- kernel of the step (ramgen/control/step.py; derive/cgraph.py for a structured step) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -60,7 +62,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -71,7 +72,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void paper_arm_ch_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -87,7 +87,6 @@ static const casadi_int casadi_s4[3] = {18, 1, 1};
 
 /* paper_arm_ch_step_kernel:(state[13],inputs[19],gains[102])->(state_next[13],tau[3],diag[18]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -1648,7 +1647,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -1657,7 +1655,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_ch_step_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_ch_step_kernel_incref(void) {
@@ -1671,14 +1668,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_ch_step_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_ch_step_kernel_n_out(void) { return 3;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_ch_step_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_ch_step_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state";
     case 1: return "inputs";
@@ -1688,7 +1683,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_ch_step_kernel_name_in(casadi_int i) 
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_ch_step_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state_next";
     case 1: return "tau";
@@ -1698,7 +1692,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_ch_step_kernel_name_out(casadi_int i)
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_ch_step_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -1708,7 +1701,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_ch_step_kernel_sparsity_in(casa
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_ch_step_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s3;
@@ -1718,7 +1710,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_ch_step_kernel_sparsity_out(cas
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 3;
   if (sz_iw) *sz_iw = 0;
@@ -1727,7 +1718,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel_work(casadi_int *sz_arg, casad
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1736,6 +1726,7 @@ CASADI_SYMBOL_EXPORT int paper_arm_ch_step_kernel_work_bytes(casadi_int *sz_arg,
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

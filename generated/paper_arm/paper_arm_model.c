@@ -12,7 +12,9 @@
 
 #include "paper_arm_model.h"
 
-/* ---- CasADi kernels (CasADi's code generator, unused parameters marked) ---- */
+/* ---- CasADi kernels (CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -79,7 +81,6 @@ casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void paper_arm_model_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -100,7 +101,6 @@ static const casadi_int casadi_s9[3] = {36, 1, 1};
 
 /* paper_arm_M_kernel:(q[3],theta_d[7])->(M[3x3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=6.9660786731687338e-02;
   a1=arg[0]? arg[0][2] : 0;
@@ -148,7 +148,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_M_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -157,7 +156,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_M_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_M_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_M_kernel_incref(void) {
@@ -171,14 +169,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_M_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_M_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_M_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_M_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -187,7 +183,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_M_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_M_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "M";
     default: return 0;
@@ -195,7 +190,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_M_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_M_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -204,7 +198,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_M_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_M_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -212,7 +205,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_M_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_M_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -221,7 +213,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_M_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_M_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -231,7 +222,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_M_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* paper_arm_C_kernel:(q[3],qd[3],theta_d[7])->(C[3x3]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=6.9660786731687338e-02;
   a1=arg[0]? arg[0][2] : 0;
@@ -293,7 +283,6 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_C_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f1(arg, res, iw, w, mem);
 }
 
@@ -302,7 +291,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_C_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_C_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_C_kernel_incref(void) {
@@ -316,14 +304,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_C_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_C_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_C_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_C_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -333,7 +319,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_C_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_C_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "C";
     default: return 0;
@@ -341,7 +326,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_C_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_C_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -351,7 +335,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_C_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_C_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -359,7 +342,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_C_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_C_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -368,7 +350,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_C_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_C_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -378,7 +359,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_C_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* paper_arm_g_kernel:(q[3],theta_d[7])->(g[3]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -388,7 +368,6 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_g_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f2(arg, res, iw, w, mem);
 }
 
@@ -397,7 +376,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_g_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_g_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_g_kernel_incref(void) {
@@ -411,14 +389,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_g_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_g_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_g_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_g_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -427,7 +403,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_g_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_g_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "g";
     default: return 0;
@@ -435,7 +410,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_g_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_g_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -444,7 +418,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_g_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_g_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -452,7 +425,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_g_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_g_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -461,7 +433,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_g_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_g_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -471,7 +442,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_g_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* paper_arm_nle_kernel:(q[3],qd[3],theta_d[7])->(nle[3]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=6.9660786731687338e-02;
   a01=arg[0]? arg[0][2] : 0;
@@ -535,7 +505,6 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f3(arg, res, iw, w, mem);
 }
 
@@ -544,7 +513,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_nle_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_nle_kernel_incref(void) {
@@ -558,14 +526,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_nle_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_nle_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_nle_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_nle_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -575,7 +541,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_nle_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_nle_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "nle";
     default: return 0;
@@ -583,7 +548,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_nle_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_nle_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -593,7 +557,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_nle_kernel_sparsity_in(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_nle_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -601,7 +564,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_nle_kernel_sparsity_out(casadi_
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -610,7 +572,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel_work(casadi_int *sz_arg, casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -620,7 +581,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_nle_kernel_work_bytes(casadi_int *sz_arg, cas
 
 /* paper_arm_fd_kernel:(q[3],qd[3],tau[3],theta_d[7])->(qdd[3]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   a00=6.9660786731687338e-02;
@@ -779,7 +739,6 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f4(arg, res, iw, w, mem);
 }
 
@@ -788,7 +747,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_fd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_fd_kernel_incref(void) {
@@ -802,14 +760,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_fd_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_fd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_fd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_fd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -820,7 +776,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_fd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_fd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "qdd";
     default: return 0;
@@ -828,7 +783,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_fd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_fd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -839,7 +793,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_fd_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_fd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -847,7 +800,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_fd_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -856,7 +808,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -866,7 +817,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_fd_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_Yd_kernel:(q[3],qd[3],qdd[3])->(Yd[3x7]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][0] : 0;
@@ -982,7 +932,6 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f5(arg, res, iw, w, mem);
 }
 
@@ -991,7 +940,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yd_kernel_incref(void) {
@@ -1005,14 +953,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yd_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Yd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1022,7 +968,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yd";
     default: return 0;
@@ -1030,7 +975,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1040,7 +984,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yd_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1048,7 +991,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yd_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1057,7 +999,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1067,7 +1008,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yd_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_Ya_kernel:(q[3],qd[3])->(Ya[3x7]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=arg[1]? arg[1][0] : 0;
   if (res[0]!=0) res[0][0]=a00;
@@ -1126,7 +1066,6 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f6(arg, res, iw, w, mem);
 }
 
@@ -1135,7 +1074,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ya_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ya_kernel_incref(void) {
@@ -1149,14 +1087,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ya_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ya_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Ya_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ya_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1165,7 +1101,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ya_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ya_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ya";
     default: return 0;
@@ -1173,7 +1108,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ya_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ya_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1182,7 +1116,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ya_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ya_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1190,7 +1123,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ya_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1199,7 +1131,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1209,7 +1140,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ya_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_Yb_kernel:(q[3],qd[3])->(Yb[3x7]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -1272,7 +1202,6 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f7(arg, res, iw, w, mem);
 }
 
@@ -1281,7 +1210,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yb_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yb_kernel_incref(void) {
@@ -1295,14 +1223,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yb_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yb_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Yb_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yb_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1311,7 +1237,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yb_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yb_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yb";
     default: return 0;
@@ -1319,7 +1244,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yb_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yb_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1328,7 +1252,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yb_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yb_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1336,7 +1259,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yb_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1345,7 +1267,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1355,7 +1276,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yb_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_Ydr_kernel:(q[3],qd[3],qdr[3],qddr[3])->(Ydr[3x7]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[3]? arg[3][0] : 0;
@@ -1481,7 +1401,6 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f8(arg, res, iw, w, mem);
 }
 
@@ -1490,7 +1409,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ydr_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ydr_kernel_incref(void) {
@@ -1504,14 +1422,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ydr_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ydr_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Ydr_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ydr_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1522,7 +1438,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ydr_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ydr_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ydr";
     default: return 0;
@@ -1530,7 +1445,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ydr_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ydr_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1541,7 +1455,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ydr_kernel_sparsity_in(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ydr_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1549,7 +1462,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ydr_kernel_sparsity_out(casadi_
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1558,7 +1470,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel_work(casadi_int *sz_arg, casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1568,7 +1479,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ydr_kernel_work_bytes(casadi_int *sz_arg, cas
 
 /* paper_arm_dM_kernel:(q[3])->(dM[3x21]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=1.;
   if (res[0]!=0) res[0][0]=a0;
@@ -1650,7 +1560,6 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f9(arg, res, iw, w, mem);
 }
 
@@ -1659,7 +1568,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_dM_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_dM_kernel_incref(void) {
@@ -1673,14 +1581,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_dM_kernel_n_in(void) { return 1;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_dM_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_dM_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_dM_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     default: return 0;
@@ -1688,7 +1594,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_dM_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_dM_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "dM";
     default: return 0;
@@ -1696,7 +1601,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_dM_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_dM_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1704,7 +1608,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_dM_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_dM_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s4;
     default: return 0;
@@ -1712,7 +1615,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_dM_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1721,7 +1623,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1731,7 +1632,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_dM_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_x_kernel:(q[3],theta_kb[4])->(x[3]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=arg[0]? arg[0][0] : 0;
   a01=cos(a00);
@@ -1784,7 +1684,6 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_x_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f10(arg, res, iw, w, mem);
 }
 
@@ -1793,7 +1692,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_x_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_x_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_x_kernel_incref(void) {
@@ -1807,14 +1705,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_x_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_x_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_x_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_x_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_kb";
@@ -1823,7 +1719,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_x_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_x_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "x";
     default: return 0;
@@ -1831,7 +1726,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_x_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_x_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s5;
@@ -1840,7 +1734,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_x_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_x_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1848,7 +1741,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_x_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_x_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1857,7 +1749,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_x_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_x_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1867,7 +1758,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_x_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* paper_arm_J_kernel:(q[3],theta_k[6])->(J[3x3]) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[0]? arg[0][0] : 0;
   a01=arg[0]? arg[0][1] : 0;
@@ -1925,7 +1815,6 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_J_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f11(arg, res, iw, w, mem);
 }
 
@@ -1934,7 +1823,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_J_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_J_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_J_kernel_incref(void) {
@@ -1948,14 +1836,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_J_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_J_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_J_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_J_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_k";
@@ -1964,7 +1850,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_J_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_J_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "J";
     default: return 0;
@@ -1972,7 +1857,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_J_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_J_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s6;
@@ -1981,7 +1865,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_J_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_J_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -1989,7 +1872,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_J_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_J_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1998,7 +1880,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_J_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_J_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2008,7 +1889,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_J_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* paper_arm_Yk_kernel:(q[3],qd[3])->(Yk[3x6]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=arg[0]? arg[0][0] : 0;
   a1=sin(a0);
@@ -2077,7 +1957,6 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f12(arg, res, iw, w, mem);
 }
 
@@ -2086,7 +1965,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Yk_kernel_incref(void) {
@@ -2100,14 +1978,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Yk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Yk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2116,7 +1992,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Yk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yk";
     default: return 0;
@@ -2124,7 +1999,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Yk_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2133,7 +2007,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yk_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s7;
     default: return 0;
@@ -2141,7 +2014,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Yk_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2150,7 +2022,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2160,7 +2031,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Yk_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* paper_arm_Ybar_kernel:(q[3],qd[3],G[3x3])->(Ybar[3x36]) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -2730,7 +2600,6 @@ static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f13(arg, res, iw, w, mem);
 }
 
@@ -2739,7 +2608,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ybar_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_Ybar_kernel_incref(void) {
@@ -2753,14 +2621,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ybar_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_Ybar_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_Ybar_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ybar_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2770,7 +2636,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ybar_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_Ybar_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ybar";
     default: return 0;
@@ -2778,7 +2643,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_Ybar_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ybar_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2788,7 +2652,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ybar_kernel_sparsity_in(casadi_
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ybar_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s8;
     default: return 0;
@@ -2796,7 +2659,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_Ybar_kernel_sparsity_out(casadi
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2805,7 +2667,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel_work(casadi_int *sz_arg, casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2815,7 +2676,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_Ybar_kernel_work_bytes(casadi_int *sz_arg, ca
 
 /* paper_arm_theta_dk_kernel:(theta_d[7],theta_k[6])->(theta_dk[36]) */
 static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=arg[0]? arg[0][0] : 0;
   a1=arg[1]? arg[1][0] : 0;
@@ -2918,7 +2778,6 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f14(arg, res, iw, w, mem);
 }
 
@@ -2927,7 +2786,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_theta_dk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_theta_dk_kernel_incref(void) {
@@ -2941,14 +2799,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_theta_dk_kernel_n_in(void) { return 2;
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_theta_dk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_theta_dk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_theta_dk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_d";
     case 1: return "theta_k";
@@ -2957,7 +2813,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_theta_dk_kernel_name_in(casadi_int i)
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_theta_dk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_dk";
     default: return 0;
@@ -2965,7 +2820,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_theta_dk_kernel_name_out(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_theta_dk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s6;
@@ -2974,7 +2828,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_theta_dk_kernel_sparsity_in(cas
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_theta_dk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s9;
     default: return 0;
@@ -2982,7 +2835,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_theta_dk_kernel_sparsity_out(ca
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2991,7 +2843,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel_work(casadi_int *sz_arg, casa
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -3000,6 +2851,7 @@ CASADI_SYMBOL_EXPORT int paper_arm_theta_dk_kernel_work_bytes(casadi_int *sz_arg
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Typed, checked entry points ---- */
 

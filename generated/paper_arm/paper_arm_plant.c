@@ -12,7 +12,9 @@
 
 #include "paper_arm_plant.h"
 
-/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py), unused parameters marked ---- */
+/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py; CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -60,7 +62,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -70,7 +71,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 }
 
 casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
@@ -83,7 +83,6 @@ casadi_real casadi_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void paper_arm_plant_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -97,7 +96,6 @@ static const casadi_int casadi_s2[3] = {28, 1, 1};
 
 /* paper_arm_plant_substep_kernel:(q[3],qd[3],tau[3],t,dt,plant[28])->(q_next[3],qd_next[3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -879,7 +877,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -888,7 +885,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_plant_substep_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void paper_arm_plant_substep_kernel_incref(void) {
@@ -902,14 +898,12 @@ CASADI_SYMBOL_EXPORT casadi_int paper_arm_plant_substep_kernel_n_in(void) { retu
 CASADI_SYMBOL_EXPORT casadi_int paper_arm_plant_substep_kernel_n_out(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_real paper_arm_plant_substep_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_plant_substep_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -922,7 +916,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_plant_substep_kernel_name_in(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT const char* paper_arm_plant_substep_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q_next";
     case 1: return "qd_next";
@@ -931,7 +924,6 @@ CASADI_SYMBOL_EXPORT const char* paper_arm_plant_substep_kernel_name_out(casadi_
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_plant_substep_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -944,7 +936,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_plant_substep_kernel_sparsity_i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_plant_substep_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -953,7 +944,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* paper_arm_plant_substep_kernel_sparsity_o
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6;
   if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
@@ -962,7 +952,6 @@ CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel_work(casadi_int *sz_arg,
 }
 
 CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -971,6 +960,7 @@ CASADI_SYMBOL_EXPORT int paper_arm_plant_substep_kernel_work_bytes(casadi_int *s
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

@@ -12,7 +12,9 @@
 
 #include "planar2_ch.h"
 
-/* ---- CasADi kernel of the step (ramgen/control/step.py), unused parameters marked ---- */
+/* ---- kernel of the step (ramgen/control/step.py; derive/cgraph.py for a structured step) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -60,7 +62,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -71,7 +72,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar2_ch_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -87,7 +87,6 @@ static const casadi_int casadi_s4[3] = {14, 1, 1};
 
 /* planar2_ch_step_kernel:(state[7],inputs[13],gains[41])->(state_next[7],tau[2],diag[14]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -680,7 +679,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -689,7 +687,6 @@ CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_ch_step_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_ch_step_kernel_incref(void) {
@@ -703,14 +700,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_ch_step_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_ch_step_kernel_n_out(void) { return 3;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_ch_step_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_ch_step_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state";
     case 1: return "inputs";
@@ -720,7 +715,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_ch_step_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_ch_step_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state_next";
     case 1: return "tau";
@@ -730,7 +724,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_ch_step_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_ch_step_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -740,7 +733,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_ch_step_kernel_sparsity_in(casadi
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_ch_step_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s3;
@@ -750,7 +742,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_ch_step_kernel_sparsity_out(casad
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 3;
   if (sz_iw) *sz_iw = 0;
@@ -759,7 +750,6 @@ CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel_work(casadi_int *sz_arg, casadi_
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -768,6 +758,7 @@ CASADI_SYMBOL_EXPORT int planar2_ch_step_kernel_work_bytes(casadi_int *sz_arg, c
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

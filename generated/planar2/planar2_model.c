@@ -12,7 +12,9 @@
 
 #include "planar2_model.h"
 
-/* ---- CasADi kernels (CasADi's code generator, unused parameters marked) ---- */
+/* ---- CasADi kernels (CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -76,7 +78,6 @@ casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar2_model_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -94,7 +95,6 @@ static const casadi_int casadi_s6[3] = {6, 1, 1};
 
 /* planar2_M_kernel:(q[2],theta_d[5])->(M[2x2]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2;
   a0=arg[1]? arg[1][0] : 0;
   a1=arg[0]? arg[0][1] : 0;
@@ -113,7 +113,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_M_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -122,7 +121,6 @@ CASADI_SYMBOL_EXPORT int planar2_M_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_M_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_M_kernel_incref(void) {
@@ -136,14 +134,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_M_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_M_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_M_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_M_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -152,7 +148,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_M_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_M_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "M";
     default: return 0;
@@ -160,7 +155,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_M_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_M_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -169,7 +163,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_M_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_M_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -177,7 +170,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_M_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_M_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -186,7 +178,6 @@ CASADI_SYMBOL_EXPORT int planar2_M_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar2_M_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -196,7 +187,6 @@ CASADI_SYMBOL_EXPORT int planar2_M_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar2_C_kernel:(q[2],qd[2],theta_d[5])->(C[2x2]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2;
   a0=arg[0]? arg[0][1] : 0;
   a0=sin(a0);
@@ -218,7 +208,6 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_C_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f1(arg, res, iw, w, mem);
 }
 
@@ -227,7 +216,6 @@ CASADI_SYMBOL_EXPORT int planar2_C_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_C_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_C_kernel_incref(void) {
@@ -241,14 +229,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_C_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_C_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_C_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_C_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -258,7 +244,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_C_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_C_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "C";
     default: return 0;
@@ -266,7 +251,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_C_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_C_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -276,7 +260,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_C_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_C_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -284,7 +267,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_C_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_C_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -293,7 +275,6 @@ CASADI_SYMBOL_EXPORT int planar2_C_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar2_C_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -303,7 +284,6 @@ CASADI_SYMBOL_EXPORT int planar2_C_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar2_g_kernel:(q[2],theta_d[5])->(g[2]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3;
   a0=9.8100000000000005e+00;
   a1=arg[0]? arg[0][0] : 0;
@@ -324,7 +304,6 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_g_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f2(arg, res, iw, w, mem);
 }
 
@@ -333,7 +312,6 @@ CASADI_SYMBOL_EXPORT int planar2_g_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_g_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_g_kernel_incref(void) {
@@ -347,14 +325,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_g_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_g_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_g_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_g_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -363,7 +339,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_g_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_g_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "g";
     default: return 0;
@@ -371,7 +346,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_g_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_g_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -380,7 +354,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_g_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_g_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -388,7 +361,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_g_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_g_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -397,7 +369,6 @@ CASADI_SYMBOL_EXPORT int planar2_g_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar2_g_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -407,7 +378,6 @@ CASADI_SYMBOL_EXPORT int planar2_g_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar2_nle_kernel:(q[2],qd[2],theta_d[5])->(nle[2]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6;
   a0=9.8100000000000005e+00;
   a1=arg[0]? arg[0][0] : 0;
@@ -442,7 +412,6 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_nle_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f3(arg, res, iw, w, mem);
 }
 
@@ -451,7 +420,6 @@ CASADI_SYMBOL_EXPORT int planar2_nle_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_nle_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_nle_kernel_incref(void) {
@@ -465,14 +433,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_nle_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_nle_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_nle_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_nle_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -482,7 +448,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_nle_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_nle_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "nle";
     default: return 0;
@@ -490,7 +455,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_nle_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_nle_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -500,7 +464,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_nle_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_nle_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -508,7 +471,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_nle_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar2_nle_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -517,7 +479,6 @@ CASADI_SYMBOL_EXPORT int planar2_nle_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar2_nle_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -527,7 +488,6 @@ CASADI_SYMBOL_EXPORT int planar2_nle_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar2_fd_kernel:(q[2],qd[2],tau[2],theta_d[5])->(qdd[2]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=arg[3]? arg[3][1] : 0;
   a01=arg[3]? arg[3][0] : 0;
@@ -586,7 +546,6 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_fd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f4(arg, res, iw, w, mem);
 }
 
@@ -595,7 +554,6 @@ CASADI_SYMBOL_EXPORT int planar2_fd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_fd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_fd_kernel_incref(void) {
@@ -609,14 +567,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_fd_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_fd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_fd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_fd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -627,7 +583,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_fd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_fd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "qdd";
     default: return 0;
@@ -635,7 +590,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_fd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_fd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -646,7 +600,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_fd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_fd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -654,7 +607,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_fd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_fd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -663,7 +615,6 @@ CASADI_SYMBOL_EXPORT int planar2_fd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_fd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -673,7 +624,6 @@ CASADI_SYMBOL_EXPORT int planar2_fd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_Yd_kernel:(q[2],qd[2],qdd[2])->(Yd[2x5]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
   a0=arg[2]? arg[2][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -721,7 +671,6 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f5(arg, res, iw, w, mem);
 }
 
@@ -730,7 +679,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yd_kernel_incref(void) {
@@ -744,14 +692,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Yd_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Yd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Yd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -761,7 +707,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yd";
     default: return 0;
@@ -769,7 +714,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -779,7 +723,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -787,7 +730,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -796,7 +738,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -806,7 +747,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_Ya_kernel:(q[2],qd[2])->(Ya[2x5]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[1]? arg[1][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -832,7 +772,6 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ya_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f6(arg, res, iw, w, mem);
 }
 
@@ -841,7 +780,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ya_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ya_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ya_kernel_incref(void) {
@@ -855,14 +793,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Ya_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Ya_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Ya_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ya_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -871,7 +807,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ya_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ya_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ya";
     default: return 0;
@@ -879,7 +814,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ya_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ya_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -888,7 +822,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ya_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ya_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -896,7 +829,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ya_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ya_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -905,7 +837,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ya_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -915,7 +846,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_Yb_kernel:(q[2],qd[2])->(Yb[2x5]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -948,7 +878,6 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yb_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f7(arg, res, iw, w, mem);
 }
 
@@ -957,7 +886,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yb_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yb_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yb_kernel_incref(void) {
@@ -971,14 +899,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Yb_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Yb_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Yb_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yb_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -987,7 +913,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yb_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yb_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yb";
     default: return 0;
@@ -995,7 +920,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yb_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yb_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1004,7 +928,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yb_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yb_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1012,7 +935,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yb_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yb_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1021,7 +943,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yb_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1031,7 +952,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_Ydr_kernel:(q[2],qd[2],qdr[2],qddr[2])->(Ydr[2x5]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=arg[3]? arg[3][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -1080,7 +1000,6 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f8(arg, res, iw, w, mem);
 }
 
@@ -1089,7 +1008,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ydr_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ydr_kernel_incref(void) {
@@ -1103,14 +1021,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Ydr_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Ydr_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Ydr_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ydr_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1121,7 +1037,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ydr_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ydr_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ydr";
     default: return 0;
@@ -1129,7 +1044,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ydr_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ydr_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1140,7 +1054,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ydr_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ydr_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1148,7 +1061,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ydr_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1157,7 +1069,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1167,7 +1078,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ydr_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar2_dM_kernel:(q[2])->(dM[2x10]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2;
   a0=1.;
   if (res[0]!=0) res[0][0]=a0;
@@ -1198,7 +1108,6 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_dM_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f9(arg, res, iw, w, mem);
 }
 
@@ -1207,7 +1116,6 @@ CASADI_SYMBOL_EXPORT int planar2_dM_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_dM_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_dM_kernel_incref(void) {
@@ -1221,14 +1129,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_dM_kernel_n_in(void) { return 1;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_dM_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_dM_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_dM_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     default: return 0;
@@ -1236,7 +1142,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_dM_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_dM_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "dM";
     default: return 0;
@@ -1244,7 +1149,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_dM_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_dM_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1252,7 +1156,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_dM_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_dM_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s4;
     default: return 0;
@@ -1260,7 +1163,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_dM_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_dM_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1269,7 +1171,6 @@ CASADI_SYMBOL_EXPORT int planar2_dM_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_dM_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1279,7 +1180,6 @@ CASADI_SYMBOL_EXPORT int planar2_dM_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_x_kernel:(q[2],theta_kb[2])->(x[2]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
   a1=cos(a0);
@@ -1302,7 +1202,6 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar2_x_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f10(arg, res, iw, w, mem);
 }
 
@@ -1311,7 +1210,6 @@ CASADI_SYMBOL_EXPORT int planar2_x_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_x_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_x_kernel_incref(void) {
@@ -1325,14 +1223,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_x_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_x_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_x_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_x_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_kb";
@@ -1341,7 +1237,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_x_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_x_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "x";
     default: return 0;
@@ -1349,7 +1244,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_x_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_x_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1358,7 +1252,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_x_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_x_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1366,7 +1259,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_x_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_x_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1375,7 +1267,6 @@ CASADI_SYMBOL_EXPORT int planar2_x_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar2_x_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1385,7 +1276,6 @@ CASADI_SYMBOL_EXPORT int planar2_x_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar2_J_kernel:(q[2],theta_k[2])->(J[2x2]) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
   a1=arg[0]? arg[0][1] : 0;
@@ -1412,7 +1302,6 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar2_J_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f11(arg, res, iw, w, mem);
 }
 
@@ -1421,7 +1310,6 @@ CASADI_SYMBOL_EXPORT int planar2_J_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_J_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_J_kernel_incref(void) {
@@ -1435,14 +1323,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_J_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_J_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_J_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_J_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_k";
@@ -1451,7 +1337,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_J_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_J_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "J";
     default: return 0;
@@ -1459,7 +1344,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_J_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_J_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1468,7 +1352,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_J_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_J_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -1476,7 +1359,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_J_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_J_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1485,7 +1367,6 @@ CASADI_SYMBOL_EXPORT int planar2_J_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar2_J_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1495,7 +1376,6 @@ CASADI_SYMBOL_EXPORT int planar2_J_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar2_Yk_kernel:(q[2],qd[2])->(Yk[2x2]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
   a1=sin(a0);
@@ -1524,7 +1404,6 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f12(arg, res, iw, w, mem);
 }
 
@@ -1533,7 +1412,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Yk_kernel_incref(void) {
@@ -1547,14 +1425,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Yk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Yk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Yk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1563,7 +1439,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Yk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yk";
     default: return 0;
@@ -1571,7 +1446,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Yk_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1580,7 +1454,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yk_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -1588,7 +1461,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Yk_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1597,7 +1469,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yk_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1607,7 +1478,6 @@ CASADI_SYMBOL_EXPORT int planar2_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar2_Ybar_kernel:(q[2],qd[2],G[2x2])->(Ybar[2x6]) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[2]? arg[2][2] : 0;
   a01=arg[0]? arg[0][0] : 0;
@@ -1689,7 +1559,6 @@ static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f13(arg, res, iw, w, mem);
 }
 
@@ -1698,7 +1567,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ybar_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_Ybar_kernel_incref(void) {
@@ -1712,14 +1580,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_Ybar_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_Ybar_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_Ybar_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ybar_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1729,7 +1595,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ybar_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_Ybar_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ybar";
     default: return 0;
@@ -1737,7 +1602,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_Ybar_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ybar_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1747,7 +1611,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ybar_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ybar_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s5;
     default: return 0;
@@ -1755,7 +1618,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_Ybar_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1764,7 +1626,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1774,7 +1635,6 @@ CASADI_SYMBOL_EXPORT int planar2_Ybar_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* planar2_theta_dk_kernel:(theta_d[5],theta_k[2])->(theta_dk[6]) */
 static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3;
   a0=arg[0]? arg[0][0] : 0;
   a1=arg[1]? arg[1][0] : 0;
@@ -1797,7 +1657,6 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f14(arg, res, iw, w, mem);
 }
 
@@ -1806,7 +1665,6 @@ CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_theta_dk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_theta_dk_kernel_incref(void) {
@@ -1820,14 +1678,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_theta_dk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar2_theta_dk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_theta_dk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_theta_dk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_d";
     case 1: return "theta_k";
@@ -1836,7 +1692,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_theta_dk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_theta_dk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_dk";
     default: return 0;
@@ -1844,7 +1699,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_theta_dk_kernel_name_out(casadi_int i) 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_theta_dk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s0;
@@ -1853,7 +1707,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_theta_dk_kernel_sparsity_in(casad
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_theta_dk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s6;
     default: return 0;
@@ -1861,7 +1714,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_theta_dk_kernel_sparsity_out(casa
 }
 
 CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1870,7 +1722,6 @@ CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel_work(casadi_int *sz_arg, casadi
 }
 
 CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1879,6 +1730,7 @@ CASADI_SYMBOL_EXPORT int planar2_theta_dk_kernel_work_bytes(casadi_int *sz_arg, 
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Typed, checked entry points ---- */
 

@@ -12,7 +12,9 @@
 
 #include "planar2_plant.h"
 
-/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py), unused parameters marked ---- */
+/* ---- CasADi kernel of one RK4 substep (ramgen/sim/plant.py; CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -60,7 +62,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -70,7 +71,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 }
 
 casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
@@ -83,7 +83,6 @@ casadi_real casadi_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar2_plant_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -97,7 +96,6 @@ static const casadi_int casadi_s2[3] = {19, 1, 1};
 
 /* planar2_plant_substep_kernel:(q[2],qd[2],tau[2],t,dt,plant[19])->(q_next[2],qd_next[2]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -434,7 +432,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -443,7 +440,6 @@ CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_plant_substep_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_plant_substep_kernel_incref(void) {
@@ -457,14 +453,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_plant_substep_kernel_n_in(void) { return
 CASADI_SYMBOL_EXPORT casadi_int planar2_plant_substep_kernel_n_out(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_plant_substep_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_plant_substep_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -477,7 +471,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_plant_substep_kernel_name_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_plant_substep_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q_next";
     case 1: return "qd_next";
@@ -486,7 +479,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_plant_substep_kernel_name_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_plant_substep_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -499,7 +491,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_plant_substep_kernel_sparsity_in(
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_plant_substep_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -508,7 +499,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_plant_substep_kernel_sparsity_out
 }
 
 CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6;
   if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
@@ -517,7 +507,6 @@ CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel_work(casadi_int *sz_arg, c
 }
 
 CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -526,6 +515,7 @@ CASADI_SYMBOL_EXPORT int planar2_plant_substep_kernel_work_bytes(casadi_int *sz_
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

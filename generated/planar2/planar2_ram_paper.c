@@ -13,7 +13,9 @@
 #include "planar2_ram_paper.h"
 #include "planar2_model.h"
 
-/* ---- CasADi kernel of the step (ramgen/control/step.py), unused parameters marked ---- */
+/* ---- kernel of the step (ramgen/control/step.py; derive/cgraph.py for a structured step) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -63,7 +65,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fabs(casadi_real x) {
-  (void)x;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
@@ -73,7 +74,6 @@ casadi_real casadi_fabs(casadi_real x) {
 }
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -83,7 +83,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 }
 
 casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
@@ -94,7 +93,6 @@ casadi_real casadi_fmin(casadi_real x, casadi_real y) {
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar2_ram_paper_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -110,7 +108,6 @@ static const casadi_int casadi_s4[3] = {14, 1, 1};
 
 /* planar2_ram_paper_step_kernel:(state[78],inputs[13],gains[37])->(state_next[78],tau[2],diag[14]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -1907,7 +1904,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -1916,7 +1912,6 @@ CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar2_ram_paper_step_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar2_ram_paper_step_kernel_incref(void) {
@@ -1930,14 +1925,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar2_ram_paper_step_kernel_n_in(void) { retur
 CASADI_SYMBOL_EXPORT casadi_int planar2_ram_paper_step_kernel_n_out(void) { return 3;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar2_ram_paper_step_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_ram_paper_step_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state";
     case 1: return "inputs";
@@ -1947,7 +1940,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_ram_paper_step_kernel_name_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const char* planar2_ram_paper_step_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state_next";
     case 1: return "tau";
@@ -1957,7 +1949,6 @@ CASADI_SYMBOL_EXPORT const char* planar2_ram_paper_step_kernel_name_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_ram_paper_step_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -1967,7 +1958,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_ram_paper_step_kernel_sparsity_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar2_ram_paper_step_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s3;
@@ -1977,7 +1967,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar2_ram_paper_step_kernel_sparsity_ou
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 3;
   if (sz_iw) *sz_iw = 0;
@@ -1986,7 +1975,6 @@ CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel_work(casadi_int *sz_arg, 
 }
 
 CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1995,6 +1983,7 @@ CASADI_SYMBOL_EXPORT int planar2_ram_paper_step_kernel_work_bytes(casadi_int *sz
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

@@ -12,7 +12,9 @@
 
 #include "planar4_model.h"
 
-/* ---- CasADi kernels (CasADi's code generator, unused parameters marked) ---- */
+/* ---- CasADi kernels (CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -82,7 +84,6 @@ casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar4_model_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -106,7 +107,6 @@ static const casadi_int casadi_s12[3] = {70, 1, 1};
 
 /* planar4_M_kernel:(q[4],theta_d[14])->(M[4x4]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=-4.6991219565212926e-02;
   a01=arg[0]? arg[0][3] : 0;
@@ -181,7 +181,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_M_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -190,7 +189,6 @@ CASADI_SYMBOL_EXPORT int planar4_M_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_M_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_M_kernel_incref(void) {
@@ -204,14 +202,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_M_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_M_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_M_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_M_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -220,7 +216,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_M_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_M_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "M";
     default: return 0;
@@ -228,7 +223,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_M_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_M_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -237,7 +231,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_M_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_M_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -245,7 +238,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_M_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_M_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -254,7 +246,6 @@ CASADI_SYMBOL_EXPORT int planar4_M_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar4_M_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -264,7 +255,6 @@ CASADI_SYMBOL_EXPORT int planar4_M_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar4_C_kernel:(q[4],qd[4],theta_d[14])->(C[4x4]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=-4.6991219565212926e-02;
@@ -378,7 +368,6 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_C_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f1(arg, res, iw, w, mem);
 }
 
@@ -387,7 +376,6 @@ CASADI_SYMBOL_EXPORT int planar4_C_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_C_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_C_kernel_incref(void) {
@@ -401,14 +389,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_C_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_C_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_C_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_C_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -418,7 +404,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_C_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_C_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "C";
     default: return 0;
@@ -426,7 +411,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_C_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_C_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -436,7 +420,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_C_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_C_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -444,7 +427,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_C_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_C_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -453,7 +435,6 @@ CASADI_SYMBOL_EXPORT int planar4_C_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar4_C_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -463,7 +444,6 @@ CASADI_SYMBOL_EXPORT int planar4_C_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar4_g_kernel:(q[4],theta_d[14])->(g[4]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=1.5000000000000000e+00;
   a1=-4.6991219565212926e-02;
@@ -520,7 +500,6 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_g_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f2(arg, res, iw, w, mem);
 }
 
@@ -529,7 +508,6 @@ CASADI_SYMBOL_EXPORT int planar4_g_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_g_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_g_kernel_incref(void) {
@@ -543,14 +521,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_g_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_g_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_g_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_g_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -559,7 +535,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_g_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_g_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "g";
     default: return 0;
@@ -567,7 +542,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_g_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_g_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -576,7 +550,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_g_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_g_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -584,7 +557,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_g_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_g_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -593,7 +565,6 @@ CASADI_SYMBOL_EXPORT int planar4_g_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar4_g_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -603,7 +574,6 @@ CASADI_SYMBOL_EXPORT int planar4_g_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar4_nle_kernel:(q[4],qd[4],theta_d[14])->(nle[4]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   a00=1.5000000000000000e+00;
@@ -766,7 +736,6 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_nle_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f3(arg, res, iw, w, mem);
 }
 
@@ -775,7 +744,6 @@ CASADI_SYMBOL_EXPORT int planar4_nle_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_nle_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_nle_kernel_incref(void) {
@@ -789,14 +757,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_nle_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_nle_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_nle_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_nle_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -806,7 +772,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_nle_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_nle_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "nle";
     default: return 0;
@@ -814,7 +779,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_nle_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_nle_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -824,7 +788,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_nle_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_nle_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -832,7 +795,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_nle_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar4_nle_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -841,7 +803,6 @@ CASADI_SYMBOL_EXPORT int planar4_nle_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar4_nle_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -851,7 +812,6 @@ CASADI_SYMBOL_EXPORT int planar4_nle_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar4_fd_kernel:(q[4],qd[4],tau[4],theta_d[14])->(qdd[4]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -1244,7 +1204,6 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_fd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f4(arg, res, iw, w, mem);
 }
 
@@ -1253,7 +1212,6 @@ CASADI_SYMBOL_EXPORT int planar4_fd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_fd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_fd_kernel_incref(void) {
@@ -1267,14 +1225,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_fd_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_fd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_fd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_fd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1285,7 +1241,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_fd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_fd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "qdd";
     default: return 0;
@@ -1293,7 +1248,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_fd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_fd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1304,7 +1258,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_fd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_fd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1312,7 +1265,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_fd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_fd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1321,7 +1273,6 @@ CASADI_SYMBOL_EXPORT int planar4_fd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_fd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1331,7 +1282,6 @@ CASADI_SYMBOL_EXPORT int planar4_fd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_Yd_kernel:(q[4],qd[4],qdd[4])->(Yd[4x14]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26;
@@ -1634,7 +1584,6 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f5(arg, res, iw, w, mem);
 }
 
@@ -1643,7 +1592,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yd_kernel_incref(void) {
@@ -1657,14 +1605,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Yd_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Yd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Yd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1674,7 +1620,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yd";
     default: return 0;
@@ -1682,7 +1627,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1692,7 +1636,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1700,7 +1643,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1709,7 +1651,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1719,7 +1660,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_Ya_kernel:(q[4],qd[4])->(Ya[4x14]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[1]? arg[1][0] : 0;
   if (res[0]!=0) res[0][0]=a00;
@@ -1851,7 +1791,6 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ya_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f6(arg, res, iw, w, mem);
 }
 
@@ -1860,7 +1799,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ya_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ya_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ya_kernel_incref(void) {
@@ -1874,14 +1812,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Ya_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Ya_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Ya_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ya_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1890,7 +1826,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ya_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ya_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ya";
     default: return 0;
@@ -1898,7 +1833,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ya_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ya_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1907,7 +1841,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ya_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ya_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -1915,7 +1848,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ya_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ya_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1924,7 +1856,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ya_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1934,7 +1865,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_Yb_kernel:(q[4],qd[4])->(Yb[4x14]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=0.;
@@ -2108,7 +2038,6 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yb_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f7(arg, res, iw, w, mem);
 }
 
@@ -2117,7 +2046,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yb_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yb_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yb_kernel_incref(void) {
@@ -2131,14 +2059,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Yb_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Yb_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Yb_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yb_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2147,7 +2073,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yb_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yb_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yb";
     default: return 0;
@@ -2155,7 +2080,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yb_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yb_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2164,7 +2088,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yb_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yb_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -2172,7 +2095,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yb_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yb_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2181,7 +2103,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yb_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2191,7 +2112,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_Ydr_kernel:(q[4],qd[4],qdr[4],qddr[4])->(Ydr[4x14]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   a00=arg[3]? arg[3][0] : 0;
@@ -2536,7 +2456,6 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f8(arg, res, iw, w, mem);
 }
 
@@ -2545,7 +2464,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ydr_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ydr_kernel_incref(void) {
@@ -2559,14 +2477,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Ydr_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Ydr_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Ydr_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ydr_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2577,7 +2493,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ydr_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ydr_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ydr";
     default: return 0;
@@ -2585,7 +2500,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ydr_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ydr_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2596,7 +2510,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ydr_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ydr_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -2604,7 +2517,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ydr_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2613,7 +2525,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2623,7 +2534,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ydr_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar4_dM_kernel:(q[4])->(dM[4x56]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4;
   a0=1.;
   if (res[0]!=0) res[0][0]=a0;
@@ -2875,7 +2785,6 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_dM_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f9(arg, res, iw, w, mem);
 }
 
@@ -2884,7 +2793,6 @@ CASADI_SYMBOL_EXPORT int planar4_dM_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_dM_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_dM_kernel_incref(void) {
@@ -2898,14 +2806,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_dM_kernel_n_in(void) { return 1;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_dM_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_dM_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_dM_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     default: return 0;
@@ -2913,7 +2819,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_dM_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_dM_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "dM";
     default: return 0;
@@ -2921,7 +2826,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_dM_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_dM_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -2929,7 +2833,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_dM_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_dM_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s4;
     default: return 0;
@@ -2937,7 +2840,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_dM_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_dM_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2946,7 +2848,6 @@ CASADI_SYMBOL_EXPORT int planar4_dM_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_dM_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2956,7 +2857,6 @@ CASADI_SYMBOL_EXPORT int planar4_dM_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_x_kernel:(q[4],theta_kb[5])->(x[3]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12;
   a00=arg[0]? arg[0][0] : 0;
@@ -3019,7 +2919,6 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar4_x_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f10(arg, res, iw, w, mem);
 }
 
@@ -3028,7 +2927,6 @@ CASADI_SYMBOL_EXPORT int planar4_x_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_x_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_x_kernel_incref(void) {
@@ -3042,14 +2940,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_x_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_x_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_x_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_x_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_kb";
@@ -3058,7 +2954,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_x_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_x_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "x";
     default: return 0;
@@ -3066,7 +2961,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_x_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_x_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s5;
@@ -3075,7 +2969,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_x_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_x_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s6;
     default: return 0;
@@ -3083,7 +2976,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_x_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_x_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -3092,7 +2984,6 @@ CASADI_SYMBOL_EXPORT int planar4_x_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar4_x_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -3102,7 +2993,6 @@ CASADI_SYMBOL_EXPORT int planar4_x_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar4_J_kernel:(q[4],theta_k[7])->(J[3x4]) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14;
   a00=arg[0]? arg[0][0] : 0;
@@ -3174,7 +3064,6 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar4_J_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f11(arg, res, iw, w, mem);
 }
 
@@ -3183,7 +3072,6 @@ CASADI_SYMBOL_EXPORT int planar4_J_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_J_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_J_kernel_incref(void) {
@@ -3197,14 +3085,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_J_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_J_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_J_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_J_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_k";
@@ -3213,7 +3099,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_J_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_J_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "J";
     default: return 0;
@@ -3221,7 +3106,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_J_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_J_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s7;
@@ -3230,7 +3114,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_J_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_J_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s8;
     default: return 0;
@@ -3238,7 +3121,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_J_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_J_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -3247,7 +3129,6 @@ CASADI_SYMBOL_EXPORT int planar4_J_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar4_J_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -3257,7 +3138,6 @@ CASADI_SYMBOL_EXPORT int planar4_J_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar4_Yk_kernel:(q[4],qd[4])->(Yk[3x7]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
   a0=arg[0]? arg[0][0] : 0;
   a1=sin(a0);
@@ -3349,7 +3229,6 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f12(arg, res, iw, w, mem);
 }
 
@@ -3358,7 +3237,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Yk_kernel_incref(void) {
@@ -3372,14 +3250,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Yk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Yk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Yk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -3388,7 +3264,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Yk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yk";
     default: return 0;
@@ -3396,7 +3271,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Yk_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -3405,7 +3279,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yk_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s9;
     default: return 0;
@@ -3413,7 +3286,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Yk_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -3422,7 +3294,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yk_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -3432,7 +3303,6 @@ CASADI_SYMBOL_EXPORT int planar4_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar4_Ybar_kernel:(q[4],qd[4],G[4x3])->(Ybar[4x70]) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31;
@@ -5000,7 +4870,6 @@ static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f13(arg, res, iw, w, mem);
 }
 
@@ -5009,7 +4878,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ybar_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_Ybar_kernel_incref(void) {
@@ -5023,14 +4891,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_Ybar_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_Ybar_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_Ybar_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ybar_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -5040,7 +4906,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ybar_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_Ybar_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ybar";
     default: return 0;
@@ -5048,7 +4913,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_Ybar_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ybar_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -5058,7 +4922,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ybar_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ybar_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s11;
     default: return 0;
@@ -5066,7 +4929,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_Ybar_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -5075,7 +4937,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -5085,7 +4946,6 @@ CASADI_SYMBOL_EXPORT int planar4_Ybar_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* planar4_theta_dk_kernel:(theta_d[14],theta_k[7])->(theta_dk[70]) */
 static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
   a0=arg[0]? arg[0][0] : 0;
   a1=arg[1]? arg[1][0] : 0;
@@ -5248,7 +5108,6 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f14(arg, res, iw, w, mem);
 }
 
@@ -5257,7 +5116,6 @@ CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_theta_dk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_theta_dk_kernel_incref(void) {
@@ -5271,14 +5129,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_theta_dk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar4_theta_dk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_theta_dk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_theta_dk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_d";
     case 1: return "theta_k";
@@ -5287,7 +5143,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_theta_dk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_theta_dk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_dk";
     default: return 0;
@@ -5295,7 +5150,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_theta_dk_kernel_name_out(casadi_int i) 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_theta_dk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s7;
@@ -5304,7 +5158,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_theta_dk_kernel_sparsity_in(casad
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_theta_dk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s12;
     default: return 0;
@@ -5312,7 +5165,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_theta_dk_kernel_sparsity_out(casa
 }
 
 CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -5321,7 +5173,6 @@ CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel_work(casadi_int *sz_arg, casadi
 }
 
 CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -5330,6 +5181,7 @@ CASADI_SYMBOL_EXPORT int planar4_theta_dk_kernel_work_bytes(casadi_int *sz_arg, 
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Typed, checked entry points ---- */
 

@@ -13,7 +13,9 @@
 #include "planar4_ram_paper.h"
 #include "planar4_model.h"
 
-/* ---- CasADi kernel of the step (ramgen/control/step.py), unused parameters marked ---- */
+/* ---- kernel of the step (ramgen/control/step.py; derive/cgraph.py for a structured step) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -62,7 +64,6 @@
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 casadi_real casadi_fabs(casadi_real x) {
-  (void)x;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
@@ -72,7 +73,6 @@ casadi_real casadi_fabs(casadi_real x) {
 }
 
 casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
@@ -82,7 +82,6 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 }
 
 casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-  (void)x; (void)y;
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
@@ -93,7 +92,6 @@ casadi_real casadi_fmin(casadi_real x, casadi_real y) {
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar4_ram_paper_gen_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -108,7 +106,6 @@ static const casadi_int casadi_s3[3] = {4, 1, 1};
 
 /* planar4_ram_paper_step_kernel:(state[490],inputs[21],gains[70])->(state_next[490],tau[4],diag[21]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -18872,7 +18869,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -18881,7 +18877,6 @@ CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar4_ram_paper_step_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar4_ram_paper_step_kernel_incref(void) {
@@ -18895,14 +18890,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar4_ram_paper_step_kernel_n_in(void) { retur
 CASADI_SYMBOL_EXPORT casadi_int planar4_ram_paper_step_kernel_n_out(void) { return 3;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar4_ram_paper_step_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_ram_paper_step_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state";
     case 1: return "inputs";
@@ -18912,7 +18905,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_ram_paper_step_kernel_name_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const char* planar4_ram_paper_step_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "state_next";
     case 1: return "tau";
@@ -18922,7 +18914,6 @@ CASADI_SYMBOL_EXPORT const char* planar4_ram_paper_step_kernel_name_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_ram_paper_step_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -18932,7 +18923,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_ram_paper_step_kernel_sparsity_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar4_ram_paper_step_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s3;
@@ -18942,7 +18932,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar4_ram_paper_step_kernel_sparsity_ou
 }
 
 CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 3;
   if (sz_iw) *sz_iw = 0;
@@ -18951,7 +18940,6 @@ CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel_work(casadi_int *sz_arg, 
 }
 
 CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -18960,6 +18948,7 @@ CASADI_SYMBOL_EXPORT int planar4_ram_paper_step_kernel_work_bytes(casadi_int *sz
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Checked entry points ---- */
 

@@ -12,7 +12,9 @@
 
 #include "planar5_model.h"
 
-/* ---- CasADi kernels (CasADi's code generator, unused parameters marked) ---- */
+/* ---- CasADi kernels (CasADi's code generator) ---- */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -82,7 +84,6 @@ casadi_real casadi_sq(casadi_real x) { return x*x;}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar5_model_casadi_version(int* major, int* minor, int* patch) {
-  (void)major; (void)minor; (void)patch;
   *major = 3;
   *minor = 8;
   *patch = 2;
@@ -106,7 +107,6 @@ static const casadi_int casadi_s12[3] = {165, 1, 1};
 
 /* planar5_M_kernel:(q[5],theta_d[15])->(M[5x5]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15;
   a00=4.9244778625273572e-02;
@@ -224,7 +224,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_M_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -233,7 +232,6 @@ CASADI_SYMBOL_EXPORT int planar5_M_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_M_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_M_kernel_incref(void) {
@@ -247,14 +245,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_M_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_M_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_M_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_M_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -263,7 +259,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_M_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_M_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "M";
     default: return 0;
@@ -271,7 +266,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_M_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_M_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -280,7 +274,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_M_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_M_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -288,7 +281,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_M_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_M_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -297,7 +289,6 @@ CASADI_SYMBOL_EXPORT int planar5_M_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar5_M_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -307,7 +298,6 @@ CASADI_SYMBOL_EXPORT int planar5_M_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar5_C_kernel:(q[5],qd[5],theta_d[15])->(C[5x5]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27;
@@ -507,7 +497,6 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_C_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f1(arg, res, iw, w, mem);
 }
 
@@ -516,7 +505,6 @@ CASADI_SYMBOL_EXPORT int planar5_C_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_C_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_C_kernel_incref(void) {
@@ -530,14 +518,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_C_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_C_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_C_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_C_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -547,7 +533,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_C_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_C_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "C";
     default: return 0;
@@ -555,7 +540,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_C_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_C_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -565,7 +549,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_C_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_C_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s2;
     default: return 0;
@@ -573,7 +556,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_C_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_C_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -582,7 +564,6 @@ CASADI_SYMBOL_EXPORT int planar5_C_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar5_C_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -592,7 +573,6 @@ CASADI_SYMBOL_EXPORT int planar5_C_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar5_g_kernel:(q[5],theta_d[15])->(g[5]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -604,7 +584,6 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_g_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f2(arg, res, iw, w, mem);
 }
 
@@ -613,7 +592,6 @@ CASADI_SYMBOL_EXPORT int planar5_g_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_g_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_g_kernel_incref(void) {
@@ -627,14 +605,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_g_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_g_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_g_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_g_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_d";
@@ -643,7 +619,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_g_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_g_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "g";
     default: return 0;
@@ -651,7 +626,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_g_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_g_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
@@ -660,7 +634,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_g_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_g_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -668,7 +641,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_g_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_g_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -677,7 +649,6 @@ CASADI_SYMBOL_EXPORT int planar5_g_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar5_g_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -687,7 +658,6 @@ CASADI_SYMBOL_EXPORT int planar5_g_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar5_nle_kernel:(q[5],qd[5],theta_d[15])->(nle[5]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31;
@@ -896,7 +866,6 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_nle_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f3(arg, res, iw, w, mem);
 }
 
@@ -905,7 +874,6 @@ CASADI_SYMBOL_EXPORT int planar5_nle_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_nle_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_nle_kernel_incref(void) {
@@ -919,14 +887,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_nle_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_nle_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_nle_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_nle_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -936,7 +902,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_nle_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_nle_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "nle";
     default: return 0;
@@ -944,7 +909,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_nle_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_nle_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -954,7 +918,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_nle_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_nle_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -962,7 +925,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_nle_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar5_nle_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -971,7 +933,6 @@ CASADI_SYMBOL_EXPORT int planar5_nle_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar5_nle_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -981,7 +942,6 @@ CASADI_SYMBOL_EXPORT int planar5_nle_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar5_fd_kernel:(q[5],qd[5],tau[5],theta_d[15])->(qdd[5]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -1600,7 +1560,6 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_fd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f4(arg, res, iw, w, mem);
 }
 
@@ -1609,7 +1568,6 @@ CASADI_SYMBOL_EXPORT int planar5_fd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_fd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_fd_kernel_incref(void) {
@@ -1623,14 +1581,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_fd_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_fd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_fd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_fd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -1641,7 +1597,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_fd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_fd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "qdd";
     default: return 0;
@@ -1649,7 +1604,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_fd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_fd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -1660,7 +1614,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_fd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_fd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -1668,7 +1621,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_fd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_fd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -1677,7 +1629,6 @@ CASADI_SYMBOL_EXPORT int planar5_fd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_fd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -1687,7 +1638,6 @@ CASADI_SYMBOL_EXPORT int planar5_fd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_Yd_kernel:(q[5],qd[5],qdd[5])->(Yd[5x15]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32;
@@ -2210,7 +2160,6 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yd_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f5(arg, res, iw, w, mem);
 }
 
@@ -2219,7 +2168,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yd_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yd_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yd_kernel_incref(void) {
@@ -2233,14 +2181,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Yd_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Yd_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Yd_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yd_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2250,7 +2196,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yd_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yd_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yd";
     default: return 0;
@@ -2258,7 +2203,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yd_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yd_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2268,7 +2212,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yd_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yd_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -2276,7 +2219,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yd_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yd_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2285,7 +2227,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yd_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2295,7 +2236,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yd_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_Ya_kernel:(q[5],qd[5])->(Ya[5x15]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13;
   a00=arg[1]? arg[1][0] : 0;
@@ -2509,7 +2449,6 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ya_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f6(arg, res, iw, w, mem);
 }
 
@@ -2518,7 +2457,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ya_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ya_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ya_kernel_incref(void) {
@@ -2532,14 +2470,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Ya_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Ya_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Ya_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ya_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2548,7 +2484,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ya_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ya_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ya";
     default: return 0;
@@ -2556,7 +2491,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ya_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ya_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2565,7 +2499,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ya_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ya_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -2573,7 +2506,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ya_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ya_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2582,7 +2514,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ya_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2592,7 +2523,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ya_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_Yb_kernel:(q[5],qd[5])->(Yb[5x15]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   a00=0.;
@@ -2851,7 +2781,6 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yb_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f7(arg, res, iw, w, mem);
 }
 
@@ -2860,7 +2789,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yb_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yb_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yb_kernel_incref(void) {
@@ -2874,14 +2802,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Yb_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Yb_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Yb_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yb_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -2890,7 +2816,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yb_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yb_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yb";
     default: return 0;
@@ -2898,7 +2823,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yb_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yb_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -2907,7 +2831,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yb_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yb_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -2915,7 +2838,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yb_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yb_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -2924,7 +2846,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yb_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -2934,7 +2855,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yb_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_Ydr_kernel:(q[5],qd[5],qdr[5],qddr[5])->(Ydr[5x15]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -3572,7 +3492,6 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f8(arg, res, iw, w, mem);
 }
 
@@ -3581,7 +3500,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ydr_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ydr_kernel_incref(void) {
@@ -3595,14 +3513,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Ydr_kernel_n_in(void) { return 4;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Ydr_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Ydr_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ydr_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -3613,7 +3529,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ydr_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ydr_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ydr";
     default: return 0;
@@ -3621,7 +3536,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ydr_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ydr_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -3632,7 +3546,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ydr_kernel_sparsity_in(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ydr_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s3;
     default: return 0;
@@ -3640,7 +3553,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ydr_kernel_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -3649,7 +3561,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -3659,7 +3570,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ydr_kernel_work_bytes(casadi_int *sz_arg, casad
 
 /* planar5_dM_kernel:(q[5])->(dM[5x75]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=1.;
   if (res[0]!=0) res[0][0]=a0;
@@ -4074,7 +3984,6 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int planar5_dM_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f9(arg, res, iw, w, mem);
 }
 
@@ -4083,7 +3992,6 @@ CASADI_SYMBOL_EXPORT int planar5_dM_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_dM_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_dM_kernel_incref(void) {
@@ -4097,14 +4005,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_dM_kernel_n_in(void) { return 1;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_dM_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_dM_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_dM_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     default: return 0;
@@ -4112,7 +4018,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_dM_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_dM_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "dM";
     default: return 0;
@@ -4120,7 +4025,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_dM_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_dM_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     default: return 0;
@@ -4128,7 +4032,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_dM_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_dM_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s4;
     default: return 0;
@@ -4136,7 +4039,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_dM_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_dM_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -4145,7 +4047,6 @@ CASADI_SYMBOL_EXPORT int planar5_dM_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_dM_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -4155,7 +4056,6 @@ CASADI_SYMBOL_EXPORT int planar5_dM_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_x_kernel:(q[5],theta_kb[6])->(x[4]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=arg[0]? arg[0][0] : 0;
@@ -4246,7 +4146,6 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar5_x_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f10(arg, res, iw, w, mem);
 }
 
@@ -4255,7 +4154,6 @@ CASADI_SYMBOL_EXPORT int planar5_x_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_x_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_x_kernel_incref(void) {
@@ -4269,14 +4167,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_x_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_x_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_x_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_x_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_kb";
@@ -4285,7 +4181,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_x_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_x_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "x";
     default: return 0;
@@ -4293,7 +4188,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_x_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_x_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s5;
@@ -4302,7 +4196,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_x_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_x_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s6;
     default: return 0;
@@ -4310,7 +4203,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_x_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_x_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -4319,7 +4211,6 @@ CASADI_SYMBOL_EXPORT int planar5_x_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar5_x_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -4329,7 +4220,6 @@ CASADI_SYMBOL_EXPORT int planar5_x_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar5_J_kernel:(q[5],theta_k[11])->(J[4x5]) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
   a00=arg[0]? arg[0][0] : 0;
@@ -4437,7 +4327,6 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar5_J_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f11(arg, res, iw, w, mem);
 }
 
@@ -4446,7 +4335,6 @@ CASADI_SYMBOL_EXPORT int planar5_J_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_J_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_J_kernel_incref(void) {
@@ -4460,14 +4348,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_J_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_J_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_J_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_J_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "theta_k";
@@ -4476,7 +4362,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_J_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_J_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "J";
     default: return 0;
@@ -4484,7 +4369,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_J_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_J_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s7;
@@ -4493,7 +4377,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_J_kernel_sparsity_in(casadi_int i
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_J_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s8;
     default: return 0;
@@ -4501,7 +4384,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_J_kernel_sparsity_out(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_J_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -4510,7 +4392,6 @@ CASADI_SYMBOL_EXPORT int planar5_J_kernel_work(casadi_int *sz_arg, casadi_int* s
 }
 
 CASADI_SYMBOL_EXPORT int planar5_J_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -4520,7 +4401,6 @@ CASADI_SYMBOL_EXPORT int planar5_J_kernel_work_bytes(casadi_int *sz_arg, casadi_
 
 /* planar5_Yk_kernel:(q[5],qd[5])->(Yk[4x11]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[0]? arg[0][0] : 0;
   a01=sin(a00);
@@ -4676,7 +4556,6 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f12(arg, res, iw, w, mem);
 }
 
@@ -4685,7 +4564,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Yk_kernel_incref(void) {
@@ -4699,14 +4577,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Yk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Yk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Yk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -4715,7 +4591,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Yk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Yk";
     default: return 0;
@@ -4723,7 +4598,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Yk_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -4732,7 +4606,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yk_kernel_sparsity_in(casadi_int 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s9;
     default: return 0;
@@ -4740,7 +4613,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Yk_kernel_sparsity_out(casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -4749,7 +4621,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yk_kernel_work(casadi_int *sz_arg, casadi_int* 
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -4759,7 +4630,6 @@ CASADI_SYMBOL_EXPORT int planar5_Yk_kernel_work_bytes(casadi_int *sz_arg, casadi
 
 /* planar5_Ybar_kernel:(q[5],qd[5],G[5x4])->(Ybar[5x165]) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -9600,7 +9470,6 @@ static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f13(arg, res, iw, w, mem);
 }
 
@@ -9609,7 +9478,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ybar_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_Ybar_kernel_incref(void) {
@@ -9623,14 +9491,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_Ybar_kernel_n_in(void) { return 3;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_Ybar_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_Ybar_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ybar_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "q";
     case 1: return "qd";
@@ -9640,7 +9506,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ybar_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_Ybar_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "Ybar";
     default: return 0;
@@ -9648,7 +9513,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_Ybar_kernel_name_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ybar_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
@@ -9658,7 +9522,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ybar_kernel_sparsity_in(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ybar_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s11;
     default: return 0;
@@ -9666,7 +9529,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_Ybar_kernel_sparsity_out(casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -9675,7 +9537,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -9685,7 +9546,6 @@ CASADI_SYMBOL_EXPORT int planar5_Ybar_kernel_work_bytes(casadi_int *sz_arg, casa
 
 /* planar5_theta_dk_kernel:(theta_d[15],theta_k[11])->(theta_dk[165]) */
 static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12;
   a00=arg[0]? arg[0][0] : 0;
@@ -10048,7 +9908,6 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   return casadi_f14(arg, res, iw, w, mem);
 }
 
@@ -10057,7 +9916,6 @@ CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel_checkout(void) {
 }
 
 CASADI_SYMBOL_EXPORT void planar5_theta_dk_kernel_release(int mem) {
-  (void)mem;
 }
 
 CASADI_SYMBOL_EXPORT void planar5_theta_dk_kernel_incref(void) {
@@ -10071,14 +9929,12 @@ CASADI_SYMBOL_EXPORT casadi_int planar5_theta_dk_kernel_n_in(void) { return 2;}
 CASADI_SYMBOL_EXPORT casadi_int planar5_theta_dk_kernel_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar5_theta_dk_kernel_default_in(casadi_int i) {
-  (void)i;
   switch (i) {
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_theta_dk_kernel_name_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_d";
     case 1: return "theta_k";
@@ -10087,7 +9943,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_theta_dk_kernel_name_in(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT const char* planar5_theta_dk_kernel_name_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return "theta_dk";
     default: return 0;
@@ -10095,7 +9950,6 @@ CASADI_SYMBOL_EXPORT const char* planar5_theta_dk_kernel_name_out(casadi_int i) 
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_theta_dk_kernel_sparsity_in(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s7;
@@ -10104,7 +9958,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_theta_dk_kernel_sparsity_in(casad
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* planar5_theta_dk_kernel_sparsity_out(casadi_int i) {
-  (void)i;
   switch (i) {
     case 0: return casadi_s12;
     default: return 0;
@@ -10112,7 +9965,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar5_theta_dk_kernel_sparsity_out(casa
 }
 
 CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
@@ -10121,7 +9973,6 @@ CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel_work(casadi_int *sz_arg, casadi
 }
 
 CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  (void)sz_arg; (void)sz_res; (void)sz_iw; (void)sz_w;
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
@@ -10130,6 +9981,7 @@ CASADI_SYMBOL_EXPORT int planar5_theta_dk_kernel_work_bytes(casadi_int *sz_arg, 
 }
 
 
+#pragma GCC diagnostic pop
 
 /* ---- Typed, checked entry points ---- */
 
