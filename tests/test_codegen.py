@@ -310,7 +310,10 @@ def test_date_pattern_sanity():
 
 # --------------------------------------------------------------------------- sanitizers
 
-SAN_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g",
+# -O0: every load and store stays in the program, so instrumented (nothing the optimizer folds away
+# escapes the check), and the Panda's model compiles ten times faster than at -O1 with -g, where
+# gcc's variable tracking of the long kernels dominates (260 s against 25 s, measured side by side)
+SAN_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O0", "-g",
              "-fno-omit-frame-pointer", "-fsanitize=address,undefined",
              "-fno-sanitize-recover=all"]
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=0:halt_on_error=1:abort_on_error=0:exitcode=86",
