@@ -146,8 +146,9 @@ def save_result(r, folder: Path, prefix: str = ""):
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]
                        + [f"{r.diag[c][k, i]:.9g}" for i in range(lv) for c in ("sigma", "damping", "mu")])
     metrics = compute_metrics(r)
+    from ramgen.scenario.parse import derived_value
     if r.scenario.derived:
-        metrics["gains_derived"] = {k: np.asarray(r.scenario.gains[k]).tolist() for k in r.scenario.derived}
+        metrics["gains_derived"] = {k: np.asarray(derived_value(r.scenario, k)).tolist() for k in r.scenario.derived}
     (folder / f"{prefix}metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return metrics
 
@@ -183,9 +184,10 @@ def _gain_lines(sc):
 def gate_gains(sc, force: bool = False):
     """The sampled-loop check before a run: warnings to stderr; an unstable loop refuses the
     run in one line (exit 2) unless ``--force`` or ``[scenario] gain_check = "warn"``."""
+    from ramgen.scenario.parse import derived_value
     if sc.derived:
         print(f"{sc.source}: derived gains ({sc.options.tag} at {sc.rate:g} Hz): "
-              + ", ".join(f"{k} = {_short(sc.gains[k])}" for k in sc.derived), file=sys.stderr)
+              + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in sc.derived), file=sys.stderr)
     if sc.gain_check == "off" or sc.options.scheme != "ram":
         return
     refused, warned, found = _gain_lines(sc)
@@ -217,8 +219,9 @@ def cmd_check_gains(args) -> int:
     if sc.options.scheme != "ram":
         raise UsageError(f"{args.scenario}: scenario.scheme: the gain check covers the RAM controller")
     findings = check(sc)
+    from ramgen.scenario.parse import derived_value
     if sc.derived:
-        print("derived: " + ", ".join(f"{k} = {_short(sc.gains[k])}" for k in sc.derived))
+        print("derived: " + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in sc.derived))
     print(f"{sc.source}: {sc.options.tag} at {sc.rate:g} Hz (h = {sc.h:g} s)")
     print(table(findings))
     if args.json:

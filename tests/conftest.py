@@ -71,6 +71,7 @@ HEAVY_FIRST = [
     "test_spatial_codegen.py::test_sanitizers",
     "test_usability.py::test_stack_figure_bounds_the_measured_frames",
     "test_weld.py",
+    "test_own_arm.py",
     "test_structured.py",
     "test_sweep.py::test_worker_killed_mid_sweep_is_rescheduled",
     "test_spatial.py",

@@ -69,6 +69,12 @@ class Coupling:
     step: Callable
 
 
+def _no_coupling(X, n: int, norm: bool) -> Coupling:
+    """No coupling parameters (theta_k empty: a stack of known tasks only, joint tasks say):
+    Ybar is n x 0, its products zero."""
+    return Coupling(X.zeros(n, 1), X.zeros(0, 1), X(0) if norm else None, lambda c, base: base)
+
+
 def _from_regressor(Ybar, th_dk, s_q, norm: bool) -> Coupling:
     """The coupling products from Ybar itself."""
     nrm2 = ca.sumsqr(Ybar) if norm else None
@@ -142,6 +148,8 @@ class Unrolled:
 
     def coupling(self, q, qd, Yk, G, th_dk, s_q, norm: bool = True) -> Coupling:
         """The coupling products of Ybar_dr(q, qd, G), the generated Function."""
+        if not self.gm.manifest["coupling"]:
+            return _no_coupling(self.X, self.gm.n, norm)
         return _from_regressor(self.gm.f("Ybar")(q, qd, G), th_dk, s_q, norm)
 
     def coupling_update(self, cpl: Coupling, decayed, c_free, h, den):
@@ -222,6 +230,8 @@ class Structured(Unrolled):
     def coupling(self, q, qd, Yk, G, th_dk, s_q, norm: bool = True) -> Coupling:
         """On a coupling grid without forming Ybar (``grid_coupling``), else from Ybar built
         of the dM slices (``coupling_regressor``)."""
+        if not self.gm.manifest["coupling"]:
+            return _no_coupling(self.X, self.gm.n, norm)
         grid = self.coupling_grid()
         if grid is None:
             return _from_regressor(coupling_regressor(self.gm, q, Yk, G, self.call), th_dk, s_q, norm)

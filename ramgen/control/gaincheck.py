@@ -98,14 +98,19 @@ the path and the rate, for every robot:
   Y_dr P Y_dr^T through M^-1, which Rd does not lower: then Rd stays 5);
 * L_r = min(1, 0.25 * 2 N l_min(M) / h);
 * lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
-* k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F);
+* k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F); where the theta_d (theta_k) loop's
+  margin is still below 4 after Rd (Rk), k0_d (k0_k) is scaled down to the largest scale with
+  margin 4, and P_d(0) (P_k(0)) with it where [estimates] gives none (its default 2.5 I, 1.5 I):
+  on a light arm the loop's gain is M^-1 Y_dr P Y_dr^T, which only the bound P0 lowers
+  (``_design_bgf_bounds``); a refusal that no Rd (Rk) lifts names k0_d, or estimates.P_d where
+  |P_d(0)| alone is past the bound, with the value that holds;
 * the rest (zeta, S, N, lambda_d, lambda_k, lambda_max, eps, Delta, rho_dk, b_max, v_max, e_max,
   T_D) are the paper scenario's values (zeta with the paper's L_r, its [gains.paper] entry): they set shapes and geometric sizes, not rates.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -353,6 +358,8 @@ def theta_dk_map(P: Path, k: int, gains, D0, n, Ybar, h, law):
 def ybar_samples(gm, P: Path, gains) -> list:
     """Ybar(q, qd, G) along the path, G = -alpha J1^+ [I 0] (module docstring, item 1)."""
     out = []
+    if not gm.manifest["coupling"]:   # no coupling parameters (theta_k empty): Ybar is n x 0
+        return [np.zeros((gm.n, 0)) for _ in P.t]
     alpha = _scalar(gains, "alpha")
     for k in range(len(P.t)):
         J = P.J[k]
@@ -373,6 +380,7 @@ class Finding:
     severity: str        # "ok" | "warn" | "refuse"
     t_worst: float | None = None   # the path time of the worst sample (joint loop)
     note: str = ""
+    where: str = "gains"           # the table the gain is in (estimates: P_d(0), P_k(0))
 
     @property
     def margin(self) -> float:
@@ -387,7 +395,7 @@ class Finding:
         rel = ">" if self.gain.startswith("T_") else "<"
         bound = "no value" if self.bound <= 0 else f"{self.gain} {rel} {self.bound:.4g}"
         what = "unstable" if self.severity == "refuse" else f"margin {self.margin:.2f} < {WARN_MARGIN:g}"
-        return (f"{src}: gains.{self.gain} = {self.value:.4g}: the sampled {self.loop} loop is {what} at "
+        return (f"{src}: {self.where}.{self.gain} = {self.value:.4g}: the sampled {self.loop} loop is {what} at "
                 f"{1 / self.h:.4g} Hz (h_c = {self.h_crit:.4g} s"
                 + ("" if self.t_worst is None else f", worst at t = {self.t_worst:.3g} s of the path") + "); "
                 f"it holds with {bound} or {rate_s}{self.note}")
@@ -457,37 +465,23 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
     rd = float(np.linalg.norm(_g(g, "Rd"), 2))
     bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
-    out.append(_adaptation(Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
-                                   f" (with |P_d| <= {Pd:.3g}, from k0_d)"), hc_joint))
-    # 4. theta_dk loop
+    found = Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
+                    f" (with |P_d| <= {Pd:.3g}, from k0_d)")
+    if found.severity != "ok" and (bound <= 0 or not math.isfinite(bound)):
+        # no Rd holds (or every Rd does, at too small a margin): the lever is the gain's bound
+        # P0 (k0_d, or P_d(0) itself), for stability (a refusal) or margin 2 (a warning)
+        hh = h if found.severity == "refuse" else WARN_MARGIN * h
+        found = _gain_bound_lever(found, sc, g, "k0_d", "P_d",
+                                  lambda P0: all(_stable(theta_d_map(P, k, g, D0, n, P0, hh, sc.options.law))
+                                                 for k in range(len(P.t))))
+    out.append(_adaptation(found, hc_joint))
+    # 4. theta_dk loop (none without coupling parameters)
     Yb = ybar_samples(gm, P, g)
-
-    def theta_dk_holds(gg, hh):
-        return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], hh, sc.options.law)) for k in range(len(P.t)))
-    hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
-    ldk = _scalar(g, "L_dk")
-    bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
-    out.append(_adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
-                                   f" (nu = {_scalar(g, 'nu'):.3g})"), hc_joint))
-    # 5. theta_k loop
-    Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
-
-    def theta_k_hcrit(Pk):
-        lk = 0.0
-        for k in range(len(P.t)):
-            Y, W = P.Yk[k], P.Wk[k]
-            H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + W.T @ _g(g, "Rk") @ W
-            Pe = effective_gain(Pk, W, _g(g, "Rk"), h, sc.options.law)
-            lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
-        return 2 / lk if lk > 0 else math.inf
-    hc = theta_k_hcrit(Pk)
-    rk = float(np.linalg.norm(_g(g, "Rk"), 2))
-    # a refusal needs the loop unstable with the gain the run starts with; unstable only once
-    # P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
-    hc0 = theta_k_hcrit(float(np.linalg.norm(sc.estimates["P_k"], 2)))
-    severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
-    out.append(Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, severity, None,
-                       f" (with |P_k| <= {Pk:.3g}, from k0_k)"))
+    if gm.manifest["coupling"]:
+        out.append(_theta_dk_finding(sc, P, g, Yb, D0, hc_joint))
+    # 5. theta_k loop (none without kinematic parameters: a stack of known tasks)
+    if len(gm.theta_k):
+        out.append(_theta_k_finding(sc, P, g, alpha))
     # 6. robust bound
     lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
     lr, nN = _scalar(g, "L_r"), _scalar(g, "N")
@@ -509,6 +503,65 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
                            _severity(hc, h, refusing=euler), None,
                            " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
     return [f for f in out if loops is None or f.loop in loops]
+
+
+def _gain_bound_lever(found: Finding, sc, g, k0: str, p0: str, holds) -> Finding:
+    """The finding of an adaptation loop that no value of its R gain holds, naming its lever
+    instead: k0 (the BGF bound, P0 = max(|P(0)|_2, k0/sqrt(p))) with the largest value that
+    holds (``holds(P0)``: the loop at P0, stable or at margin 2 as the finding is a refusal or
+    a warning), or estimates.<p0> when P(0) alone is too large."""
+    p = np.asarray(sc.estimates[p0]).shape[0]
+    p0_norm = float(np.linalg.norm(sc.estimates[p0], 2))
+    p0_frob = float(np.linalg.norm(sc.estimates[p0]))
+    if not holds(1e-9 * max(p0_norm, 1.0)):
+        return found   # not the gain: the joint loop's finding names its lever
+    top = _hcrit_by_bisection(holds, _iso(sc.estimates[p0], _scalar(g, k0), p))
+    which = "the bound for margin 2; " if found.severity == "warn" else ""
+    k0_top = top * math.sqrt(p)
+    if k0_top > p0_frob:
+        return replace(found, gain=k0, value=_scalar(g, k0), bound=k0_top,
+                       note=f" ({which}P0 = max(|{p0}(0)|_2, {k0}/sqrt({p})), |{p0}(0)|_F = {p0_frob:.3g})")
+    # k0 must exceed |P(0)|_F (parse.py): P(0) comes down first (|P(0)|_2 < top keeps an
+    # isotropic P(0)'s |P(0)|_F below k0_top)
+    return replace(found, gain=p0, value=p0_norm, bound=top, where="estimates",
+                   note=f" ({which}P0 = max(|{p0}(0)|_2, {k0}/sqrt({p})); with {k0} < {k0_top:.4g}, "
+                        f"which must exceed |{p0}(0)|_F)")
+
+
+def _theta_dk_finding(sc, P, g, Yb, D0, hc_joint) -> Finding:
+    """Loop 4 (module docstring)."""
+    h, n = sc.h, sc.model.n
+
+    def theta_dk_holds(gg, hh):
+        return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], hh, sc.options.law)) for k in range(len(P.t)))
+    hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
+    ldk = _scalar(g, "L_dk")
+    bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
+    return _adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
+                               f" (nu = {_scalar(g, 'nu'):.3g})"), hc_joint)
+
+
+def _theta_k_finding(sc, P, g, alpha) -> Finding:
+    """Loop 5 (module docstring)."""
+    gm, h = sc.model, sc.h
+    Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
+
+    def theta_k_hcrit(Pk):
+        lk = 0.0
+        for k in range(len(P.t)):
+            Y, W = P.Yk[k], P.Wk[k]
+            H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + W.T @ _g(g, "Rk") @ W
+            Pe = effective_gain(Pk, W, _g(g, "Rk"), h, sc.options.law)
+            lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
+        return 2 / lk if lk > 0 else math.inf
+    hc = theta_k_hcrit(Pk)
+    rk = float(np.linalg.norm(_g(g, "Rk"), 2))
+    # a refusal needs the loop unstable with the gain the run starts with; unstable only once
+    # P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
+    hc0 = theta_k_hcrit(float(np.linalg.norm(sc.estimates["P_k"], 2)))
+    severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
+    return Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, severity, None,
+                   f" (with |P_k| <= {Pk:.3g}, from k0_k)")
 
 
 def _adaptation(f: Finding, hc_joint: float) -> Finding:
@@ -599,6 +652,7 @@ def derive_gains(sc, missing) -> dict:
     put("L_r", min(PAPER["L_r"], 2 * nN * lmin / (DERIVE_MARGIN * h)))
     if "nu" in missing:
         put("nu", PAPER["nu"])
+    if "nu" in missing and gm.manifest["coupling"]:
         Yb = ybar_samples(gm, P, g)
 
         def dk_holds(nu):
@@ -615,7 +669,10 @@ def derive_gains(sc, missing) -> dict:
         if key in missing:
             dim = n if key == "Rd" else m
             val = PAPER[key]
-            margin = next(x for x in check(_with_gains(sc, g), P, loops=(loop,))).margin
+            found = check(_with_gains(sc, g), P, loops=(loop,))
+            if not found:   # no such loop (theta_k empty)
+                continue
+            margin = found[0].margin
             for _ in range(20):   # halve while that raises the margin (it may not: item 3)
                 if margin >= DERIVE_MARGIN:
                     break
@@ -625,9 +682,41 @@ def derive_gains(sc, missing) -> dict:
                     put(key, val * np.eye(dim))
                     break
                 val, margin = val / 2, new
+    _design_bgf_bounds(sc, P, g, missing, put)
     return out
 
 
+def _design_bgf_bounds(sc, P, g, missing, put):
+    """k0_d (k0_k) where the theta_d (theta_k) loop's margin is still below DERIVE_MARGIN: the
+    loop's real lever is the adaptation gain's bound P0 = max(|P(0)|_2, k0/sqrt(p)) (module
+    docstring, item 3), so k0 is scaled down, with P(0) where the file gives none ("P_d" / "P_k"
+    in ``missing``), to the largest scale with that margin (bisection).  k0 >= |P(0)|_F stays
+    (the BGF's forgetting is positive from P(0) on)."""
+    for k0, p0, loop in (("k0_d", "P_d", "theta_d adaptation"), ("k0_k", "P_k", "theta_k adaptation")):
+        found = check(_with_gains(sc, g), P, loops=(loop,))
+        if k0 not in missing or not found or found[0].margin >= DERIVE_MARGIN:
+            continue
+        base_k0 = _scalar(g, k0)
+        base_p0 = np.asarray(sc.estimates[p0], float)
+        scale_p0 = p0 in missing
+
+        def trial(c):
+            est = dict(sc.estimates)
+            if scale_p0:
+                est[p0] = c * base_p0
+            k = max(c * base_k0, float(np.linalg.norm(est[p0])))
+            return replace(sc, gains=dict(g, **{k0: np.array([[k]])}), estimates=est), k
+
+        def holds(c):
+            return check(trial(c)[0], P, loops=(loop,))[0].margin >= DERIVE_MARGIN
+        c = _hcrit_by_bisection(holds, 1.0)
+        if c <= 0:
+            continue   # no bound helps (P(0) as given): the check's refusal names it
+        sc_c, k = trial(c)
+        put(k0, k)
+        if scale_p0:
+            put(p0, sc_c.estimates[p0])
+
+
 def _with_gains(sc, gains):
-    from dataclasses import replace
     return replace(sc, gains=gains)

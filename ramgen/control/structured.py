@@ -131,6 +131,8 @@ def coupling_grid(gm: GeneratedModel) -> list[int] | None:
     (one pair each, none merged: a spatial arm whose every mass-matrix parameter meets every
     kinematic column); else None."""
     pk = len(gm.theta_k)
+    if pk == 0:
+        return None
     pairs = _first_pairs(gm)
     if any(len(e["pairs"]) != 1 for e in gm.manifest["coupling"]) or len(pairs) % pk:
         return None

@@ -24,6 +24,8 @@ from ramgen.model.physical import DELTA_RTOL, TOOL_FIELDS, derived, physical_val
 from ramgen.model.layout import NO_LIMIT
 from ramgen.scenario.sensing import Sensing, parse_sensing
 
+DEFAULT_SUBSTEP = 1e-4   # plant.substep's default [s]: the paper's RK4 step
+DEFAULT_P = {"P_d": 2.5, "P_k": 1.5}   # P_d(0), P_k(0) before the designer scales them (the paper scenario's)
 ENGINES = ("builtin", "mujoco")   # [plant] engine: ramgen's RK4 plant (default) or MuJoCo (ramgen.sim.mujoco_plant)
 
 
@@ -65,7 +67,8 @@ class Scenario:
                 out.pop(key, None)
         out.update(self.law_gains.get(law, {}))
         return out
-    derived: tuple = ()                      # gains the file omits, derived (ramgen.control.gaincheck.derive_gains)
+    derived: tuple = ()                      # gains the file omits, derived (ramgen.control.gaincheck.derive_gains);
+                                             # "P_d" / "P_k": estimates.P_d / P_k(0) designed with them
     gain_check: str = "refuse"               # the sampled-loop check before a run: refuse | warn | off
 
     @property
@@ -277,12 +280,12 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
     q0 = (vector(src, "initial.q", ini["q"], n) if "q" in ini
           else np.radians(vector(src, "initial.q_deg", ini["q_deg"], n)))
-    qd0 = vector(src, "initial.qd", get_field(src, ini, "initial", "qd"), n)
+    qd0 = vector(src, "initial.qd", ini.get("qd", [0.0] * n), n)
 
-    plant = sub_table(src, data, "plant")
+    plant = sub_table(src, data, "plant", required=False)
     known_keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
     engine = _engine(src, "plant.engine", plant.get("engine", "builtin"))
-    substep = number(src, "plant.substep", get_field(src, plant, "plant", "substep"), positive=True)
+    substep = number(src, "plant.substep", plant.get("substep", DEFAULT_SUBSTEP), positive=True)
     ve = get_field(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
@@ -333,7 +336,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
             terms.append((a, 2 * math.pi * f, math.radians(ph)))
         trajectory.append((off, terms))
 
-    graw = sub_table(src, data, "gains")
+    graw = sub_table(src, data, "gains", required=False)
     known = {b.name: b for sch in SCHEMES for b in gains_layout(gm, LawOptions(sch)).blocks}
     _level_gains(src, "gains", graw, known, gm)
     gain_table = _gains(src, "gains", {k: v for k, v in graw.items() if k not in LAWS}, known)
@@ -347,14 +350,20 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
             law_gains[law] = _gains(src, f"gains.{law}", graw[law], known)
     gains = _law_gains(gain_table, law_gains, opts.law)
 
-    est = sub_table(src, data, "estimates")
-    known_keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_dk", "D", "P_d", "P_k"))
+    est = sub_table(src, data, "estimates", required=False)
+    known_keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_k_scale", "theta_dk", "D",
+                                       "P_d", "P_k"))
     pd, pk = len(gm.theta_d), len(gm.theta_k)
-    if ("theta_d" in est) == ("theta_d_scale" in est):
-        raise ScenarioError(src, "estimates.theta_d", "give exactly one of theta_d or theta_d_scale")
+    if "theta_d" in est and "theta_d_scale" in est:
+        raise ScenarioError(src, "estimates.theta_d", "give at most one of theta_d or theta_d_scale")
     theta_d0 = (vector(src, "estimates.theta_d", est["theta_d"], pd) if "theta_d" in est
-                else number(src, "estimates.theta_d_scale", est["theta_d_scale"], positive=True) * gm.theta_d)
-    theta_k0 = vector(src, "estimates.theta_k", get_field(src, est, "estimates", "theta_k"), pk)
+                else number(src, "estimates.theta_d_scale", est.get("theta_d_scale", 1.0), positive=True)
+                * gm.theta_d)
+    if "theta_k" in est and "theta_k_scale" in est:
+        raise ScenarioError(src, "estimates.theta_k", "give at most one of theta_k or theta_k_scale")
+    theta_k0 = (vector(src, "estimates.theta_k", est["theta_k"], pk) if "theta_k" in est
+                else number(src, "estimates.theta_k_scale", est.get("theta_k_scale", 1.0), positive=True)
+                * np.asarray(gm.theta_k, float))
     tdk = est.get("theta_dk", "product")
     if tdk == "product":
         theta_dk0 = np.asarray(gm.f("theta_dk")(theta_d0, theta_k0)).ravel()
@@ -363,9 +372,10 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     estimates = {
         "theta_d": theta_d0, "theta_k": theta_k0, "theta_dk": theta_dk0,
         "D": vector(src, "estimates.D", est.get("D", [0.0] * n), n, nonneg=True),
-        "P_d": gain_matrix(src, "estimates.P_d", get_field(src, est, "estimates", "P_d"), pd, pd, spd=True),
-        "P_k": gain_matrix(src, "estimates.P_k", get_field(src, est, "estimates", "P_k"), pk, pk, spd=True),
+        "P_d": gain_matrix(src, "estimates.P_d", est.get("P_d", DEFAULT_P["P_d"]), pd, pd, spd=True),
+        "P_k": gain_matrix(src, "estimates.P_k", est.get("P_k", DEFAULT_P["P_k"]), pk, pk, spd=True),
     }
+    designed = tuple(k for k in ("P_d", "P_k") if k not in est)
     lim = sub_table(src, data, "limits", required=False)
     known_keys(src, "limits", lim, ("tau_max", "torque"))
     tau_max = number(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
@@ -386,6 +396,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
                   law_gains=law_gains, gain_check=gain_check)
     layout = gains_layout(gm, sc.options)
     missing = tuple(b.name for b in layout.blocks if b.name not in NOT_GAINS and b.name not in gains)
+    missing += designed if missing else ()
     if missing:
         sc = derive_missing(sc, missing)
     _check_gain_set(sc)
@@ -393,13 +404,26 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
 
 
 def derive_missing(sc: Scenario, names) -> Scenario:
-    """The scenario with the gains ``names`` derived from the robot's inertia and the rate."""
+    """The scenario with the gains ``names`` derived from the robot's inertia and the rate
+    (and P_d(0), P_k(0) where ``names`` holds "P_d", "P_k": the file gave none)."""
     from ramgen.control.gaincheck import derive_gains
     keep = {k: v for k, v in sc.gains.items() if k not in names}
     need = tuple(b.name for b in gains_layout(sc.model, sc.options).blocks
                  if b.name not in NOT_GAINS and b.name not in keep)
-    base = replace(sc, gains=keep)
-    return replace(sc, gains={**keep, **derive_gains(base, need)}, derived=need)
+    need += tuple(k for k in ("P_d", "P_k") if k in names)
+    est = dict(sc.estimates)
+    for k in ("P_d", "P_k"):
+        if k in names:   # designed from the default again (for the new rate / variant)
+            est[k] = DEFAULT_P[k] * np.eye(est[k].shape[0])
+    base = replace(sc, gains=keep, estimates=est)
+    out = derive_gains(base, need)
+    est.update({k: out.pop(k) for k in ("P_d", "P_k") if k in out})
+    return replace(sc, gains={**keep, **out}, estimates=est, derived=need)
+
+
+def derived_value(sc: Scenario, name: str):
+    """A derived entry's value: a gain's, or estimates.P_d / P_k(0)'s."""
+    return sc.estimates[name] if name in ("P_d", "P_k") else sc.gains[name]
 
 
 def load_scenario(path: str | Path, model: GeneratedModel | None = None) -> Scenario:
