@@ -690,11 +690,16 @@ def _design_bgf_bounds(sc, P, g, missing, put):
     """k0_d (k0_k) where the theta_d (theta_k) loop's margin is still below DERIVE_MARGIN: the
     loop's real lever is the adaptation gain's bound P0 = max(|P(0)|_2, k0/sqrt(p)) (module
     docstring, item 3), so k0 is scaled down, with P(0) where the file gives none ("P_d" / "P_k"
-    in ``missing``), to the largest scale with that margin (bisection).  k0 >= |P(0)|_F stays
-    (the BGF's forgetting is positive from P(0) on)."""
-    for k0, p0, loop in (("k0_d", "P_d", "theta_d adaptation"), ("k0_k", "P_k", "theta_k adaptation")):
-        found = check(_with_gains(sc, g), P, loops=(loop,))
-        if k0 not in missing or not found or found[0].margin >= DERIVE_MARGIN:
+    in ``missing``), to the largest scale with that margin (bisection on the scale; each trial
+    one pass over the path samples at the target period).  The target is the joint loop's own
+    margin where that is lower (the adaptation maps contain the joint loop).  k0 >= |P(0)|_F
+    stays (the BGF's forgetting is positive from P(0) on)."""
+    gm, h, n, D0 = sc.model, sc.h, sc.model.n, sc.estimates["D"]
+    target = min(DERIVE_MARGIN, 0.98 * joint_hcrit(P, g, D0, n)[0] / h)
+    alpha = _scalar(g, "alpha")
+    for k0, p0 in (("k0_d", "P_d"), ("k0_k", "P_k")):
+        p = len(gm.theta_d) if p0 == "P_d" else len(gm.theta_k)
+        if k0 not in missing or p == 0:
             continue
         base_k0 = _scalar(g, k0)
         base_p0 = np.asarray(sc.estimates[p0], float)
@@ -705,17 +710,24 @@ def _design_bgf_bounds(sc, P, g, missing, put):
             if scale_p0:
                 est[p0] = c * base_p0
             k = max(c * base_k0, float(np.linalg.norm(est[p0])))
-            return replace(sc, gains=dict(g, **{k0: np.array([[k]])}), estimates=est), k
+            return est, dict(g, **{k0: np.array([[k]])})
 
         def holds(c):
-            return check(trial(c)[0], P, loops=(loop,))[0].margin >= DERIVE_MARGIN
+            est, gg = trial(c)
+            if p0 == "P_d":
+                P0 = _iso(est["P_d"], _scalar(gg, "k0_d"), p)
+                return all(_stable(theta_d_map(P, k, gg, D0, n, P0, target * h, sc.options.law))
+                           for k in range(len(P.t)))
+            return _theta_k_finding(replace(sc, gains=gg, estimates=est), P, gg, alpha).margin >= target
+        if holds(1.0):
+            continue
         c = _hcrit_by_bisection(holds, 1.0)
         if c <= 0:
             continue   # no bound helps (P(0) as given): the check's refusal names it
-        sc_c, k = trial(c)
-        put(k0, k)
+        est, gg = trial(c)
+        put(k0, gg[k0])
         if scale_p0:
-            put(p0, sc_c.estimates[p0])
+            put(p0, est[p0])
 
 
 def _with_gains(sc, gains):
