@@ -25,6 +25,7 @@ from ramgen.describe.load import load_robot
 from ramgen.describe.planar import Robot
 from ramgen.describe.urdf import SpatialRobot
 from ramgen.errors import DescriptionError
+from ramgen.output import out_problem
 from ramgen.model.loader import GeneratedModel
 from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
@@ -106,9 +107,32 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
     return ctx, specs, kernels
 
 
+def _carry_robot_file(robot_file: Path, dest: Path) -> str | None:
+    """A robot file from outside the checkout travels with its model (the MuJoCo plant and the
+    video read it): copied to ``robot/`` in the generated folder, with the URDF it names at
+    the same relative path; returns that path (None: inside the checkout, found there)."""
+    try:
+        Path(robot_file).resolve().relative_to(emit.ROOT)
+        return None
+    except ValueError:
+        pass
+    src = Path(robot_file)
+    (dest / "robot").mkdir()
+    shutil.copyfile(src, dest / "robot" / src.name)
+    head = tomllib.loads(src.read_text(encoding="utf-8")).get("robot", {})
+    urdf = head.get("urdf")
+    if isinstance(urdf, str) and ".." not in Path(urdf).parts and not Path(urdf).is_absolute():
+        (dest / "robot" / urdf).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src.parent / urdf, dest / "robot" / urdf)
+    return f"robot/{src.name}"
+
+
 def render_robot(model: Model, robot_file: Path, dest: Path, gen_hash: str):
     dest.mkdir(parents=True)
+    carried = _carry_robot_file(robot_file, dest)
     ctx, specs, kernels = build_context(model, robot_file, gen_hash)
+    if carried:
+        ctx["robot_source"] = carried
     for spec in specs:
         emit.write_function(spec.function, dest / f"{spec.function.name()}.casadi")
     env = emit.environment()
@@ -321,6 +345,9 @@ def controllers(gm: GeneratedModel, dest: Path) -> tuple[dict, dict]:
 
 def generate(robot_files: list[Path], out_dir: Path) -> list[str]:
     robots = [load_robot(p) for p in robot_files]  # validate all before any work
+    for r in robots:
+        for note in r.notes:
+            print(f"warning: {note}", file=sys.stderr)
     names = [r.name for r in robots]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
@@ -352,14 +379,18 @@ def main(argv=None) -> int:
     ap.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
     ap.add_argument("--out", type=Path, required=True, help="output folder (one subfolder per robot)")
     args = ap.parse_args(argv)
-    if args.out.exists() and not args.out.is_dir():
-        print(f"error: --out: {args.out} exists and is not a folder", file=sys.stderr)
+    problem = out_problem(args.out)
+    if problem:
+        print(f"error: --out: {problem}", file=sys.stderr)
         return 2
     try:
         names = generate(args.robots, args.out)
     except DescriptionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:   # writing the output (the staging folder's name is ours: name --out)
+        print(f"error: --out: {args.out}: cannot write it ({exc.strerror or exc})", file=sys.stderr)
+        return 1
     for n in names:
         print(f"generated {args.out / n}")
     return 0

@@ -45,6 +45,7 @@ class Robot:
     tasks: tuple[Task, ...]
     parameters: str = "minimal"   # theta_d: "minimal" (base parameters) or "appendix2"
     source_hash: str = field(default="", compare=False)
+    notes: tuple = field(default=(), compare=False)   # warnings of the reading (none for planar files)
 
     @property
     def n(self) -> int:

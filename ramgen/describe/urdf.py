@@ -58,6 +58,7 @@ class Joint:
     axis: Vec          # unit axis in the joint frame
     lower: float | None = None   # the URDF's <limit> range [rad or m] (None: unlimited)
     upper: float | None = None
+    velocity: float | None = None   # the URDF's <limit velocity> [rad/s or m/s] (None: none given)
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,7 @@ class SpatialRobot:
     locked: tuple[tuple[str, float], ...]
     source_hash: str = field(default="", compare=False)   # of the robot file
     urdf_hash: str = field(default="", compare=False)     # of the URDF it names
+    notes: tuple = field(default=(), compare=False)       # warnings of the reading (rpy snaps)
 
     @property
     def n(self) -> int:
@@ -130,12 +132,28 @@ def _digits(x) -> Fraction:
     return Fraction(mpmath.nstr(x, 24, strip_zeros=False, min_fixed=-1, max_fixed=-1))
 
 
-def unit_circle(angle: Fraction) -> tuple[Fraction, Fraction]:
-    """(cos, sin) of an angle as an exact rational point of the unit circle."""
+SNAP_TOL = 1e-4   # rad: an rpy angle this close to a multiple of pi/2 is that multiple (a warning says so)
+
+
+def quarter_turns(angle: Fraction, tol: float) -> tuple[int, float] | None:
+    """(k, |angle - k pi/2|) where angle is within ``tol`` of k pi/2; else None."""
     with mpmath.workdps(40):
         a = mpmath.mpf(angle.numerator) / angle.denominator
         k = mpmath.nint(a / (mpmath.pi / 2))
-        if abs(a - k * mpmath.pi / 2) < mpmath.mpf("1e-12"):
+        off = abs(a - k * mpmath.pi / 2)
+        return (int(k), float(off)) if off < mpmath.mpf(tol) else None
+
+
+def unit_circle(angle: Fraction, snap: float = 1e-12) -> tuple[Fraction, Fraction]:
+    """(cos, sin) of an angle as an exact rational point of the unit circle; within ``snap``
+    of a multiple of pi/2, exactly that multiple's ("1.5708" is pi/2 to 3.7e-6: taken as
+    written it makes every kinematic parameter behind it a rational of ~130 digits, with
+    spurious 1e-7 entries)."""
+    with mpmath.workdps(40):
+        a = mpmath.mpf(angle.numerator) / angle.denominator
+        k = mpmath.nint(a / (mpmath.pi / 2))
+        off = abs(a - k * mpmath.pi / 2)
+        if off < mpmath.mpf(snap):
             return ((Fraction(1), Fraction(0)), (Fraction(0), Fraction(1)), (Fraction(-1), Fraction(0)),
                     (Fraction(0), Fraction(-1)))[int(k) % 4]
         a = mpmath.atan2(mpmath.sin(a), mpmath.cos(a))  # (-pi, pi]
@@ -174,7 +192,7 @@ def rpy_rotation(rpy: Vec) -> Mat:
     X, Y, Z = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
     R = IDENTITY
     for ax, ang in ((Z, rpy[2]), (Y, rpy[1]), (X, rpy[0])):
-        c, s = unit_circle(ang)
+        c, s = unit_circle(ang, SNAP_TOL)
         R = mat_mul(R, axis_rotation(tuple(Fraction(a) for a in ax), c, s))
     return R
 
@@ -192,12 +210,20 @@ def _floats(src, where, text, k=3) -> Vec:
     return vals
 
 
-def _origin(src, where, el) -> tuple[Mat, Vec]:
+def _origin(src, where, el, notes: list | None = None) -> tuple[Mat, Vec]:
+    """An element's <origin> (rotation, translation); rpy angles within SNAP_TOL of a multiple
+    of pi/2 are taken as that multiple, each such snap beyond rounding added to ``notes``."""
     o = el.find("origin")
     if o is None:
         return IDENTITY, (Fraction(0),) * 3
     xyz = _floats(src, f"{where}/origin@xyz", o.get("xyz", "0 0 0"))
     rpy = _floats(src, f"{where}/origin@rpy", o.get("rpy", "0 0 0"))
+    if notes is not None:
+        for ang in rpy:
+            snap = quarter_turns(ang, SNAP_TOL)
+            if snap is not None and snap[1] >= 1e-12:
+                notes.append(f"{src}: {where}/origin@rpy: {float(ang)!r} taken as {snap[0]} pi/2 "
+                             f"({snap[1]:.2g} rad off, within {SNAP_TOL:g})")
     return rpy_rotation(rpy), xyz
 
 
@@ -237,21 +263,23 @@ def _check_inertia(src, where, mass: Fraction, I: Mat):
     import numpy as np
     ev = np.linalg.eigvalsh(np.array(vals).reshape(3, 3))
     scale = max(abs(ev).max(), 1e-300)
-    if ev.min() <= 1e-12 * scale:
-        raise DescriptionError(src, where, f"inertia is not positive definite (eigenvalues {ev.tolist()})")
+    # positive semi-definite, as Pinocchio takes it: a point mass (tool frames, sensors) has
+    # zero rotational inertia; negative beyond rounding is an error
+    if ev.min() < -1e-12 * scale:
+        raise DescriptionError(src, where, f"inertia is not positive semi-definite (eigenvalues {ev.tolist()})")
     a, b, c = sorted(ev)
-    if a + b < c * (1 - 1e-9):
+    if a + b < c * (1 - 1e-9) - 1e-12 * scale:
         raise DescriptionError(src, where, f"inertia violates the triangle inequality (principal "
                                f"moments {a:.6g} + {b:.6g} < {c:.6g})")
 
 
-def _inertial(src, link) -> tuple:
+def _inertial(src, link, notes: list | None = None) -> tuple:
     name = link.get("name")
     where = f"link[{name}]/inertial"
     el = link.find("inertial")
     if el is None:
         return (Fraction(0),) * 10
-    R, com = _origin(src, where, el)
+    R, com = _origin(src, where, el, notes)
     mel = el.find("mass")
     if mel is None:
         raise DescriptionError(src, f"{where}/mass", "missing")
@@ -290,6 +318,22 @@ class _UJoint:
     axis: Vec
     lower: float | None = None
     upper: float | None = None
+    velocity: float | None = None
+
+
+def _velocity(src, where, j, kind):
+    """A moving joint's <limit velocity> as a float > 0; None where it gives none (or 0, which
+    URDF writers use for "unspecified")."""
+    le = j.find("limit")
+    if kind not in ("revolute", "prismatic", "continuous") or le is None or le.get("velocity") is None:
+        return None
+    try:
+        v = float(le.get("velocity"))
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v) or v < 0:
+        raise DescriptionError(src, f"{where}/limit@velocity", f"must be a finite number >= 0, got {le.get('velocity')!r}")
+    return v if v > 0 else None
 
 
 def _limits(src, where, j, kind):
@@ -312,7 +356,7 @@ def _limits(src, where, j, kind):
     return tuple(out)
 
 
-def parse_urdf(path: Path, src_name: str):
+def parse_urdf(path: Path, src_name: str, notes: list | None = None):
     """Links (name -> element) and joints (child link -> _UJoint) of a URDF file."""
     src = src_name
     try:
@@ -356,7 +400,7 @@ def parse_urdf(path: Path, src_name: str):
                 raise DescriptionError(src, f"{where}/{key}", f"unknown link {ln!r}")
         if child in joints:
             raise DescriptionError(src, where, f"link {child!r} has two parent joints")
-        R, t = _origin(src, where, j)
+        R, t = _origin(src, where, j, notes)
         axis = (Fraction(1), Fraction(0), Fraction(0))
         if kind != "fixed":
             ae = j.find("axis")
@@ -365,7 +409,8 @@ def parse_urdf(path: Path, src_name: str):
                 if all(x == 0 for x in a):
                     raise DescriptionError(src, f"{where}/axis@xyz", "zero axis")
                 axis = unit_vector(a)
-        joints[child] = _UJoint(name, kind, parent, child, R, t, axis, *_limits(src, where, j, j.get("type")))
+        joints[child] = _UJoint(name, kind, parent, child, R, t, axis, *_limits(src, where, j, j.get("type")),
+                                _velocity(src, where, j, j.get("type")))
     return links, joints
 
 
@@ -412,7 +457,8 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     if not isinstance(lock, dict):
         raise DescriptionError(src, "robot.lock", "must be a table {joint name = value}")
 
-    links, joints = parse_urdf(upath, usrc)
+    notes = []
+    links, joints = parse_urdf(upath, usrc, notes)
     by_name = {j.name: j for j in joints.values()}
     locked = {}
     for jn, v in lock.items():
@@ -449,7 +495,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
             # the joint's origin, expressed from the current body's frame
             Rj = mat_mul(R, j.rotation)
             tj = tuple(t[i] + mat_vec(R, j.translation)[i] for i in range(3))
-            jout.append(Joint(j.name, j.kind, Rj, tj, j.axis, j.lower, j.upper))
+            jout.append(Joint(j.name, j.kind, Rj, tj, j.axis, j.lower, j.upper, j.velocity))
             b += 1
             R, t = IDENTITY, (Fraction(0),) * 3
         else:
@@ -461,7 +507,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
 
     def merge(link_name, b, R, t):
         """Add a link's inertia, and that of every rigid branch behind it, to body b."""
-        params = _inertial(usrc, links[link_name])  # validated even where it does not move
+        params = _inertial(usrc, links[link_name], notes)  # validated even where it does not move
         if b == 0:
             return  # the base and what is rigidly fixed to it do not move
         bodies[b - 1] = _add(bodies[b - 1], transform_params(params, R, t))
@@ -541,4 +587,5 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
                         joints=tuple(jout), bodies=tuple(bodies), frames=tuple(frames_out),
                         tip=head["tip"], tool=tool, tasks=tuple(tasks),
                         locked=tuple(sorted(locked.items())),
-                        source_hash=source_hash, urdf_hash=hashlib.sha256(upath.read_bytes()).hexdigest())
+                        source_hash=source_hash, urdf_hash=hashlib.sha256(upath.read_bytes()).hexdigest(),
+                        notes=tuple(dict.fromkeys(notes)))

@@ -216,6 +216,8 @@ def robot_file(gm) -> Path:
     """The robot file the model was generated from, checked against the manifest's hash."""
     import hashlib
     path = DATA / gm.manifest["robot_file"]
+    if not path.is_file() and "robot_source" in gm.manifest:   # generated from outside the checkout
+        path = gm.folder / gm.manifest["robot_source"]
     try:
         raw = path.read_bytes()
     except OSError:
