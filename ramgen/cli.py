@@ -2,8 +2,10 @@
 
 Errors in the scenario or the arguments are reported in one line naming the field, with
 exit code 2; nothing is written unless the whole run completes (results are assembled in
-a temporary folder and moved into ``--out`` at the end).  A run that diverges is a
-completed run: its results are written and the exit code is 3 (EXIT_DIVERGED).
+a temporary folder and moved into ``--out`` at the end).  A run that diverges, or fails its
+limits (``ramgen.report.health``: clipped beyond [limits] clip_fraction, primary error beyond
+task_error, a joint range or velocity limit crossed), is a completed run: its results are
+written and the exit code is 3 (EXIT_DIVERGED), with the reason and the time.
 """
 from __future__ import annotations
 
@@ -109,6 +111,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--law", default=None, help="paper | default (default: the scenario's)")
     p.add_argument("--generated", type=Path, default=None, metavar="DIR", help="folder of generated models")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the findings as JSON")
+    p = sub.add_parser("scenario", help="write scenarios: `ramgen scenario new ROBOT --out FILE`",
+                       description="write scenarios for a generated robot")
+    ssub = p.add_subparsers(dest="scenario_command", parser_class=_Parser)
+    p = ssub.add_parser("new", help="a complete, commented, runnable scenario for a generated robot",
+                        description="a complete, commented, runnable scenario for a generated robot: q(0) "
+                        "(given or well conditioned), desired rows starting at x(q(0)), every gain left to the "
+                        "designer")
+    p.add_argument("robot", help="a generated robot's name, or its robot file (TOML)")
+    p.add_argument("--q0", default=None, metavar="DEG,DEG,...", help="q(0) in degrees, "
+                   "comma-separated (default: the best-conditioned of seeded draws)")
+    p.add_argument("--path", default="circle", help="circle | seam | hold (default: circle)")
+    p.add_argument("--rate", type=_finite_positive("--rate"), default=1000.0, help="control rate [Hz] (default 1000)")
+    p.add_argument("--duration", type=_finite_positive("--duration"), default=10.0, help="duration [s] (default 10)")
+    p.add_argument("--generated", type=Path, default=None, metavar="DIR", help="folder of generated models")
+    p.add_argument("--out", type=Path, required=True, help="the scenario file to write")
     p = sub.add_parser("generate", help="derive robots' models and C controllers (SymPy -> CasADi -> C99)",
                        description="derive robots' models and C controllers (SymPy -> CasADi -> C99)")
     p.add_argument("robots", nargs="+", type=Path, help="robot description files (TOML)")
@@ -202,8 +219,12 @@ def _short(v) -> str:
     a = np.asarray(v, float)
     if a.size == 1:
         return f"{a.item():.4g}"
-    if a.ndim == 2 and a.shape[0] == a.shape[1] and np.allclose(a, np.diag(np.diag(a))):
-        a = np.diag(a)
+    if a.ndim == 2 and a.shape[0] == a.shape[1] and np.array_equal(a, np.diag(np.diag(a))):
+        d = np.diag(a)
+        return f"{d[0]:.4g} I" if np.all(d == d[0]) else "diag(" + ", ".join(f"{x:.4g}" for x in d) + ")"
+    if a.ndim == 2 and min(a.shape) > 1:   # a full matrix: by rows, the first three of each
+        rows = ["[" + ", ".join(f"{x:.4g}" for x in r[:3]) + (", ...]" if len(r) > 3 else "]") for r in a[:3]]
+        return "[" + ", ".join(rows) + (", ...]" if a.shape[0] > 3 else "]")
     return "[" + ", ".join(f"{x:.4g}" for x in a.ravel()[:6]) + (", ...]" if a.size > 6 else "]")
 
 
@@ -278,11 +299,23 @@ def cmd_simulate(args) -> int:
 
 
 def _divergence_status(runs) -> int:
-    """Exit status 3 when a run diverged (its results are written), saying when and why."""
-    bad = [r for r in runs if r.diverged]
-    for r in bad:
-        print(f"error: {r.scenario.options.tag} diverged at t = {r.diverged_at:.4f} s "
-              f"({r.divergence_reason}); results up to then are written", file=sys.stderr)
+    """Exit status 3 when a run diverged (its results are written), saying when and why, or
+    failed its limits (ramgen.report.health: clipping, task error, joint ranges, velocities)."""
+    from ramgen.report.health import health
+    bad = 0
+    for r in runs:
+        if r.diverged:
+            bad += 1
+            print(f"error: {r.scenario.options.tag} diverged at t = {r.diverged_at:.4f} s "
+                  f"({r.divergence_reason}); results up to then are written", file=sys.stderr)
+            continue
+        problems = health(r)["problems"]
+        if problems:
+            bad += 1
+            p = problems[0]
+            more = "" if len(problems) == 1 else " (also: " + ", ".join(q["what"] for q in problems[1:]) + ")"
+            print(f"error: {r.scenario.options.tag} failed its limits from t = {p['t_s']:.4f} s: {p['detail']}"
+                  f"{more}; results are written", file=sys.stderr)
     return EXIT_DIVERGED if bad else 0
 
 
@@ -323,6 +356,43 @@ def cmd_generate(args) -> int:
     return subprocess.run(cmd, env=env).returncode
 
 
+def cmd_scenario(args) -> int:
+    """ramgen scenario new: the scenario (ramgen.scenario.new) written to --out, checked first."""
+    import tomllib
+
+    from ramgen.model.loader import ModelNotFound, load_model
+    from ramgen.scenario.new import new_scenario
+    if args.scenario_command != "new":
+        raise UsageError("ramgen scenario: choose a command: new")
+    name = args.robot
+    if name.endswith(".toml"):
+        try:
+            name = tomllib.loads(Path(name).read_text(encoding="utf-8"))["robot"]["name"]
+        except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as exc:
+            raise UsageError(f"ramgen scenario new: {args.robot}: cannot read its [robot] name ({exc})") from None
+    try:
+        gm = load_model(name)
+    except ModelNotFound:
+        raise UsageError(f"ramgen scenario new: no generated model {name!r} (run `ramgen generate` first, "
+                         "or give --generated DIR)") from None
+    q0 = None
+    if args.q0 is not None:
+        try:
+            q0 = [math.radians(float(v)) for v in args.q0.split(",")]
+        except ValueError:
+            raise UsageError(f"ramgen scenario new: --q0: must be comma-separated numbers, got {args.q0!r}") from None
+        if not all(math.isfinite(v) for v in q0):
+            raise UsageError(f"ramgen scenario new: --q0: must be finite, got {args.q0!r}")
+    if args.out.exists() and args.out.is_dir():
+        raise UsageError(f"ramgen scenario new: --out: {args.out} is a folder")
+    text = new_scenario(gm, q0, args.path, args.rate, args.duration)
+    tmp = args.out.with_name(args.out.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     from ramgen.errors import DescriptionError
 
@@ -333,12 +403,20 @@ def main(argv=None) -> int:
     try:
         args = ap.parse_args(argv)
         if args.command is None:
-            raise UsageError("ramgen: choose a command: simulate, compare, render, check-gains, sweep or generate")
+            raise UsageError("ramgen: choose a command: simulate, compare, render, check-gains, sweep, scenario or generate")
         if args.command == "generate":
             return cmd_generate(args)
-        set_generated(getattr(args, "generated", None))
+        gen = getattr(args, "generated", None)
+        if gen is not None and not Path(gen).is_dir():
+            raise UsageError(f"ramgen {args.command}: --generated: {gen} is not a folder"
+                             + (" (it does not exist)" if not Path(gen).exists() else ""))
+        set_generated(gen)
+        if gen is not None:   # the sweep's worker processes read it from the environment
+            os.environ["RAMGEN_GENERATED"] = str(Path(gen).resolve())
         if args.command == "render":
             return cmd_render(args)
+        if args.command == "scenario":
+            return cmd_scenario(args)
         if args.command == "check-gains":
             if args.law not in (None, "paper", "default"):
                 raise UsageError(f"ramgen: --law: unknown law {args.law!r} (known: paper, default)")

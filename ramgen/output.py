@@ -10,10 +10,28 @@ from pathlib import Path
 from ramgen.errors import UsageError
 
 
+def out_problem(out: Path) -> str | None:
+    """Why ``out`` cannot become a folder of results, naming what was typed (None: it can):
+    it, or a folder above it, is a file; the nearest existing folder above it is not
+    writable."""
+    out = Path(out)
+    if out.exists():
+        return None if out.is_dir() else f"{out} exists and is not a folder"
+    for up in Path(os.path.abspath(out)).parents:
+        if up.exists():
+            if not up.is_dir():
+                return f"{out}: {up} is a file, not a folder"
+            if not os.access(up, os.W_OK | os.X_OK):
+                return f"{out}: cannot create it in {up} (permission denied)"
+            return None
+    return None
+
+
 def check_out(out: Path) -> Path:
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"ramgen: --out: {out} exists and is not a folder")
+    problem = out_problem(out)
+    if problem:
+        raise UsageError(f"ramgen: --out: {problem}")
     return out
 
 
@@ -31,11 +49,16 @@ def staged_output(out: Path):
     out = check_out(out)
     parent = out.resolve().parent
     made = []
-    for d in reversed([parent, *parent.parents]):
-        if not d.exists():
-            d.mkdir()
-            made.append(d)
-    tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
+    try:
+        for d in reversed([parent, *parent.parents]):
+            if not d.exists():
+                d.mkdir()
+                made.append(d)
+        tmp = Path(tempfile.mkdtemp(prefix=".ramgen-", dir=parent))
+    except OSError as exc:   # the staging folder's name is ours, not the user's: name --out
+        if made:
+            shutil.rmtree(made[0], ignore_errors=True)
+        raise UsageError(f"ramgen: --out: {out}: cannot create it ({exc.strerror or exc})") from None
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a result folder follows the umask
     try:
         yield tmp

@@ -125,3 +125,42 @@ def test_refusal_names_the_bound_that_is_the_lever(generated):
     assert (g.severity, g.where, g.gain) == ("refuse", "estimates", "P_d") and g.bound < 20.0
     assert g.message("s.toml").startswith("s.toml: estimates.P_d = 20: ") and f"P_d < {g.bound:.4g}" in g.message("s")
     assert theta_d(0.99 * f.bound, 0.98 * g.bound).severity != "refuse"
+
+
+# --------------------------------------------------------------------------- ramgen scenario new
+
+@pytest.mark.parametrize("name", ["jt3", "jt5"])
+def test_new_scenario_runs_healthy(generated, name):
+    """The written scenario: q(0) from the seeded draws, rows starting at x(q(0)), every gain
+    designed; it loads, passes its check, and a 2 s run at 1 kHz is healthy (no limit failed)."""
+    from ramgen.report.health import health
+    from ramgen.scenario.new import new_scenario
+    gm = load_model(name, generated)
+    text = new_scenario(gm, duration=2.0)
+    assert text == new_scenario(gm, duration=2.0)   # seeded: the same file every time
+    sc = scenario_from_dict(tomllib.loads(text), "new.toml", gm)
+    xd, _, _ = sc.desired(np.zeros(1))
+    assert np.allclose(xd[0], gm.eval("x", sc.q0, gm.theta_kb), rtol=0, atol=1e-12)   # starts at x(q0)
+    refused, _ = gaincheck.problems(gaincheck.check(sc))
+    assert not refused
+    r = simulate(sc, progress=False)
+    h = health(r)
+    assert h["ok"], h["problems"]
+
+
+def test_scenario_new_cli_then_simulate(tmp_path):
+    out = tmp_path / "mine.toml"
+    p = subprocess.run([sys.executable, "-m", "ramgen", "scenario", "new", "paper_arm", "--q0", "60,-90,-30",
+                        "--duration", "2", "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr
+    text = out.read_text()
+    assert text.startswith("# A scenario for paper_arm") and "\n[gains]" not in text
+    assert "q = [1.047198, -1.570796, -0.523599]" in text
+    s = subprocess.run([sys.executable, "-m", "ramgen", "simulate", "--scenario", str(out), "--out",
+                        str(tmp_path / "run"), "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert s.returncode == 0, s.stderr
+    assert "warning" not in s.stderr
+    bad = subprocess.run([sys.executable, "-m", "ramgen", "scenario", "new", "paper_arm", "--q0", "60,-90",
+                          "--out", str(tmp_path / "x.toml")], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--q0" in bad.stderr
+    assert not (tmp_path / "x.toml").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ramgen.model.loader import task_rows as model_task_rows
+from ramgen.report.health import health
 from ramgen.sim.simulate import Result
 
 WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
@@ -156,6 +157,8 @@ def compute_metrics(r: Result) -> dict:
                   "estimates": "SI (per parameter: kg m^2, kg m, m, m^2; D in N m)",
                   "max_norm_P": "1 (Frobenius norm of the gain matrix)"},
     }
+    out["health"] = health(r)
+    out["units"]["health"] = "margins: clipped fraction 1, primary error its task's unit, q_room rad or m, qd_ratio 1"
     if "P_d" in r.state:
         okp = np.isfinite(r.state["P_d"]).all(axis=1)
         out["max_norm_P"] = {k: float(np.max(np.linalg.norm(r.state[k][okp], axis=1))) for k in ("P_d", "P_k")}
@@ -205,6 +208,10 @@ def table(metrics: list[dict]) -> str:
         rows.append((f"level {lv + 2} mu min / mean [1]", [
             f"{m['levels'][lv]['mu']['min']:.3f} / {m['levels'][lv]['mu']['mean']:.3f}" for m in metrics]))
     rows.append(("diverged [s]", [("at %.3f" % m["diverged_at_s"]) if m["diverged"] else "no" for m in metrics]))
+    if any("health" in m for m in metrics):
+        rows.append(("limits (clip, error, q, qd)", [
+            "-" if "health" not in m else "ok" if not m["health"]["problems"] else
+            ", ".join(p["what"] for p in m["health"]["problems"]) for m in metrics]))
     sums = [k for k in metrics[0]["estimates"] if "+" in k and all(k in m["estimates"] for m in metrics)]
     for key in sums:
         rows.append((f"{key} (true {metrics[0]['estimates'][key]['true']:.4f})",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ramgen.errors import DescriptionError as ScenarioError
+from ramgen.scenario import schema
 from ramgen.scenario.fields import gain_matrix, get_field, known_keys, number, sub_table, vector
 from ramgen.control.gains import SPECS as GAIN_SPECS
 from ramgen.control.gains import spec as gain_spec
@@ -67,6 +68,8 @@ class Scenario:
                 out.pop(key, None)
         out.update(self.law_gains.get(law, {}))
         return out
+    limits: dict = field(default_factory=dict)   # [limits] clip_fraction, task_error, q_min, q_max, qd_max
+                                                 # as given (ramgen.report.health: the run's verdict)
     derived: tuple = ()                      # gains the file omits, derived (ramgen.control.gaincheck.derive_gains);
                                              # "P_d" / "P_k": estimates.P_d / P_k(0) designed with them
     gain_check: str = "refuse"               # the sampled-loop check before a run: refuse | warn | off
@@ -250,7 +253,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
     loading generated/<robot> again (sweeps build many scenarios of one robot)."""
     head = sub_table(src, data, "scenario")
-    known_keys(src, "scenario", head, ("robot", "duration", "rate", "scheme", "law", "resolution", "gain_check"))
+    known_keys(src, "scenario", head, schema.fields("scenario"))
     robot = get_field(src, head, "scenario", "robot")
     if not isinstance(robot, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", robot):
         raise ScenarioError(src, "scenario.robot", f"must be a generated robot's name, got {robot!r}")
@@ -275,7 +278,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         raise ScenarioError(src, "scenario.gain_check", f"must be one of {', '.join(GAIN_CHECK)}, got {gain_check!r}")
 
     ini = sub_table(src, data, "initial")
-    known_keys(src, "initial", ini, ("q", "q_deg", "qd"))
+    known_keys(src, "initial", ini, schema.fields("initial"))
     if ("q" in ini) == ("q_deg" in ini):
         raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
     q0 = (vector(src, "initial.q", ini["q"], n) if "q" in ini
@@ -283,9 +286,12 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     qd0 = vector(src, "initial.qd", ini.get("qd", [0.0] * n), n)
 
     plant = sub_table(src, data, "plant", required=False)
-    known_keys(src, "plant", plant, ("substep", "vision_every", "tool", "engine"))
+    known_keys(src, "plant", plant, schema.fields("plant"))
     engine = _engine(src, "plant.engine", plant.get("engine", "builtin"))
     substep = number(src, "plant.substep", plant.get("substep", DEFAULT_SUBSTEP), positive=True)
+    if "substep" in plant and substep > 1.0 / rate * (1 + 1e-12):
+        raise ScenarioError(src, "plant.substep", f"{substep!r} s is longer than the control period 1/{rate:g} s "
+                            "(the plant would step once per period: give a substep <= the period)")
     ve = get_field(src, plant, "plant", "vision_every", 1)
     if isinstance(ve, bool) or not isinstance(ve, int) or ve < 1:
         raise ScenarioError(src, "plant.vision_every", f"must be an integer >= 1, got {ve!r}")
@@ -296,7 +302,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         ve = ve_s
 
     dist = sub_table(src, data, "disturbance", required=False)
-    known_keys(src, "disturbance", dist, ("viscous", "coulomb", "bias", "amplitude", "frequency_hz"))
+    known_keys(src, "disturbance", dist, schema.fields("disturbance"))
     disturbance = {
         "viscous": vector(src, "disturbance.viscous", dist.get("viscous", [0.0] * n), n, nonneg=True),
         "coulomb": vector(src, "disturbance.coulomb", dist.get("coulomb", [0.0] * n), n, nonneg=True),
@@ -315,7 +321,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
         where = f"trajectory[{r}]"
         if not isinstance(row, dict):
             raise ScenarioError(src, where, "must be a table")
-        known_keys(src, where, row, ("offset", "terms", "points", "times"))
+        known_keys(src, where, row, schema.fields("trajectory"))
         if "points" in row or "times" in row:
             trajectory.append(_parse_points(src, where, row))
             continue
@@ -351,8 +357,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     gains = _law_gains(gain_table, law_gains, opts.law)
 
     est = sub_table(src, data, "estimates", required=False)
-    known_keys(src, "estimates", est, ("theta_d", "theta_d_scale", "theta_k", "theta_k_scale", "theta_dk", "D",
-                                       "P_d", "P_k"))
+    known_keys(src, "estimates", est, schema.fields("estimates"))
     pd, pk = len(gm.theta_d), len(gm.theta_k)
     if "theta_d" in est and "theta_d_scale" in est:
         raise ScenarioError(src, "estimates.theta_d", "give at most one of theta_d or theta_d_scale")
@@ -377,23 +382,39 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     }
     designed = tuple(k for k in ("P_d", "P_k") if k not in est)
     lim = sub_table(src, data, "limits", required=False)
-    known_keys(src, "limits", lim, ("tau_max", "torque"))
+    known_keys(src, "limits", lim, schema.fields("limits"))
     tau_max = number(src, "limits.tau_max", lim.get("tau_max", 1000.0), positive=True)
     tau_limit = None
     if "torque" in lim:
         v = lim["torque"]
         tau_limit = (np.full(n, number(src, "limits.torque", v, positive=True)) if not isinstance(v, list)
                      else vector(src, "limits.torque", v, n, positive=True))
+    limits = {}
+    if "clip_fraction" in lim:
+        limits["clip_fraction"] = number(src, "limits.clip_fraction", lim["clip_fraction"], nonneg=True)
+        if limits["clip_fraction"] > 1:
+            raise ScenarioError(src, "limits.clip_fraction", f"must be a fraction in [0, 1], got {lim['clip_fraction']!r}")
+    if "task_error" in lim:
+        limits["task_error"] = number(src, "limits.task_error", lim["task_error"], positive=True)
+    for key in ("q_min", "q_max"):
+        if key in lim:
+            limits[key] = vector(src, f"limits.{key}", lim[key], n)
+    if "qd_max" in lim:
+        v = lim["qd_max"]
+        limits["qd_max"] = (np.full(n, number(src, "limits.qd_max", v, positive=True)) if not isinstance(v, list)
+                            else vector(src, "limits.qd_max", v, n, positive=True))
+    if "q_min" in limits and "q_max" in limits and (limits["q_min"] >= limits["q_max"]).any():
+        j = int(np.argmax(limits["q_min"] >= limits["q_max"]))
+        raise ScenarioError(src, f"limits.q_min[{j}]", f"must be below limits.q_max[{j}] = {limits['q_max'][j]!r}")
     for key in data:
-        if key not in ("scenario", "initial", "plant", "disturbance", "trajectory", "gains",
-                       "estimates", "limits", "sensing", "sweep"):
+        if key not in schema.SECTIONS:
             raise ScenarioError(src, key, "unknown section")
     sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
                   tool=parse_tool(src, gm, plant.get("tool", {})), engine=engine, gain_table=gain_table,
-                  law_gains=law_gains, gain_check=gain_check)
+                  law_gains=law_gains, gain_check=gain_check, limits=limits)
     layout = gains_layout(gm, sc.options)
     missing = tuple(b.name for b in layout.blocks if b.name not in NOT_GAINS and b.name not in gains)
     missing += designed if missing else ()

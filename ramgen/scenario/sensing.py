@@ -31,9 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ramgen.scenario.schema import fields
+
 MAX_LATENCY = 64   # periods; the C driver's delay line is a fixed-size array of this length
 
-FIELDS = ("vision_noise", "vision_latency", "vision_every", "encoder_counts", "velocity_cutoff_hz", "seed")
+FIELDS = fields("sensing")   # ramgen.scenario.schema: the section's fields
 
 
 @dataclass(frozen=True)

@@ -619,6 +619,8 @@ def add_parser(sub, finite_positive):
     p.add_argument("--batch", type=int, default=None, help="runs per Dask task (default: automatic)")
     p.add_argument("--max-rms", type=finite_positive("--max-rms"), default=None,
                    help="a run succeeds when it does not diverge and its primary RMS is at most this [m]")
+    p.add_argument("--generated", type=Path, default=None, metavar="DIR",
+                   help="folder of generated models (default: $RAMGEN_GENERATED, else the shipped ones)")
     p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p

@@ -1,0 +1,130 @@
+"""``ramgen scenario new``: a complete, commented, runnable scenario for a generated robot.
+
+* q(0): given, or the best-conditioned of a fixed set of draws (seeded: the same file every
+  time): the largest smallest singular value of the primary task's Jacobian, each joint at
+  least 10 % of its range from its URDF limits (planar chains: angles in [-2, 2] rad, elbows
+  bent at least 0.3 rad);
+* the desired rows start at x(q(0)) (computed from the model, written with their digits)
+  and move by ``path``: ``circle`` (the primary task's first two rows on a circle, the
+  others held), ``seam`` (the first row back and forth), ``hold`` (every row held); sizes by
+  the row's unit (0.05 m, 0.2 rad), halved until the kinematic path stays within the gain
+  check's reach tolerance of it;
+* estimates by scale (theta_d 30 % low, theta_k 10 % off), every gain left to the designer,
+  which the file says how to see (``ramgen check-gains``).
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+
+from ramgen.errors import DescriptionError
+from ramgen.model.loader import GeneratedModel, task_rows
+
+PATHS = ("circle", "seam", "hold")
+SIZE = {"m": 0.05, "rad": 0.2}   # amplitude of a moving row by its unit
+FREQUENCY_HZ = 0.1
+DRAWS = 400
+SEED = 20261224
+
+
+def _limits(gm: GeneratedModel) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.full(gm.n, -2.0), np.full(gm.n, 2.0)
+    for i, lim in enumerate(gm.manifest.get("urdf", {}).get("ranges", [])):
+        if lim.get("lower") is not None and lim.get("upper") is not None:
+            span = lim["upper"] - lim["lower"]
+            lo[i], hi[i] = lim["lower"] + 0.1 * span, lim["upper"] - 0.1 * span
+        else:
+            lo[i], hi[i] = -math.pi, math.pi
+    return lo, hi
+
+
+def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
+    """The draw with the largest smallest singular value of J_1 (module docstring)."""
+    rng = np.random.default_rng(SEED)
+    lo, hi = _limits(gm)
+    m1 = int(gm.tasks[0]["dim"])
+    planar = "urdf" not in gm.manifest
+    best, score = None, -1.0
+    for _ in range(DRAWS):
+        q = lo + (hi - lo) * rng.random(gm.n)
+        if planar and np.any(np.abs(q[1:]) < 0.3):
+            continue
+        J = np.asarray(gm.f("J")(q, gm.theta_k))
+        s = float(np.linalg.svd(J[:m1], compute_uv=False).min())
+        if s > score:
+            best, score = q, s
+    return best
+
+
+def _rows(gm, x0, path: str, scale: float) -> list[tuple[float, list]]:
+    """(offset, [(amplitude, frequency, phase_deg)]) per row, starting at x0."""
+    rows = task_rows(gm.tasks)
+    m1 = int(gm.tasks[0]["dim"])
+    out = [(float(x0[i]), []) for i in range(len(rows))]
+    moving = [i for i in range(m1) if rows[i].unit in SIZE]
+    if path == "circle" and len(moving) >= 2:
+        a, b = moving[:2]
+        ra, rb = SIZE[rows[a].unit] * scale, SIZE[rows[b].unit] * scale
+        out[a] = (float(x0[a]) - ra, [(ra, FREQUENCY_HZ, 90.0)])   # x0 + r (cos wt - 1)
+        out[b] = (float(x0[b]), [(rb, FREQUENCY_HZ, 0.0)])         # x0 + r sin wt
+    elif path in ("circle", "seam") and moving:
+        a = moving[0]
+        out[a] = (float(x0[a]), [(SIZE[rows[a].unit] * scale, FREQUENCY_HZ, 0.0)])
+    return out
+
+
+def scenario_text(gm: GeneratedModel, q0, path: str, scale: float, rate: float, duration: float) -> str:
+    rows = task_rows(gm.tasks)
+    q0 = np.round(np.asarray(q0, float), 6)   # as written: x(q0) from the digits in the file
+    x0 = np.asarray(gm.eval("x", q0, gm.theta_kb)).ravel()
+    lines = [f"# A scenario for {gm.name} written by `ramgen scenario new` (path: {path}).",
+             "# Every gain is left to the designer: `ramgen check-gains --scenario THIS_FILE` shows",
+             "# the values and each sampled loop's margin; give a gain under [gains] to fix it.",
+             "[scenario]", f'robot = "{gm.name}"', f"duration = {duration!r}              # s",
+             f"rate = {rate!r}                # control rate [Hz]", "",
+             "[initial]",
+             "q = [" + ", ".join(f"{v:.6f}" for v in q0) + "]   # rad", "",
+             "# Desired rows: offset + sum of amplitude * sin(2 pi frequency_hz t + phase_deg), each",
+             "# starting at x(q(0)):"]
+    for r, (off, terms) in zip(rows, _rows(gm, x0, path, scale)):
+        lines.append(f"[[trajectory]]   # {r.name}: {r.what} [{r.unit}], x(q0) = {x0[r.column]:.6g}")
+        lines.append(f"offset = {off!r}")
+        if terms:
+            lines.append("terms = [" + ", ".join(
+                f"{{ amplitude = {a!r}, frequency_hz = {f!r}, phase_deg = {p!r} }}" for a, f, p in terms) + "]")
+    lines += ["",
+              "# The controller starts from estimates off the robot file's values:",
+              "[estimates]", "theta_d_scale = 0.7   # dynamic parameters 30 % low",
+              *(["theta_k_scale = 1.1   # kinematic parameters (lengths, tool) 10 % off"] if len(gm.theta_k) else []),
+              "", "# [disturbance], [sensing], [limits] (torque, clip_fraction, task_error, q_min, q_max, qd_max)",
+              "# and [plant] (substep, engine) are optional: see docs/scenario.md.", ""]
+    return "\n".join(lines)
+
+
+def new_scenario(gm: GeneratedModel, q0=None, path: str = "circle", rate: float = 1000.0,
+                 duration: float = 10.0) -> str:
+    """The text of a scenario (module docstring), checked by loading it: its path reachable
+    (sizes halved up to four times until it is) and its designed gains not refused."""
+    from ramgen.control.gaincheck import REACH_TOL, check, path_error, path_samples, problems
+    from ramgen.scenario.parse import scenario_from_dict
+    if path not in PATHS:
+        raise DescriptionError("ramgen scenario new", "--path", f"unknown path {path!r} (known: {', '.join(PATHS)})")
+    if q0 is None:
+        q0 = well_conditioned_q0(gm)
+    elif len(q0) != gm.n:
+        raise DescriptionError("ramgen scenario new", "--q0", f"must have {gm.n} entries, got {len(q0)}")
+    scale, text = 1.0, ""
+    for _ in range(5):
+        text = scenario_text(gm, q0, path, scale, rate, duration)
+        sc = scenario_from_dict(tomllib.loads(text), "<new scenario>", gm)
+        P = path_samples(sc)
+        if path_error(gm, P, sc)[0] <= REACH_TOL:
+            refused, _ = problems(check(sc, P))
+            if refused:
+                raise DescriptionError("ramgen scenario new", "--rate", refused[0].message("the designed gains"))
+            return text
+        scale /= 2
+    raise DescriptionError("ramgen scenario new", "--path", f"the {path} path is not reachable from q0 even at "
+                           f"{scale * 2:g} of its size (give another --q0)")
