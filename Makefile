@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ROBOTS := $(sort $(wildcard robots/*.toml))
 
-.PHONY: all venv generate test test-fast clean
+.PHONY: all venv generate test test-fast test-slow clean
 
 all: test
 
@@ -32,6 +32,10 @@ test: venv
 
 test-fast: venv
 	$(call PYTEST,-n $(TEST_WORKERS) -m "fast and not slow" $(PYTEST_ARGS))
+
+# make test-slow: the `slow` marker only (minutes each: longer chains, the Panda under qemu)
+test-slow: venv
+	$(call PYTEST,-n $(TEST_WORKERS) -m slow $(PYTEST_ARGS))
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
