@@ -70,3 +70,22 @@ def test_derived_matrices_print_by_rows():
     M = np.arange(16.0).reshape(4, 4) + np.eye(4)
     assert _short(M) == "[[1, 1, 2, ...], [4, 6, 6, ...], [8, 9, 11, ...], ...]"
     assert _short(np.array([[3.0]])) == "3"
+
+
+def test_sweep_grid_cells_that_never_ran_say_so():
+    """A 2 x 3 grid with samples in three cells (one diverged, one half diverged): the empty
+    cells are "not run", not "div. 0% ok"."""
+    from types import SimpleNamespace as NS
+
+    from ramgen.sweep.plots import NOT_RUN, grid_cells
+    gx = NS(path="a", args={"values": [0, 1, 2]})
+    gy = NS(path="b", args={"values": [0, 1]})
+
+    def row(a, b, rms, diverged=False):
+        return {"params": {"a": a, "b": b}, "diverged": diverged, "task_errors": {"w": {"rms": [rms]}}}
+    rs = [row(0, 0, 1e-3), row(1, 0, 2e-3, True), row(2, 1, 3e-3), row(2, 1, 1.0, True)]
+    M, S, labels = grid_cells(rs, gx, gy, "w", [0])
+    assert labels[0][0] == "1" and M[0, 0] == 1.0 and S[0, 0] == 1.0
+    assert labels[0][1] == "div.\n0% ok"
+    assert labels[1][2] == "div.\n50% ok"   # half diverged: no median
+    assert [labels[0][2], labels[1][0], labels[1][1]] == [NOT_RUN] * 3

@@ -9,12 +9,39 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ramgen.sweep.stats import field_bins, primary_rms, wilson  # noqa: E402
 
 COLOR = {"ram": "tab:blue", "ch": "tab:red"}
 LABEL = {"ram": "RAM", "ch": "C-H"}
+
+
+
+NOT_RUN = "not run"
+
+
+def grid_cells(rs, gx, gy, win, prim):
+    """(M, S, labels) of a two-grid sweep: per cell the median primary RMS [mm] of its runs
+    (NaN where half or more diverged, or none ran), the fraction that did not diverge, and
+    its label: the median, "div." when diverged, "not run" when no sample fell in it (a
+    sweep with fewer samples than cells), with the success rate where below 100 %."""
+    M = np.full((len(gy.args["values"]), len(gx.args["values"])), np.nan)
+    S = np.zeros_like(M)
+    labels = [[NOT_RUN] * M.shape[1] for _ in range(M.shape[0])]
+    for iy, vy in enumerate(gy.args["values"]):
+        for ix, vx in enumerate(gx.args["values"]):
+            sel = [primary_rms(r, win, prim) for r in rs
+                   if r["params"][gx.path] == vx and r["params"][gy.path] == vy]
+            if not sel:
+                continue
+            fin = [v for v in sel if math.isfinite(v)]
+            S[iy, ix] = len(fin) / len(sel)
+            M[iy, ix] = np.median(fin) * 1e3 if len(fin) * 2 > len(sel) else np.nan
+            txt = "div." if not np.isfinite(M[iy, ix]) else f"{M[iy, ix]:.2g}"
+            labels[iy][ix] = txt + (f"\n{100 * S[iy, ix]:.0f}% ok" if S[iy, ix] < 1 else "")
+    return M, S, labels
 
 
 def sweep_figures(p, by: dict, win: str, prim: list, out: Path):
@@ -96,24 +123,16 @@ def sweep_figures(p, by: dict, win: str, prim: list, out: Path):
         gx, gy = grids
         fig, axes = plt.subplots(1, len(by), figsize=(5.2 * len(by), 4.2), squeeze=False)
         for ax, (s, rs) in zip(axes[0], by.items()):
-            M = np.full((len(gy.args["values"]), len(gx.args["values"])), np.nan)
-            S = np.zeros_like(M)
-            for iy, vy in enumerate(gy.args["values"]):
-                for ix, vx in enumerate(gx.args["values"]):
-                    sel = [primary_rms(r, win, prim) for r in rs
-                           if r["params"][gx.path] == vx and r["params"][gy.path] == vy]
-                    if sel:
-                        fin = [v for v in sel if math.isfinite(v)]
-                        S[iy, ix] = len(fin) / len(sel)
-                        M[iy, ix] = np.median(fin) * 1e3 if len(fin) * 2 > len(sel) else np.nan
+            M, S, labels = grid_cells(rs, gx, gy, win, prim)
             im = ax.imshow(M, origin="lower", aspect="auto", cmap="viridis")
             for iy in range(M.shape[0]):
                 for ix in range(M.shape[1]):
-                    txt = "div." if not np.isfinite(M[iy, ix]) else f"{M[iy, ix]:.2g}"
-                    if S[iy, ix] < 1:
-                        txt += f"\n{100 * S[iy, ix]:.0f}% ok"
-                    ax.text(ix, iy, txt, ha="center", va="center", fontsize=6.5,
-                            color="w" if not np.isfinite(M[iy, ix]) or S[iy, ix] < 1 else "k")
+                    if labels[iy][ix] == NOT_RUN:   # no sample fell in the cell: not a divergence
+                        ax.add_patch(Rectangle((ix - 0.5, iy - 0.5), 1, 1, facecolor="0.9", edgecolor="0.6",
+                                               hatch="//", lw=0.5))
+                    ax.text(ix, iy, labels[iy][ix], ha="center", va="center", fontsize=6.5,
+                            color="k" if labels[iy][ix] == NOT_RUN or (np.isfinite(M[iy, ix]) and S[iy, ix] == 1)
+                            else "w")
             ax.set_xticks(range(M.shape[1]))
             ax.set_xticklabels([f"{v:g}" for v in gx.args["values"]], fontsize=8)
             ax.set_yticks(range(M.shape[0]))
