@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ramgen.model.ranges import joint_ranges
+
 CLIP_FRACTION = 0.01   # default [limits] clip_fraction [1]
 TASK_ERROR = 0.05      # default [limits] task_error [primary task unit]
 SETTLE_S = 1.0         # s before the task error is held to task_error (half the run if shorter)
@@ -29,13 +31,7 @@ SETTLE_S = 1.0         # s before the task error is held to task_error (half the
 def joint_limits(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q_min, q_max, qd_max) per joint, inf where there is none: [limits] first, then the
     URDF's ranges and velocities from the manifest."""
-    n = sc.model.n
-    lo, hi, vel = np.full(n, -np.inf), np.full(n, np.inf), np.full(n, np.inf)
-    for i, lim in enumerate(sc.model.manifest.get("urdf", {}).get("ranges", [])):
-        if lim.get("lower") is not None and lim.get("upper") is not None:
-            lo[i], hi[i] = lim["lower"], lim["upper"]
-        if lim.get("velocity") is not None:
-            vel[i] = lim["velocity"]
+    lo, hi, vel = joint_ranges(sc.model)
     given = sc.limits
     if given.get("q_min") is not None:
         lo = np.asarray(given["q_min"], float)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ramgen.errors import DescriptionError
 from ramgen.model.loader import GeneratedModel, task_rows
+from ramgen.model.ranges import joint_ranges
 
 PATHS = ("circle", "seam", "hold")
 SIZE = {"m": 0.05, "rad": 0.2}   # amplitude of a moving row by its unit
@@ -30,14 +31,14 @@ SEED = 20261224
 
 
 def _limits(gm: GeneratedModel) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = np.full(gm.n, -2.0), np.full(gm.n, 2.0)
-    for i, lim in enumerate(gm.manifest.get("urdf", {}).get("ranges", [])):
-        if lim.get("lower") is not None and lim.get("upper") is not None:
-            span = lim["upper"] - lim["lower"]
-            lo[i], hi[i] = lim["lower"] + 0.1 * span, lim["upper"] - 0.1 * span
-        else:
-            lo[i], hi[i] = -math.pi, math.pi
-    return lo, hi
+    """The box q(0) is drawn from: the inner 80 % of each URDF range; [-pi, pi] for a URDF
+    joint without one, [-2, 2] rad for a planar chain's."""
+    lo, hi, _ = joint_ranges(gm)
+    wide = math.pi if "urdf" in gm.manifest else 2.0
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    lo, hi = np.where(finite, lo, -wide / 0.8), np.where(finite, hi, wide / 0.8)
+    span = hi - lo
+    return lo + 0.1 * span, hi - 0.1 * span
 
 
 def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
