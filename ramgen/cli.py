@@ -295,21 +295,21 @@ def cmd_simulate(args) -> int:
             write_video(Run.from_result(r, metrics), args.video)
     print(table([metrics]))
     print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)" + (f" and {args.video}" if args.video else ""))
-    return _divergence_status([r])
+    return _divergence_status([r], [metrics])
 
 
-def _divergence_status(runs) -> int:
+def _divergence_status(runs, metrics) -> int:
     """Exit status 3 when a run diverged (its results are written), saying when and why, or
-    failed its limits (ramgen.report.health: clipping, task error, joint ranges, velocities)."""
-    from ramgen.report.health import health
+    failed its limits (its metrics' ``health``, ramgen.report.health: clipping, task error,
+    joint ranges, velocities)."""
     bad = 0
-    for r in runs:
+    for r, m in zip(runs, metrics):
         if r.diverged:
             bad += 1
             print(f"error: {r.scenario.options.tag} diverged at t = {r.diverged_at:.4f} s "
                   f"({r.divergence_reason}); results up to then are written", file=sys.stderr)
             continue
-        problems = health(r)["problems"]
+        problems = m["health"]["problems"]
         if problems:
             bad += 1
             p = problems[0]
@@ -333,7 +333,7 @@ def cmd_compare(args) -> int:
         (tmp / "metrics_table.txt").write_text(text + "\n")
     print(text)
     print(f"wrote {args.out}/")
-    return _divergence_status(runs)
+    return _divergence_status(runs, metrics)
 
 
 def cmd_render(args) -> int:
