@@ -346,6 +346,11 @@ def theta_d_map(P: Path, k: int, gains, D0, n, Pd, h, law="default"):
     return np.vstack([top, bot])
 
 
+def theta_d_stable(P: Path, gains, D0, n, Pd, h, law) -> bool:
+    """Whether the theta_d loop's map is stable at every path sample (with gain bound Pd, period h)."""
+    return all(_stable(theta_d_map(P, k, gains, D0, n, Pd, h, law)) for k in range(len(P.t)))
+
+
 def theta_dk_map(P: Path, k: int, gains, D0, n, Ybar, h, law):
     A = joint_matrix(P, k, gains, D0, n)
     c = 1.0 if law == "paper" else 1.0 / (1.0 + _scalar(gains, "nu") * float(np.sum(Ybar ** 2)))
@@ -461,7 +466,7 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     Pd = _iso(sc.estimates["P_d"], _scalar(g, "k0_d"), len(gm.theta_d))
 
     def theta_d_holds(gg, hh):
-        return all(_stable(theta_d_map(P, k, gg, D0, n, Pd, hh, sc.options.law)) for k in range(len(P.t)))
+        return theta_d_stable(P, gg, D0, n, Pd, hh, sc.options.law)
     hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
     rd = float(np.linalg.norm(_g(g, "Rd"), 2))
     bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
@@ -472,8 +477,7 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
         # P0 (k0_d, or P_d(0) itself), for stability (a refusal) or margin 2 (a warning)
         hh = h if found.severity == "refuse" else WARN_MARGIN * h
         found = _gain_bound_lever(found, sc, g, "k0_d", "P_d",
-                                  lambda P0: all(_stable(theta_d_map(P, k, g, D0, n, P0, hh, sc.options.law))
-                                                 for k in range(len(P.t))))
+                                  lambda P0: theta_d_stable(P, g, D0, n, P0, hh, sc.options.law))
     out.append(_adaptation(found, hc_joint))
     # 4. theta_dk loop (none without coupling parameters)
     Yb = ybar_samples(gm, P, g)
@@ -716,8 +720,7 @@ def _design_bgf_bounds(sc, P, g, missing, put):
             est, gg = trial(c)
             if p0 == "P_d":
                 P0 = _iso(est["P_d"], _scalar(gg, "k0_d"), p)
-                return all(_stable(theta_d_map(P, k, gg, D0, n, P0, target * h, sc.options.law))
-                           for k in range(len(P.t)))
+                return theta_d_stable(P, gg, D0, n, P0, target * h, sc.options.law)
             return _theta_k_finding(replace(sc, gains=gg, estimates=est), P, gg, alpha).margin >= target
         if holds(1.0):
             continue
