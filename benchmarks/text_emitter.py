@@ -10,7 +10,7 @@ import re
 
 import casadi as ca
 
-from ramgen.derive.cgraph import added_in_order, dense_kernel
+from ramgen.derive.cgraph import dense_kernel, dense_sparse_kernel
 
 
 _DEF = re.compile(r"^(?:static |CASADI_SYMBOL_EXPORT )?[A-Za-z_][\w \*]*?\b\w+\(([^()]*)\)\s*\{\s*$")
@@ -68,60 +68,10 @@ def _sparsity_array(code: str, name: str) -> list[int]:
 
 
 def _dense_sparse_kernel(name: str, r: int, sp: list[int]) -> str:
-    """z += x y for x r x k dense, y k x c with the literal sparsity pattern sp (CasADi's
-    compressed columns: k, c, column offsets, row of each nonzero), z r x c dense, all
-    column-major: column j of z takes y's nonzeros of column j in order, four at a time
-    (the columns of x they pick and the nonzeros' places literal; a run of consecutive rows
-    as a loop), over a fixed, even trip count (the last odd row apart).  The products are
-    added one by one in the order of casadi_mtimes_dense_sparse (y's nonzeros ascending), so
-    the results are bit for bit its results."""
-    c = sp[1]
-    colind, row = sp[2:3 + c], sp[3 + c:]
-    even = r - r % 2
-
-    def rows(t: int) -> str:
-        expr = lambda i: added_in_order(f"zj[{i}]", [f"x{u}[{i}] * b{u}" for u in range(t)])
-        out = f"      for (i = 0; i < {even}; ++i) zj[i] = {expr('i')};\n" if even else ""
-        return out + (f"      zj[{r - 1}] = {expr(r - 1)};\n" if r % 2 else "")
-
-    body = f"""static void {name}(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
-    casadi_real* RAMGEN_RESTRICT z) {{
-  casadi_int i, k;
-"""
-    for j in range(c):
-        nz = list(range(colind[j], colind[j + 1]))
-        if not nz:
-            continue
-        body += f"  {{\n    casadi_real* zj = z + {j * r};\n"
-        runs, start = [], 0           # runs of consecutive rows (their nonzeros are consecutive too)
-        for a in range(1, len(nz) + 1):
-            if a == len(nz) or row[nz[a]] != row[nz[a - 1]] + 1:
-                runs.append(nz[start:a])
-                start = a
-        for run in runs:
-            full = len(run) - len(run) % 4
-            if full > 4:
-                body += (f"    for (k = 0; k < {full}; k += 4) {{\n"
-                         f"      const casadi_real *x0 = x + ({row[run[0]]} + k) * {r}, *x1 = x0 + {r}, *x2 = x1 + {r}, "
-                         f"*x3 = x2 + {r};\n"
-                         f"      const casadi_real b0 = y[{run[0]} + k], b1 = y[{run[0]} + k + 1], "
-                         f"b2 = y[{run[0]} + k + 2], b3 = y[{run[0]} + k + 3];\n" + rows(4) + "    }\n")
-                done = full
-            else:
-                done = 0
-            for q in range(done, len(run), 4):
-                part = run[q:q + 4]
-                xs = ", ".join(f"*x{u} = x + {row[e] * r}" for u, e in enumerate(part))
-                bs = ", ".join(f"b{u} = y[{e}]" for u, e in enumerate(part))
-                body += f"    {{\n      const casadi_real {xs};\n      const casadi_real {bs};\n{rows(len(part))}    }}\n"
-        body += "  }\n"
-    return body + "  (void)i;\n  (void)k;\n}\n"
-
-
-_SCALE = re.compile(r"^ +for \(i=0, rr=(w\w+), c[rs]=(w\w+); i<(\d+); \+\+i\) \(\*rr\+\+\)  = "
-                    r"(?:\(\(\*c[rs]\+\+\)\*(w\w+)\)|\((w\w+)\*\(\*c[rs]\+\+\)\));$")
-_SCALED = "__scaled_"   # marks a product whose z a pass set (``_scaled_products``, ``_z_fold``)
-_COPY_LINE = re.compile(r"^ +casadi_copy\((w\w+), (\d+), (w\w+)\);$")
+    """cgraph.dense_sparse_kernel over a sparsity read from CasADi's compressed-column array
+    (k, c, column offsets, row of each nonzero)."""
+    k, c = sp[0], sp[1]
+    return dense_sparse_kernel(name, r, ca.Sparsity(k, c, sp[2:3 + c], sp[3 + c:]))
 
 
 def _z_mark(z: str, kind: str, *args: str) -> str:
