@@ -17,6 +17,9 @@
      - the plain NumPy step of benchmarks/numpy_step.py, always on the mid-run state.
 1b. The Panda's structured RAM step (welding scenario, t = 2 s), timed in C the same way,
    built with the same flags and with -O3 -march=native (the two builds interleaved).
+1c. Worst case: every call of a whole run (the paper arm's 10 s, the welding Panda's 10 s)
+   timed alone in C (benchmarks/wcet_bench.c), each period's recorded inputs replayed through
+   the evolving state; p50, p99, p99.9 and max over all calls of all replays.
 2. Model functions at the true parameters, q, qd from the mid-run state, qdd from the run:
    generated C (ctypes, preallocated numpy outputs) against Pinocchio's Python bindings
    (one Python call per evaluation on both sides), then C against C++ in one compiled loop
@@ -209,17 +212,18 @@ def _vp(a: np.ndarray) -> int:
 
 # ----------------------------------------------------------------------------- section 1
 
-def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None, folder=None) -> tuple[Path, Path]:
-    """step_bench.c compiled (CFLAGS unless ``cflags``) against <robot>_ram.c (of ``folder``,
-    else the model's generated folder), and its data file (the recorded state, gains and
-    inputs of ``rec``): (executable, data)."""
+def build_step_bench(tmp: Path, gm, rec: dict, tag: str, cflags=None, folder=None,
+                     source: str = "step_bench.c") -> tuple[Path, Path]:
+    """step_bench.c (or ``source``) compiled (CFLAGS unless ``cflags``) against <robot>_ram.c
+    (of ``folder``, else the model's generated folder), and its data file (the recorded state,
+    gains and inputs of ``rec``): (executable, data)."""
     gen, robot = Path(folder or gm.folder), gm.name
     exe = tmp / f"step_bench_{tag}"
     pick = [f'-DRAM_HEADER="{robot}_ram.h"', f"-DRAM_PREFIX={robot}_ram", f"-DRAM_MACRO={robot.upper()}_RAM"]
-    p = run_cmd([CC, *(cflags or CFLAGS), *pick, "-I", gen, "-o", exe, HERE / "step_bench.c", gen / f"{robot}_ram.c",
+    p = run_cmd([CC, *(cflags or CFLAGS), *pick, "-I", gen, "-o", exe, HERE / source, gen / f"{robot}_ram.c",
                  gen / f"{robot}_model.c", "-lm"])
     if p.returncode != 0:
-        raise RuntimeError(f"compiling step_bench.c for {robot} failed:\n" + p.stderr)
+        raise RuntimeError(f"compiling {source} for {robot} failed:\n" + p.stderr)
     data = tmp / f"step_data_{tag}.bin"
     np.concatenate([rec["st0"], rec["g"], rec["inp"].ravel()]).astype("<f8").tofile(data)
     return exe, data
@@ -253,11 +257,12 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
     # ctypes: the state evolves in place over the recorded periods (restored per batch, untimed)
     lib = library(gm)
     fn = lib[f"{ROBOT}_ram_step_flat"]
-    fn.argtypes = [ctypes.c_void_p] * 5
+    fn.argtypes = [ctypes.c_void_p] * 6
     fn.restype = ctypes.c_int
     work = st0.copy()
     tau_c, diag_c = np.zeros(gm.n), np.zeros(diag_layout(gm).size)
-    pw, pg, pt, pdg = _vp(work), _vp(g), _vp(tau_c), _vp(diag_c)
+    scratch = np.zeros(gm.manifest["c_controllers"]["ram_default"]["work_size"])   # the step's work memory
+    pw, pg, pt, pdg, pk = _vp(work), _vp(g), _vp(tau_c), _vp(diag_c), _vp(scratch)
     p_inp = [_vp(row) for row in inp_all]           # rows of a C-contiguous array
 
     def replay_ctypes() -> float:
@@ -265,7 +270,7 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
         gc.disable()
         t0 = time.perf_counter()
         for pu in p_inp:
-            fn(pw, pu, pg, pt, pdg)
+            fn(pw, pu, pg, pt, pdg, pk)
         t1 = time.perf_counter()
         gc.enable()
         return (t1 - t0) / P
@@ -277,13 +282,13 @@ def section_step(tab: Table, tmp: Path, gm, rec: dict, reps: dict, results: dict
 
     # agreement at the mid-run state and at the end of a replay
     np.copyto(work, st0)
-    bad = int(fn(pw, _vp(inp), pg, pt, pdg) != 0)
+    bad = int(fn(pw, _vp(inp), pg, pt, pdg, pk) != 0)
     tau_ct = tau_c.copy()
     tau_cas = np.asarray(F(st0, inp, g)[1]).ravel()
     tau_np = np.asarray(numpy_step.step(st0, inp, g, VARIANT)[1]).ravel()
     np.copyto(work, st0)
     for pu in p_inp:
-        bad += int(fn(pw, pu, pg, pt, pdg) != 0)
+        bad += int(fn(pw, pu, pg, pt, pdg, pk) != 0)
     tau_ct_last = tau_c.copy()
 
     R = reps["step_rounds"]
@@ -380,6 +385,59 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     results["panda_graph_text_same"] = same
     if native in builds:
         results["step_c_panda_native"] = float(np.median(S[native, "restore"]))
+
+
+def whole_run(sc):
+    """The recorded closed-loop run (generated C backend), every period: dict with the
+    initial controller state (st0), the inputs of every period (inp, rows), the gains and
+    the torques the run commanded (tau)."""
+    gm = sc.model
+    r = simulate_c(sc)
+    if r.diverged:
+        raise RuntimeError(f"the recorded run of {gm.name} diverged at t = {r.diverged_at}")
+    SL, IL = state_layout(gm, sc.options), input_layout(gm)
+    xd, xv, xa = sc.desired(r.t)
+    inp = np.array([IL.pack({"t": r.t[j], "q": r.q[j], "qd": r.qd[j], "x": r.x[j], "xd": xd[j],
+                             "xd_dot": xv[j], "xd_ddot": xa[j]}) for j in range(len(r.t))])
+    return dict(st0=np.ascontiguousarray(np.concatenate([r.state[b.name][0] for b in SL.blocks])),
+                inp=np.ascontiguousarray(inp), tau=r.tau.copy(), g=np.ascontiguousarray(gains_vector(sc)))
+
+
+def section_wcet(tab: Table, tmp: Path, reps: dict, results: dict):
+    """Worst case, not median: every call of a whole run timed alone (benchmarks/wcet_bench.c),
+    the paper arm's and the welding Panda's, each period's actual inputs replayed from the
+    recorded closed-loop run, REPEATS replays; p50, p99, p99.9 and max over all calls."""
+    tab.title("1c. worst case: every step of a whole run timed alone (each period's recorded inputs replayed), "
+              f"{CFLAGS[0]}")
+    for name in ("paper", "panda_weld"):
+        sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        gm = sc.model
+        log(f"section 1c: recording the {name} run")
+        rec = whole_run(sc)
+        robot, P = gm.name, len(rec["inp"])
+        exe, data = build_step_bench(tmp, gm, rec, f"wcet_{robot}", source="wcet_bench.c")
+        out = tmp / f"wcet_{robot}.times"
+        repeats = reps["wcet_repeats"]
+        q = run_cmd([exe, data, P, repeats, out])
+        if q.returncode != 0:
+            raise RuntimeError(f"wcet_bench for {robot} failed: {q.stderr}")
+        lines = {ln.split()[0]: ln.split()[1:] for ln in q.stdout.splitlines() if ln.strip()}
+        t = np.fromfile(out, dtype="<f8") * 1e-9
+        dtau = float(np.max(np.abs(np.array([float(v) for v in lines["tau_last"]]) - rec["tau"][-1])))
+        pct = {k: float(np.percentile(t, v)) for k, v in (("p50", 50), ("p99", 99), ("p99.9", 99.9))}
+        pct["max"] = float(t.max())
+        worst = int(np.argmax(t)) % P
+        per = t.reshape(repeats, P).min(axis=0)    # each period's fastest replay: the machine's spells removed
+        kp = int(np.argmax(per))
+        tab.note(f"{robot} RAM ({sc.duration:g} s run, {P} periods x {repeats} replays = {t.size} calls): "
+                 + ", ".join(f"{k} {fmt_t(v)}" for k, v in pct.items())
+                 + f" (max at period {worst}, t = {worst * sc.h:.3f} s); timer {float(lines['timer'][0]):.0f} ns; "
+                 f"calls not OK {lines['status'][0]}; last torque vs the recorded run {dtau:.1e} N m")
+        tab.note(f"  {robot}, each period at its fastest of the {repeats} replays (what the data costs, the "
+                 f"machine's spells removed): median {fmt_t(float(np.median(per)))}, p99.9 "
+                 f"{fmt_t(float(np.percentile(per, 99.9)))}, max {fmt_t(float(per[kp]))} at t = {kp * sc.h:.3f} s")
+        pct["data_max"] = float(per[kp])
+        results[f"wcet_{robot}"] = pct
 
 
 # ----------------------------------------------------------------------------- section 2
@@ -730,14 +788,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a short smoke run (fewer repetitions)")
     ap.add_argument("--only-scaling", action="store_true", help="section 5 (scaling) alone")
+    ap.add_argument("--only-wcet", action="store_true", help="section 1c (worst-case step times) alone")
     args = ap.parse_args(argv)
     reps = dict(step_rounds=11, c_batches=20, c_calls=1000, ctypes_batches=8,
                 casadi_batches=10, casadi_calls=200, numpy_batches=8, numpy_calls=30,
                 model_rounds=9, model_batches=4, model_calls=2000, cpp_rounds=60, cpp_calls=20000,
-                sim_rounds=5)
+                sim_rounds=5, wcet_repeats=5)
     if args.quick:
         reps.update(step_rounds=2, c_batches=5, ctypes_batches=3, casadi_batches=3, numpy_batches=2,
-                    model_rounds=2, model_batches=2, cpp_rounds=6, cpp_calls=5000, sim_rounds=1)
+                    model_rounds=2, model_batches=2, cpp_rounds=6, cpp_calls=5000, sim_rounds=1,
+                    wcet_repeats=1)
     t_start = time.perf_counter()
     load0 = os.getloadavg()
     if args.only_scaling:
@@ -747,6 +807,12 @@ def main(argv=None) -> int:
         tab.note(f"bench.py --only-scaling total {time.perf_counter() - t_start:.0f} s, load avg "
                  f"{load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end")
         print(tab.render([f"ramgen benchmarks, section 5 alone; {os.cpu_count()} CPUs; {platform.platform()}"]))
+        return 0
+    if args.only_wcet:
+        tab, results = Table(), {}
+        with tempfile.TemporaryDirectory(prefix="ramgen-bench-") as td:
+            section_wcet(tab, Path(td), reps, results)
+        print(tab.render([f"ramgen benchmarks, section 1c alone; {os.cpu_count()} CPUs; {platform.platform()}"]))
         return 0
     sc = load_scenario(SCENARIO)
     gm = sc.model
@@ -759,6 +825,7 @@ def main(argv=None) -> int:
         tmp = Path(td)
         section_step(tab, tmp, gm, rec, reps, results)
         section_panda_step(tab, tmp, reps, results)
+        section_wcet(tab, tmp, reps, results)
         section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
         section_sim(tab, sc, reps, results)
         section_spatial(tab, tmp, reps)

@@ -26,33 +26,9 @@
  *     -DRAM_HEADER='"planar2_ram.h"' -DRAM_PREFIX=planar2_ram -DRAM_MACRO=PLANAR2_RAM
  */
 #define _POSIX_C_SOURCE 199309L
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <time.h>
+#include "bench_step.h"
 
-#ifndef RAM_HEADER
-#define RAM_HEADER "paper_arm_ram.h"
-#define RAM_PREFIX paper_arm_ram
-#define RAM_MACRO PAPER_ARM_RAM
-#endif
-#include RAM_HEADER
-
-#define CAT_(a, b) a##b
-#define CAT(a, b) CAT_(a, b)
-#define NS CAT(RAM_MACRO, _STATE_SIZE)
-#define NI CAT(RAM_MACRO, _INPUTS_SIZE)
-#define NG CAT(RAM_MACRO, _GAINS_SIZE)
-#define ND CAT(RAM_MACRO, _DIAG_SIZE)
-#define N CAT(RAM_MACRO, _N)
-#define STEP CAT(RAM_PREFIX, _step_flat)
-#define STEP_OK CAT(RAM_MACRO, _OK)
-
-static double now_ns(void) {
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return 1e9 * (double)ts.tv_sec + (double)ts.tv_nsec;
-}
+static WORK work;   /* the step's work memory (the caller's) */
 
 static const char *KINDS[3] = {"restore", "replay", "memcpy"};
 
@@ -83,7 +59,7 @@ int main(int argc, char **argv) {
   /* warm-up (about 20 ms): caches, branch predictors, the CPU's clock */
   for (k = 0; k < 20000; ++k) {
     memcpy(s, s0, sizeof s);
-    STEP(s, in, g, tau, diag);
+    STEP(s, in, g, tau, diag, &work);
   }
 
   for (b = 0; b < batches; ++b) {
@@ -95,10 +71,10 @@ int main(int argc, char **argv) {
       if (kind == 0) {
         for (k = 0; k < calls; ++k) {
           memcpy(s, s0, sizeof s);
-          bad += STEP(s, in, g, tau, diag) != STEP_OK;
+          bad += STEP(s, in, g, tau, diag, &work) != STEP_OK;
         }
       } else if (kind == 1) {
-        for (k = 0; k < periods; ++k) bad += STEP(s, in + NI * k, g, tau, diag) != STEP_OK;
+        for (k = 0; k < periods; ++k) bad += STEP(s, in + NI * k, g, tau, diag, &work) != STEP_OK;
         n = (double)periods;
       } else {
         for (k = 0; k < calls; ++k) {
@@ -112,8 +88,8 @@ int main(int argc, char **argv) {
     }
   }
   memcpy(s, s0, sizeof s);
-  STEP(s, in, g, tau_first, diag);
-  for (k = 1; k < periods; ++k) STEP(s, in + NI * k, g, tau, diag);
+  STEP(s, in, g, tau_first, diag, &work);
+  for (k = 1; k < periods; ++k) STEP(s, in + NI * k, g, tau, diag, &work);
   memcpy(tau_last, periods > 1 ? tau : tau_first, sizeof tau_last);
   printf("tau_first");
   for (i = 0; i < N; ++i) printf(" %.17g", tau_first[i]);

@@ -853,7 +853,7 @@ def sx_function(f: ca.Function, cname: str, static: bool) -> tuple[str, int, set
         else:
             raise Unsupported(f"{f.name()}: no C for SX operation {names.get(op, op)}")
     decl = [f"  casadi_real {', '.join(f'a{v}' for v in range(a, min(a + 12, nw)))};" for a in range(0, nw, 12)]
-    head = (f"/* {f.name()} */\n{'static ' if static else ''}int {cname}(const casadi_real** arg, casadi_real** res, "
+    head = (f"/* {f.name()} */\n{'static RAMGEN_NOINLINE ' if static else ''}int {cname}(const casadi_real** arg, casadi_real** res, "
             f"casadi_int* iw, casadi_real* w, int mem) {{\n")
     text = head + "\n".join(decl + ["  (void)arg; (void)res; (void)iw; (void)w; (void)mem;"] + lines) + "\n  return 0;\n}\n"
     return text, nw, helpers
@@ -862,7 +862,8 @@ def sx_function(f: ca.Function, cname: str, static: bool) -> tuple[str, int, set
 # --------------------------------------------------------------------------- files
 
 class CCode(str):
-    """C text that knows how many scalars its SX functions declare (the stack estimate)."""
+    """C text that knows how many scalars its largest SX function declares (the stack
+    estimate: the SX functions are never inlined, so one frame of them is live at a time)."""
     scalars: int = 0
 
 
@@ -922,7 +923,7 @@ class Emitter:
         elif g.is_a("SXFunction"):
             text, nw, helpers = sx_function(g, cname, static)
             self.helpers |= helpers
-            self.scalars += nw
+            self.scalars = max(self.scalars, nw)
             self.work[cname] = 0
         else:
             raise Unsupported(f"{g.name()}: a {g.class_name()} has no C here")
@@ -933,7 +934,9 @@ class Emitter:
         out = [f"/* {title} */\n#include <math.h>\n",
                "#ifndef casadi_real\n#define casadi_real double\n#endif\n",
                "#ifndef casadi_int\n#define casadi_int long long int\n#endif\n",
-               "#ifdef __cplusplus\n#define RAMGEN_RESTRICT __restrict\n#else\n#define RAMGEN_RESTRICT restrict\n#endif\n\n"]
+               "#ifdef __cplusplus\n#define RAMGEN_RESTRICT __restrict\n#else\n#define RAMGEN_RESTRICT restrict\n#endif\n",
+               "/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */\n"
+               "#if defined(__GNUC__)\n#define RAMGEN_NOINLINE __attribute__((noinline))\n#else\n#define RAMGEN_NOINLINE\n#endif\n\n"]
         for h in sorted(self.helpers - {"zeros"}):
             out.append(_HELPERS[h])
         if "zeros" in self.helpers:

@@ -111,13 +111,13 @@ def casadi_c(prefix: str, functions: list[ca.Function]) -> str:
         cg.add(f)
     code = CCode("#pragma GCC diagnostic push\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n"
                  + cg.dump() + "#pragma GCC diagnostic pop\n")
-    code.scalars = sum(f.sz_w() for f in functions)
+    code.scalars = max(f.sz_w() for f in functions)
     return code
 
 
 def kernel_scalars(code: str) -> int:
-    """Number of scalar locals the emitted kernels declare (the headers' stack estimate): the
-    SX Functions' work scalars (CasADi declares a0 ... a(sz_w - 1) in each)."""
+    """Scalar locals of the largest emitted SX function (the headers' stack estimate): its
+    work scalars (CasADi and the graph emitter declare a0 ... a(sz_w - 1) in each)."""
     return code.scalars
 
 

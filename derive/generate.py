@@ -191,7 +191,7 @@ def render_gains(gm: GeneratedModel, dest: Path, base: dict, env, c_out: dict) -
                   for b in GL.blocks]
         names = ["theta_d0", "theta_k0"] + (["theta_dk0", "D0", "P_d0", "P_k0"] if opts.scheme == "ram" else [])
         init = [{"name": a, "size": len(flat[a]), "vals": [_fmt(v) for v in flat[a]]} for a in names]
-        variants.append({"p": c_out[opts.tag]["c_name"], "tag": opts.tag, "gains": blocks, "init": init})
+        variants.append({"p": c_out[opts.tag]["c_name"], "P": c_out[opts.tag]["c_name"].upper(), "tag": opts.tag, "gains": blocks, "init": init})
     fname = f"{gm.name}_gains.h"
     ctx = {k: base[k] for k in ("generator", "robot_file", "robot_hash", "version", "tools")}
     ctx.update(robot=gm.name, guard=f"{gm.name.upper()}_GAINS_H", variants=variants, scenario=_rel(path),
@@ -221,11 +221,14 @@ def _c_names(prefix: str, tag: str) -> str:
     return f"{prefix}_{'ram' if tag == 'ram_default' else tag}"
 
 
-def stack_bound(estimate: int) -> int:
-    """The stack figure the header states: the step's arrays, copies and kernel scalars,
-    plus 1 kB for frames and spills, rounded up to 256 bytes (tests/test_usability.py
-    checks it against gcc's -fstack-usage of step + step_flat + kernel, -O0 to -O3, -Os)."""
-    return -(-(estimate + 1024) // 256) * 256
+def stack_bound(scalars: int) -> int:
+    """The stack figure the header states: 1.5 x the largest SX function's scalars (measured
+    frames: 0.98-1.04 x at -O2/-O3 for the graph emitter's functions, up to 1.35 x for
+    CasADi's unrolled ones), plus 3 kB for the step, step_flat, the kernel and the small
+    kernels it inlines (up to 2.2 kB measured at -O3), rounded up to 256 bytes; the work arrays
+    and copies are the caller's work struct.  tests/test_usability.py checks it against gcc's
+    -fstack-usage of the deepest call chain below the step, -O0 to -O3 and -Os."""
+    return -(-(12 * scalars + 3072) // 256) * 256
 
 
 def task_rows(gm: GeneratedModel) -> list[str]:
@@ -273,6 +276,8 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
             summary = ("Cheah's adaptive Jacobian control with priority resolution by variable-damping "
                        "DLS (eq. 60) and constant-gain gradient laws, forward Euler.")
         work = emit.function_record_work(kernel)
+        if kernel.is_a("SXFunction"):   # CasADi's straight-line C keeps its work in scalars: w unused
+            work["sz_w"] = 1
         # step_flat hands the kernel the caller's state as its output (the entry state copied
         # aside): every entry of it must be written
         assert all(kernel.sparsity_out(i).is_dense() for i in range(kernel.n_out())), kernel.name()
@@ -290,11 +295,11 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
                    + ([GL.offsets["tau_limit"] + j for j in range(gm.n)] if "tau_limit" in GL else []),
                    nonneg_offsets=[GL.offsets[k] for k in nonneg], task_rows=task_rows(gm),
                    rate_products=[(GL.offsets[a], GL.offsets[b]) for a, b in rates],
-                   stack_bytes=stack_bound(8 * (work["sz_w"] + emit.kernel_scalars(code) + 2 * SL.size
-                                                + GL.size + IL.size + gm.n + DL.size)),
+                   work_size=work["sz_w"] + 2 * SL.size + GL.size + IL.size + gm.n + DL.size,
+                   stack_bytes=stack_bound(emit.kernel_scalars(code)),
                    casadi_code=code)
         render(env, dest, ctx, [("controller.h.jinja", f"{p}.h", title), ("controller.c.jinja", f"{p}.c", title)])
-        out[opts.tag] = {"c_name": p, "header": f"{p}.h", "source": f"{p}.c"}
+        out[opts.tag] = {"c_name": p, "header": f"{p}.h", "source": f"{p}.c", "work_size": ctx["work_size"]}
         sim_variants.append({"p": p, "P": p.upper(), "state_size": SL.size, "diag_size": DL.size,
                              "nz": 2 * gm.n + SL.size + gm.m, "ny": gm.n + DL.size + gm.m})
     kernel = emit.kernel_copy(sub, f"{prefix}_plant_substep_kernel")

@@ -62,6 +62,14 @@ def _step_fn(lib, name):
     return f
 
 
+def _ctrl_step(gm, lib, work_fill=0.0):
+    """paper_arm_ram_step_flat with a work struct of the manifest's size bound (its contents on
+    entry do not matter: filled with work_fill)."""
+    f = _step_fn(lib, "paper_arm_ram_step_flat")
+    work = np.full(gm.manifest["c_controllers"]["ram_default"]["work_size"], work_fill)
+    return lambda *a: f(*a, ptr(work))
+
+
 def _random_inputs(gm, rng, k):
     IL = input_layout(gm)
     q = rng.uniform(-np.pi, np.pi, gm.n)
@@ -77,7 +85,7 @@ def test_step_flat_leaves_the_state_on_a_nonfinite_result(gm, lib, sc, rng):
     entry state copied aside restores it), tau and the diagnostics zero."""
     opts = LawOptions("ram", "default")
     SL, DL = state_layout(gm, opts), diag_layout(gm)
-    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    step = _ctrl_step(gm, lib)
     st = initial_state(sc)
     o = SL.offsets["P_d"]
     st[o:o + len(gm.theta_d) ** 2] = 1e300
@@ -90,9 +98,11 @@ def test_step_flat_leaves_the_state_on_a_nonfinite_result(gm, lib, sc, rng):
 
 
 def test_step_flat_matches_casadi_on_random_states(gm, lib, sc, rng):
+    """300 periods against the CasADi step, the work memory handed in full of NaN (what it
+    holds on entry never reaches the result)."""
     opts = LawOptions("ram", "default")
     f = controller_function(gm, opts)
-    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    step = _ctrl_step(gm, lib, work_fill=np.nan)
     g = gains_vector(sc)
     st = initial_state(sc)
     DL = diag_layout(gm)
@@ -128,7 +138,7 @@ def test_plant_step_matches_casadi(gm, lib, sc, rng):
 
 def test_two_instances_do_not_interfere(gm, lib, sc, rng):
     """Reentrancy: interleaving two controllers gives each the result it gets alone."""
-    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    step = _ctrl_step(gm, lib)
     g = gains_vector(sc)
     DL = diag_layout(gm)
     inputs_a = [_random_inputs(gm, rng, k) for k in range(50)]
@@ -157,7 +167,7 @@ def test_two_instances_do_not_interfere(gm, lib, sc, rng):
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_nonfinite_input_leaves_state_untouched(gm, lib, sc, rng, bad):
-    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    step = _ctrl_step(gm, lib)
     g = gains_vector(sc)
     IL, DL = input_layout(gm), diag_layout(gm)
     st0 = initial_state(sc)
@@ -178,12 +188,14 @@ def test_nonfinite_input_leaves_state_untouched(gm, lib, sc, rng, bad):
 
 
 def test_bad_arguments(gm, lib, sc, rng):
-    step = _step_fn(lib, "paper_arm_ram_step_flat")
+    step = _ctrl_step(gm, lib)
     g = gains_vector(sc)
     GL, DL = gains_layout(gm, LawOptions("ram", "default")), diag_layout(gm)
     st, u = initial_state(sc), _random_inputs(gm, rng, 1)
     tau, dg = np.zeros(3), np.zeros(DL.size)
     assert step(None, ptr(u), ptr(g), ptr(tau), ptr(dg)) == 4
+    raw = _step_fn(lib, "paper_arm_ram_step_flat")
+    assert raw(ptr(st.copy()), ptr(u), ptr(g), ptr(tau), ptr(dg), None) == 4     # no work memory
     for name, value in (("h", 0.0), ("zeta", 0.0), ("eps", -1.0), ("T_shape", 0.0), ("lambda_d", 2000.0)):
         g0 = g.copy()
         g0[GL.offsets[name]] = value      # lambda_d h = 2 >= 1 breaks the BGF bound
@@ -226,6 +238,7 @@ static double urand(void) { rs ^= rs << 13; rs ^= rs >> 7; rs ^= rs << 17; retur
 static double u(double a, double b) { return a + (b - a) * urand(); }
 int main(void) {
   paper_arm_ram_state s; paper_arm_ram_gains g; paper_arm_ram_inputs in; paper_arm_ram_outputs out;
+  static paper_arm_ram_work work;
   double Pd[49] = {0}, Pk[36] = {0}, D0[3] = {0}, td[7], tk[6] = {0.6, 0.5, 0.2, 0.05, 0.2, 0.1};
   int i, k, st, counts[5] = {0};
   for (i = 0; i < 7; ++i) { Pd[i * 8] = 2.5; td[i] = 0.5 * paper_arm_theta_d_true[i]; }
@@ -247,7 +260,7 @@ int main(void) {
     paper_arm_x(in.q, paper_arm_theta_kb_true, in.x);
     for (i = 0; i < 3; ++i) { in.xd[i] = in.x[i] + u(-0.05, 0.05); in.xd_dot[i] = u(-1, 1); in.xd_ddot[i] = u(-3, 3); }
     if (k % 97 == 0) in.qd[1] = NAN;
-    st = paper_arm_ram_step(&s, &g, &in, &out);
+    st = paper_arm_ram_step(&s, &g, &in, &out, &work);
     if (st < 0 || st > 4) return 11;
     counts[st]++;
     if (k % 500 == 0 && paper_arm_ram_init(&s, td, tk, 0, D0, Pd, Pk) != 0) return 12;

@@ -104,3 +104,39 @@ def test_bad_arguments_fail(make_build):
         proc = subprocess.run([str(make_build), *args], capture_output=True, text=True, timeout=30)
         assert proc.returncode != 0, args
         assert proc.stderr.strip(), args
+
+
+MINIMAL = r"""
+#include <stdio.h>
+#include "{p}_gains.h"
+int main(void) {{
+  static {p}_ram_state s;
+  static {p}_ram_work work;
+  {p}_ram_gains g;
+  {p}_ram_inputs in = {{0}};
+  {p}_ram_outputs out;
+  {p}_ram_gains_default(&g);
+  if ({p}_ram_init_default(&s) != {P}_RAM_OK) return 3;
+  if ({p}_ram_step(&s, &g, &in, &out, &work) != {P}_RAM_OK) return 4;
+  if ({p}_ram_step(&s, &g, &in, &out, NULL) != {P}_RAM_ERR_ARGUMENT) return 5;
+  printf("ok %zu\n", sizeof work / sizeof(double));
+  return 0;
+}}
+"""
+
+
+@pytest.mark.parametrize("robot", ["paper_arm", "panda"])
+def test_the_files_the_readme_lists_suffice(robot, tmp_path):
+    """The embedding table's required files and the gains header, copied alone into a
+    folder, build a program that fills the shipped gains, inits and steps (the gains header
+    includes the default controller's header only, not the optional variants')."""
+    src = ROOT / "generated" / robot
+    for name in (f"{robot}_ram.h", f"{robot}_ram.c", f"{robot}_model.h", f"{robot}_model.c", f"{robot}_gains.h"):
+        shutil.copy(src / name, tmp_path / name)
+    (tmp_path / "main.c").write_text(MINIMAL.format(p=robot, P=robot.upper()))
+    exe = tmp_path / "minimal"
+    _run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O0", "-I", tmp_path, "-o", exe,
+          tmp_path / "main.c", tmp_path / f"{robot}_ram.c", tmp_path / f"{robot}_model.c", "-lm"], timeout=600)
+    out = _run([exe], timeout=60).stdout.split()
+    assert out[0] == "ok" and int(out[1]) == int(re.search(rf"#define {robot.upper()}_RAM_WORK_SIZE (\d+)",
+                                                          (src / f"{robot}_ram.h").read_text()).group(1))

@@ -154,6 +154,7 @@ def test_structured_c_equals_casadi(chain5, tag, chain5_lib, rng):
     g = gains_vector(sc)
     D = ctypes.POINTER(ctypes.c_double)
     ptr = lambda a: a.ctypes.data_as(D)  # noqa: E731
+    work = np.full(rec["work_size"], np.nan)   # the step's work memory: its contents on entry do not matter
     checked = 0
     for k in range(300):
         if k % 20 == 0:   # random inputs drive the paper's Euler laws away within tens of periods
@@ -161,7 +162,7 @@ def test_structured_c_equals_casadi(chain5, tag, chain5_lib, rng):
         u = _inputs(chain5, rng, k)
         s_ref, tau_ref, dg_ref = (np.asarray(v).ravel() for v in f(st, u, g))
         s_c, tau, dg = st.copy(), np.zeros(chain5.n), np.zeros(DL.size)
-        status = step(ptr(s_c), ptr(u), ptr(g), ptr(tau), ptr(dg))
+        status = step(ptr(s_c), ptr(u), ptr(g), ptr(tau), ptr(dg), ptr(work))
         if not np.isfinite(s_ref).all():
             assert status == 3
             continue

@@ -335,8 +335,9 @@ def test_stack_figure_bounds_the_measured_frames(header, tmp_path):
     minute each to optimize, so they are measured at -O0 only (planar4 measured at -O2: 23840
     and 27408 bytes, against 34144 and 39648 at -O0)."""
     stated = int(re.search(r"at most (\d+) bytes", header.read_text()).group(1))
+    assert stated <= 16384, stated    # the work arrays are the caller's work struct
     p = header.stem
-    for opt in ("-O0",) if header.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-Os"):
+    for opt in ("-O0",) if header.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-O3", "-Os"):
         frames, calls = _call_graph(header.with_suffix(".c"), opt, tmp_path)
         used = _deepest(f"{p}_step", frames, calls)
         assert used >= frames[f"{p}_step"] + frames[f"{p}_step_flat"] or opt != "-O0", (opt, used)
@@ -378,12 +379,14 @@ def test_readme_and_example_quote_the_headers_stack_figure():
 
 GAINS_PROBE = r"""
 #include <stdio.h>
+#include "paper_arm_ch.h"      /* before the gains header: its C-H functions too */
 #include "paper_arm_gains.h"
 #define DUMP(v, k) do { const double *d_ = (const double *)(v); int i_; \
   for (i_ = 0; i_ < (k); ++i_) printf("%.17g\n", d_[i_]); } while (0)
 int main(void) {
   paper_arm_ram_gains g; paper_arm_ram_state s; paper_arm_ch_gains gc; paper_arm_ch_state sc;
   paper_arm_ram_inputs in; paper_arm_ram_outputs out;
+  static paper_arm_ram_work work;
   if (sizeof g != sizeof(double) * PAPER_ARM_RAM_GAINS_SIZE) return 5;
   paper_arm_ram_gains_default(&g);
   paper_arm_ch_gains_default(&gc);
@@ -396,12 +399,12 @@ int main(void) {
   in.q[0] = 1.0471975511965976; in.q[1] = -1.5707963267948966; in.q[2] = -0.52359877559829882;
   in.x[0] = 0.76; in.x[1] = -0.09; in.x[2] = 0.51; in.xd[0] = 0.773; in.xd[1] = -0.1241; in.xd[2] = 0.5054;
   in.t = 7.0;
-  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out));   /* first command: exactly 0 */
+  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out, &work));   /* first command: exactly 0 */
   DUMP(out.tau, 3);
   g.nu = -1e-5;
-  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out));
+  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out, &work));
   g.nu = 0.0;
-  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out));
+  printf("%d\n", paper_arm_ram_step(&s, &g, &in, &out, &work));
   return 0;
 }
 """

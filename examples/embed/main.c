@@ -15,8 +15,9 @@
  * run (`ramgen simulate --scenario scenarios/paper.toml`) period for period.
  *
  * Only C99 and the generated headers are used; nothing allocates (the controller state is
- * one struct on the stack, about 1.7 kB; one step uses at most 11520 bytes of stack, the
- * figure paper_arm_ram.h states).
+ * one struct on the stack, about 1.7 kB, and its work memory another, PAPER_ARM_RAM_WORK_SIZE
+ * doubles; beyond them one step uses at most 7680 bytes of stack, the figure
+ * paper_arm_ram.h states).
  *
  * Usage: embed [--tau FILE] [--duration SECONDS]
  *   --tau FILE          write the commanded torque of every period to FILE, one line per
@@ -149,6 +150,7 @@ int main(int argc, char **argv) {
   double q[NJ] = {60.0 * (PI / 180.0), -90.0 * (PI / 180.0), -30.0 * (PI / 180.0)}; /* [rad] */
   double qd[NJ] = {0.0, 0.0, 0.0};                                                     /* [rad/s] */
   paper_arm_ram_state st;
+  paper_arm_ram_work work; /* the step's work memory: nothing in it carries between calls */
   paper_arm_ram_inputs in;
   paper_arm_ram_outputs out;
   metrics m;
@@ -201,7 +203,7 @@ int main(int argc, char **argv) {
     desired(in.t, in.xd, in.xd_dot, in.xd_ddot);
     /* STEP: on an error (NONFINITE_INPUT, NONFINITE_RESULT, ARGUMENT) the state is left
      * untouched and out.tau is 0; a real system would go to its safe stop here. */
-    rc = paper_arm_ram_step(&st, &GAINS, &in, &out);
+    rc = paper_arm_ram_step(&st, &GAINS, &in, &out, &work);
     if (rc != PAPER_ARM_RAM_OK) return fail("paper_arm_ram_step", rc, in.t);
     for (i = 0; i < NJ; ++i)
       if (!(fabs(out.tau[i]) <= TAU_MAX)) return fail("the torque limit check", -1, in.t);

@@ -16,7 +16,8 @@
  * `ramgen simulate --scenario scenarios/panda_weld.toml` period for period (to round-off).
  *
  * C99 and the generated headers only; nothing allocates.  The controller state is one
- * struct of PANDA_RAM_STATE_SIZE doubles (31 kB), static here; the step's stack use is the
+ * struct of PANDA_RAM_STATE_SIZE doubles (31 kB) and its work memory one of
+ * PANDA_RAM_WORK_SIZE doubles, both static here; beyond them the step's stack use is the
  * figure panda_ram.h states.
  *
  * Usage: panda_weld [--tau FILE] [--duration SECONDS]
@@ -82,6 +83,7 @@ static int fail(const char *what, int code, double t) {
 }
 
 static panda_ram_state st; /* 31 kB: static, not on a small real-time stack */
+static panda_ram_work work; /* the step's work memory: nothing in it carries between calls */
 
 int main(int argc, char **argv) {
   panda_plant_params plant = {
@@ -140,7 +142,7 @@ int main(int argc, char **argv) {
     if (rc != PANDA_OK) return fail("panda_x (tracker)", rc, in.t);
     desired(in.t, in.xd, in.xd_dot, in.xd_ddot);
     c0 = clock();
-    rc = panda_ram_step(&st, &gains, &in, &out);
+    rc = panda_ram_step(&st, &gains, &in, &out, &work);
     step_s += (double)(clock() - c0) / CLOCKS_PER_SEC;
     if (rc != PANDA_RAM_OK) return fail("panda_ram_step", rc, in.t);
     for (i = 0; i < NJ; ++i) {

@@ -26,6 +26,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x; }
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
@@ -279,7 +285,7 @@ static void casadi_mtimes_dense_7x7x1(const casadi_real* RAMGEN_RESTRICT x, cons
 }
 
 /* panda_Yk_trig */
-static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -719,7 +725,7 @@ static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_ch_resolution_trig */
-static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -10746,7 +10752,7 @@ static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_Ydr_trig */
-static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -13924,15 +13930,17 @@ static int panda_ch_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char panda_ch_work_is_flat[(sizeof(panda_ch_work) == PANDA_CH_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int panda_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                       double *diag) {
+                       double *diag, panda_ch_work *work) {
   const casadi_real *arg[15];
   casadi_real *res[14];
   casadi_int iw[1];
-  casadi_real w[7094];
-  double prev[63];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PANDA_CH_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PANDA_CH_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 7; ++k) tau[k] = 0.0;
   for (k = 0; k < 38; ++k) diag[k] = 0.0;
   if (!panda_ch_finite(inputs, 39) || !panda_ch_finite(gains, 2312) ||
@@ -13954,9 +13962,9 @@ int panda_ch_step_flat(double *state, const double *inputs, const double *gains,
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (panda_ch_step_kernel(arg, res, iw, w, 0) != 0 || !panda_ch_finite(state, 63) ||
+  if (panda_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !panda_ch_finite(state, 63) ||
       !panda_ch_finite(tau, 7) || !panda_ch_finite(diag, 38)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 63);   /* the state as it was */
     for (k = 0; k < 7; ++k) tau[k] = 0.0;
     for (k = 0; k < 38; ++k) diag[k] = 0.0;
     return PANDA_CH_ERR_NONFINITE_RESULT;
@@ -13965,10 +13973,15 @@ int panda_ch_step_flat(double *state, const double *inputs, const double *gains,
 }
 
 int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inputs *in,
-                  panda_ch_outputs *out) {
-  double zs[63], zg[2312], zi[39], tau[7], diag[38];
+                  panda_ch_outputs *out, panda_ch_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PANDA_CH_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PANDA_CH_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 43);
   memcpy(zs + 43, s->theta_k, sizeof(double) * 20);
 
@@ -13990,8 +14003,8 @@ int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inp
   memcpy(zi + 27, in->xd_dot, sizeof(double) * 6);
   memcpy(zi + 33, in->xd_ddot, sizeof(double) * 6);
 
-  status = panda_ch_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = panda_ch_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 7);
   memcpy(out->sigma, diag + 0, sizeof(double) * 2);
   memcpy(out->damping, diag + 2, sizeof(double) * 2);
   memcpy(out->mu, diag + 4, sizeof(double) * 2);

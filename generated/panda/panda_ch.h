@@ -30,9 +30,12 @@ extern "C" {
  * calls), with panda_ch.h and panda_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 84480 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PANDA_CH_STATE_SIZE doubles) and a work struct (PANDA_CH_WORK_SIZE
+ * doubles, 76928 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 11776 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (panda_ch_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -66,6 +69,7 @@ extern "C" {
 #define PANDA_CH_GAINS_SIZE 2312
 #define PANDA_CH_INPUTS_SIZE 39
 #define PANDA_CH_DIAG_SIZE 38
+#define PANDA_CH_WORK_SIZE 9616
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -112,6 +116,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } panda_ch_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[7094]; /* the kernel's work vector */
+  double prev[63]; /* the state on entry (restored on a non-finite result) */
+  double state[63]; /* panda_ch_step: the state as a flat vector */
+  double gains[2312]; /* panda_ch_step: the gains as a flat vector */
+  double inputs[39]; /* panda_ch_step: the inputs as a flat vector */
+  double tau[7]; /* panda_ch_step: the command */
+  double diag[38]; /* panda_ch_step: the diagnostics as a flat vector */
+} panda_ch_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (C-H has no other state).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -122,14 +138,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int panda_ch_init(panda_ch_state *s, const double *theta_d0, const double *theta_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inputs *in,
-                  panda_ch_outputs *out);
+                  panda_ch_outputs *out, panda_ch_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 7 doubles, diag: 38 doubles. */
+ * updated in place.  tau: 7 doubles, diag: 38 doubles; work as for
+ * panda_ch_step (any PANDA_CH_WORK_SIZE doubles, suitably aligned, will do). */
 int panda_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                       double *diag);
+                       double *diag, panda_ch_work *work);
 
 #ifdef __cplusplus
 }

@@ -16,13 +16,12 @@
  *   <controller>_gains_default(g)   fills a gains struct;
  *   <controller>_init_default(s)    calls <controller>_init with the scenario's estimates.
  * Header-only (static inline functions): include it where the gains are filled; it adds
- * no source to link. */
+ * no source to link.  It includes panda_ram.h; the functions of another variant
+ * are defined where that variant's header is included before this file. */
 
 #include <string.h>
 
 #include "panda_ram.h"
-#include "panda_ram_paper.h"
-#include "panda_ch.h"
 
 /* panda_ram (ram_default) */
 static inline void panda_ram_gains_default(panda_ram_gains *g) {
@@ -77,7 +76,8 @@ static inline int panda_ram_init_default(panda_ram_state *s) {
   return panda_ram_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
 
-/* panda_ram_paper (ram_paper) */
+/* panda_ram_paper (ram_paper): present where panda_ram_paper.h is included before this file */
+#ifdef PANDA_RAM_PAPER_H
 static inline void panda_ram_paper_gains_default(panda_ram_paper_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -123,8 +123,10 @@ static inline int panda_ram_paper_init_default(panda_ram_paper_state *s) {
   static const double P_k0[400] = {1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5};
   return panda_ram_paper_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
+#endif /* PANDA_RAM_PAPER_H */
 
-/* panda_ch (ch) */
+/* panda_ch (ch): present where panda_ch.h is included before this file */
+#ifdef PANDA_CH_H
 static inline void panda_ch_gains_default(panda_ch_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -146,5 +148,6 @@ static inline int panda_ch_init_default(panda_ch_state *s) {
   static const double theta_k0[20] = {0.0, 0.0, 0.0, -0.348, 0.0908, 0.0, -0.0908, 0.422, 0.0, 0.0, 0.0, 0.0968, -0.425, 0.0368, 0.0368, 0.0, 0.0, 0.0, 0.364, 0.672};
   return panda_ch_init(s, theta_d0, theta_k0);
 }
+#endif /* PANDA_CH_H */
 
 #endif /* PANDA_GAINS_H */

@@ -26,6 +26,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
 static const casadi_real ramgen_zeros[42];
@@ -24197,7 +24203,7 @@ int panda_Yk_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, 
 }
 
 /* panda_dM_slices */
-static int ramgen_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -30771,7 +30777,7 @@ static int ramgen_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 /* panda_Yk_eval */
-static int ramgen_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26;

@@ -30,9 +30,12 @@ extern "C" {
  * calls), with panda_ram.h and panda_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 209152 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PANDA_RAM_STATE_SIZE doubles) and a work struct (PANDA_RAM_WORK_SIZE
+ * doubles, 192168 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 15360 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (panda_ram_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -76,6 +79,7 @@ extern "C" {
 #define PANDA_RAM_GAINS_SIZE 185
 #define PANDA_RAM_INPUTS_SIZE 39
 #define PANDA_RAM_DIAG_SIZE 38
+#define PANDA_RAM_WORK_SIZE 24021
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -160,6 +164,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } panda_ram_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[15928]; /* the kernel's work vector */
+  double prev[3912]; /* the state on entry (restored on a non-finite result) */
+  double state[3912]; /* panda_ram_step: the state as a flat vector */
+  double gains[185]; /* panda_ram_step: the gains as a flat vector */
+  double inputs[39]; /* panda_ram_step: the inputs as a flat vector */
+  double tau[7]; /* panda_ram_step: the command */
+  double diag[38]; /* panda_ram_step: the diagnostics as a flat vector */
+} panda_ram_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (theta_dk0 may be NULL: theta_dk(theta_d0, theta_k0)).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -174,14 +190,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int panda_ram_init(panda_ram_state *s, const double *theta_d0, const double *theta_k0, const double *theta_dk0, const double *D0, const double *P_d0, const double *P_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int panda_ram_step(panda_ram_state *s, const panda_ram_gains *g, const panda_ram_inputs *in,
-                   panda_ram_outputs *out);
+                   panda_ram_outputs *out, panda_ram_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 7 doubles, diag: 38 doubles. */
+ * updated in place.  tau: 7 doubles, diag: 38 doubles; work as for
+ * panda_ram_step (any PANDA_RAM_WORK_SIZE doubles, suitably aligned, will do). */
 int panda_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                        double *diag);
+                        double *diag, panda_ram_work *work);
 
 #ifdef __cplusplus
 }

@@ -27,6 +27,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x; }
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
@@ -840,7 +846,7 @@ static void casadi_mtimes_dense_7x7x1(const casadi_real* RAMGEN_RESTRICT x, cons
 }
 
 /* panda_Yk_trig */
-static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -1280,7 +1286,7 @@ static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_ram_paper_resolution_trig */
-static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -11446,7 +11452,7 @@ static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_Ydr_trig */
-static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -14439,7 +14445,7 @@ static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_dM_products_trig */
-static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -21488,7 +21494,7 @@ static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_Ya_trig */
-static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -22646,7 +22652,7 @@ static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* panda_Yb_trig */
-static int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -24570,15 +24576,17 @@ static int panda_ram_paper_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char panda_ram_paper_work_is_flat[(sizeof(panda_ram_paper_work) == PANDA_RAM_PAPER_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int panda_ram_paper_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                              double *diag) {
+                              double *diag, panda_ram_paper_work *work) {
   const casadi_real *arg[15];
   casadi_real *res[14];
   casadi_int iw[1];
-  casadi_real w[21049];
-  double prev[3891];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PANDA_RAM_PAPER_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PANDA_RAM_PAPER_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 7; ++k) tau[k] = 0.0;
   for (k = 0; k < 38; ++k) diag[k] = 0.0;
   if (!panda_ram_paper_finite(inputs, 39) || !panda_ram_paper_finite(gains, 179) ||
@@ -24623,9 +24631,9 @@ int panda_ram_paper_step_flat(double *state, const double *inputs, const double 
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (panda_ram_paper_step_kernel(arg, res, iw, w, 0) != 0 || !panda_ram_paper_finite(state, 3891) ||
+  if (panda_ram_paper_step_kernel(arg, res, iw, work->w, 0) != 0 || !panda_ram_paper_finite(state, 3891) ||
       !panda_ram_paper_finite(tau, 7) || !panda_ram_paper_finite(diag, 38)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 3891);   /* the state as it was */
     for (k = 0; k < 7; ++k) tau[k] = 0.0;
     for (k = 0; k < 38; ++k) diag[k] = 0.0;
     return PANDA_RAM_PAPER_ERR_NONFINITE_RESULT;
@@ -24634,10 +24642,15 @@ int panda_ram_paper_step_flat(double *state, const double *inputs, const double 
 }
 
 int panda_ram_paper_step(panda_ram_paper_state *s, const panda_ram_paper_gains *g, const panda_ram_paper_inputs *in,
-                         panda_ram_paper_outputs *out) {
-  double zs[3891], zg[179], zi[39], tau[7], diag[38];
+                         panda_ram_paper_outputs *out, panda_ram_paper_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PANDA_RAM_PAPER_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PANDA_RAM_PAPER_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 43);
   memcpy(zs + 43, s->theta_k, sizeof(double) * 20);
   memcpy(zs + 63, s->theta_dk, sizeof(double) * 820);
@@ -24689,8 +24702,8 @@ int panda_ram_paper_step(panda_ram_paper_state *s, const panda_ram_paper_gains *
   memcpy(zi + 27, in->xd_dot, sizeof(double) * 6);
   memcpy(zi + 33, in->xd_ddot, sizeof(double) * 6);
 
-  status = panda_ram_paper_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = panda_ram_paper_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 7);
   memcpy(out->sigma, diag + 0, sizeof(double) * 2);
   memcpy(out->damping, diag + 2, sizeof(double) * 2);
   memcpy(out->mu, diag + 4, sizeof(double) * 2);

@@ -24,6 +24,7 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
   double q[7], qd[7], st[3912], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
+  panda_ram_work work;   /* the step's work memory (PANDA_RAM_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -86,7 +87,7 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
     memcpy(in + 21, w + 1, sizeof(double) * 18);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = panda_ram_step_flat(st, in, gains, tau, diag);
+    status = panda_ram_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 7, diag, sizeof diag);
     memcpy(y + 45, xt, sizeof xt);
@@ -122,6 +123,7 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
   double q[7], qd[7], st[3891], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
+  panda_ram_paper_work work;   /* the step's work memory (PANDA_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -184,7 +186,7 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
     memcpy(in + 21, w + 1, sizeof(double) * 18);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = panda_ram_paper_step_flat(st, in, gains, tau, diag);
+    status = panda_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 7, diag, sizeof diag);
     memcpy(y + 45, xt, sizeof xt);
@@ -220,6 +222,7 @@ long panda_ch_simulate_sensed(long periods, int substeps, int vision_every, int 
   double q[7], qd[7], st[63], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
+  panda_ch_work work;   /* the step's work memory (PANDA_CH_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -282,7 +285,7 @@ long panda_ch_simulate_sensed(long periods, int substeps, int vision_every, int 
     memcpy(in + 21, w + 1, sizeof(double) * 18);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = panda_ch_step_flat(st, in, gains, tau, diag);
+    status = panda_ch_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 7, diag, sizeof diag);
     memcpy(y + 45, xt, sizeof xt);

@@ -1785,15 +1785,17 @@ static int paper_arm_ch_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char paper_arm_ch_work_is_flat[(sizeof(paper_arm_ch_work) == PAPER_ARM_CH_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int paper_arm_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                           double *diag) {
+                           double *diag, paper_arm_ch_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[125];
-  double prev[13];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PAPER_ARM_CH_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PAPER_ARM_CH_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 3; ++k) tau[k] = 0.0;
   for (k = 0; k < 18; ++k) diag[k] = 0.0;
   if (!paper_arm_ch_finite(inputs, 19) || !paper_arm_ch_finite(gains, 102) ||
@@ -1814,9 +1816,9 @@ int paper_arm_ch_step_flat(double *state, const double *inputs, const double *ga
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (paper_arm_ch_step_kernel(arg, res, iw, w, 0) != 0 || !paper_arm_ch_finite(state, 13) ||
+  if (paper_arm_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !paper_arm_ch_finite(state, 13) ||
       !paper_arm_ch_finite(tau, 3) || !paper_arm_ch_finite(diag, 18)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 13);   /* the state as it was */
     for (k = 0; k < 3; ++k) tau[k] = 0.0;
     for (k = 0; k < 18; ++k) diag[k] = 0.0;
     return PAPER_ARM_CH_ERR_NONFINITE_RESULT;
@@ -1825,10 +1827,15 @@ int paper_arm_ch_step_flat(double *state, const double *inputs, const double *ga
 }
 
 int paper_arm_ch_step(paper_arm_ch_state *s, const paper_arm_ch_gains *g, const paper_arm_ch_inputs *in,
-                      paper_arm_ch_outputs *out) {
-  double zs[13], zg[102], zi[19], tau[3], diag[18];
+                      paper_arm_ch_outputs *out, paper_arm_ch_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PAPER_ARM_CH_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PAPER_ARM_CH_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 7);
   memcpy(zs + 7, s->theta_k, sizeof(double) * 6);
 
@@ -1849,8 +1856,8 @@ int paper_arm_ch_step(paper_arm_ch_state *s, const paper_arm_ch_gains *g, const 
   memcpy(zi + 13, in->xd_dot, sizeof(double) * 3);
   memcpy(zi + 16, in->xd_ddot, sizeof(double) * 3);
 
-  status = paper_arm_ch_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = paper_arm_ch_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 3);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

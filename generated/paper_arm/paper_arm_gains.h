@@ -16,13 +16,12 @@
  *   <controller>_gains_default(g)   fills a gains struct;
  *   <controller>_init_default(s)    calls <controller>_init with the scenario's estimates.
  * Header-only (static inline functions): include it where the gains are filled; it adds
- * no source to link. */
+ * no source to link.  It includes paper_arm_ram.h; the functions of another variant
+ * are defined where that variant's header is included before this file. */
 
 #include <string.h>
 
 #include "paper_arm_ram.h"
-#include "paper_arm_ram_paper.h"
-#include "paper_arm_ch.h"
 
 /* paper_arm_ram (ram_default) */
 static inline void paper_arm_ram_gains_default(paper_arm_ram_gains *g) {
@@ -74,7 +73,8 @@ static inline int paper_arm_ram_init_default(paper_arm_ram_state *s) {
   return paper_arm_ram_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
 
-/* paper_arm_ram_paper (ram_paper) */
+/* paper_arm_ram_paper (ram_paper): present where paper_arm_ram_paper.h is included before this file */
+#ifdef PAPER_ARM_RAM_PAPER_H
 static inline void paper_arm_ram_paper_gains_default(paper_arm_ram_paper_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -117,8 +117,10 @@ static inline int paper_arm_ram_paper_init_default(paper_arm_ram_paper_state *s)
   static const double P_k0[36] = {1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5};
   return paper_arm_ram_paper_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
+#endif /* PAPER_ARM_RAM_PAPER_H */
 
-/* paper_arm_ch (ch) */
+/* paper_arm_ch (ch): present where paper_arm_ch.h is included before this file */
+#ifdef PAPER_ARM_CH_H
 static inline void paper_arm_ch_gains_default(paper_arm_ch_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -139,5 +141,6 @@ static inline int paper_arm_ch_init_default(paper_arm_ch_state *s) {
   static const double theta_k0[6] = {0.6, 0.5, 0.2, 0.05, 0.2, 0.1};
   return paper_arm_ch_init(s, theta_d0, theta_k0);
 }
+#endif /* PAPER_ARM_CH_H */
 
 #endif /* PAPER_ARM_GAINS_H */

@@ -6045,15 +6045,17 @@ static int paper_arm_ram_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char paper_arm_ram_work_is_flat[(sizeof(paper_arm_ram_work) == PAPER_ARM_RAM_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int paper_arm_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                            double *diag) {
+                            double *diag, paper_arm_ram_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[384];
-  double prev[217];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PAPER_ARM_RAM_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PAPER_ARM_RAM_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 3; ++k) tau[k] = 0.0;
   for (k = 0; k < 18; ++k) diag[k] = 0.0;
   if (!paper_arm_ram_finite(inputs, 19) || !paper_arm_ram_finite(gains, 61) ||
@@ -6099,9 +6101,9 @@ int paper_arm_ram_step_flat(double *state, const double *inputs, const double *g
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (paper_arm_ram_step_kernel(arg, res, iw, w, 0) != 0 || !paper_arm_ram_finite(state, 217) ||
+  if (paper_arm_ram_step_kernel(arg, res, iw, work->w, 0) != 0 || !paper_arm_ram_finite(state, 217) ||
       !paper_arm_ram_finite(tau, 3) || !paper_arm_ram_finite(diag, 18)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 217);   /* the state as it was */
     for (k = 0; k < 3; ++k) tau[k] = 0.0;
     for (k = 0; k < 18; ++k) diag[k] = 0.0;
     return PAPER_ARM_RAM_ERR_NONFINITE_RESULT;
@@ -6110,10 +6112,15 @@ int paper_arm_ram_step_flat(double *state, const double *inputs, const double *g
 }
 
 int paper_arm_ram_step(paper_arm_ram_state *s, const paper_arm_ram_gains *g, const paper_arm_ram_inputs *in,
-                       paper_arm_ram_outputs *out) {
-  double zs[217], zg[61], zi[19], tau[3], diag[18];
+                       paper_arm_ram_outputs *out, paper_arm_ram_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PAPER_ARM_RAM_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PAPER_ARM_RAM_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 7);
   memcpy(zs + 7, s->theta_k, sizeof(double) * 6);
   memcpy(zs + 13, s->theta_dk, sizeof(double) * 36);
@@ -6171,8 +6178,8 @@ int paper_arm_ram_step(paper_arm_ram_state *s, const paper_arm_ram_gains *g, con
   memcpy(zi + 13, in->xd_dot, sizeof(double) * 3);
   memcpy(zi + 16, in->xd_ddot, sizeof(double) * 3);
 
-  status = paper_arm_ram_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = paper_arm_ram_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 3);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

@@ -30,9 +30,12 @@ extern "C" {
  * calls), with paper_arm_ram.h and paper_arm_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 11520 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PAPER_ARM_RAM_STATE_SIZE doubles) and a work struct (PAPER_ARM_RAM_WORK_SIZE
+ * doubles, 4288 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 7680 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (paper_arm_ram_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -73,6 +76,7 @@ extern "C" {
 #define PAPER_ARM_RAM_GAINS_SIZE 61
 #define PAPER_ARM_RAM_INPUTS_SIZE 19
 #define PAPER_ARM_RAM_DIAG_SIZE 18
+#define PAPER_ARM_RAM_WORK_SIZE 536
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -155,6 +159,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } paper_arm_ram_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[1]; /* the kernel's work vector */
+  double prev[217]; /* the state on entry (restored on a non-finite result) */
+  double state[217]; /* paper_arm_ram_step: the state as a flat vector */
+  double gains[61]; /* paper_arm_ram_step: the gains as a flat vector */
+  double inputs[19]; /* paper_arm_ram_step: the inputs as a flat vector */
+  double tau[3]; /* paper_arm_ram_step: the command */
+  double diag[18]; /* paper_arm_ram_step: the diagnostics as a flat vector */
+} paper_arm_ram_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (theta_dk0 may be NULL: theta_dk(theta_d0, theta_k0)).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -169,14 +185,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int paper_arm_ram_init(paper_arm_ram_state *s, const double *theta_d0, const double *theta_k0, const double *theta_dk0, const double *D0, const double *P_d0, const double *P_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int paper_arm_ram_step(paper_arm_ram_state *s, const paper_arm_ram_gains *g, const paper_arm_ram_inputs *in,
-                       paper_arm_ram_outputs *out);
+                       paper_arm_ram_outputs *out, paper_arm_ram_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 3 doubles, diag: 18 doubles. */
+ * updated in place.  tau: 3 doubles, diag: 18 doubles; work as for
+ * paper_arm_ram_step (any PAPER_ARM_RAM_WORK_SIZE doubles, suitably aligned, will do). */
 int paper_arm_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                            double *diag);
+                            double *diag, paper_arm_ram_work *work);
 
 #ifdef __cplusplus
 }

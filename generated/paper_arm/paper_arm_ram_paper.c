@@ -6393,15 +6393,17 @@ static int paper_arm_ram_paper_finite_copy(const double *v, double *out, int k) 
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char paper_arm_ram_paper_work_is_flat[(sizeof(paper_arm_ram_paper_work) == PAPER_ARM_RAM_PAPER_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int paper_arm_ram_paper_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                                  double *diag) {
+                                  double *diag, paper_arm_ram_paper_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[388];
-  double prev[211];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PAPER_ARM_RAM_PAPER_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PAPER_ARM_RAM_PAPER_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 3; ++k) tau[k] = 0.0;
   for (k = 0; k < 18; ++k) diag[k] = 0.0;
   if (!paper_arm_ram_paper_finite(inputs, 19) || !paper_arm_ram_paper_finite(gains, 55) ||
@@ -6441,9 +6443,9 @@ int paper_arm_ram_paper_step_flat(double *state, const double *inputs, const dou
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (paper_arm_ram_paper_step_kernel(arg, res, iw, w, 0) != 0 || !paper_arm_ram_paper_finite(state, 211) ||
+  if (paper_arm_ram_paper_step_kernel(arg, res, iw, work->w, 0) != 0 || !paper_arm_ram_paper_finite(state, 211) ||
       !paper_arm_ram_paper_finite(tau, 3) || !paper_arm_ram_paper_finite(diag, 18)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 211);   /* the state as it was */
     for (k = 0; k < 3; ++k) tau[k] = 0.0;
     for (k = 0; k < 18; ++k) diag[k] = 0.0;
     return PAPER_ARM_RAM_PAPER_ERR_NONFINITE_RESULT;
@@ -6452,10 +6454,15 @@ int paper_arm_ram_paper_step_flat(double *state, const double *inputs, const dou
 }
 
 int paper_arm_ram_paper_step(paper_arm_ram_paper_state *s, const paper_arm_ram_paper_gains *g, const paper_arm_ram_paper_inputs *in,
-                             paper_arm_ram_paper_outputs *out) {
-  double zs[211], zg[55], zi[19], tau[3], diag[18];
+                             paper_arm_ram_paper_outputs *out, paper_arm_ram_paper_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PAPER_ARM_RAM_PAPER_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PAPER_ARM_RAM_PAPER_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 7);
   memcpy(zs + 7, s->theta_k, sizeof(double) * 6);
   memcpy(zs + 13, s->theta_dk, sizeof(double) * 36);
@@ -6505,8 +6512,8 @@ int paper_arm_ram_paper_step(paper_arm_ram_paper_state *s, const paper_arm_ram_p
   memcpy(zi + 13, in->xd_dot, sizeof(double) * 3);
   memcpy(zi + 16, in->xd_ddot, sizeof(double) * 3);
 
-  status = paper_arm_ram_paper_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = paper_arm_ram_paper_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 3);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

@@ -24,6 +24,7 @@ long paper_arm_ram_simulate_sensed(long periods, int substeps, int vision_every,
   double q[3], qd[3], st[217], xt[3], cam[3];
   double line[64][3], qm[3], vm[3], qprev[3];
   double in[19], tau[3], diag[18];
+  paper_arm_ram_work work;   /* the step's work memory (PAPER_ARM_RAM_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -86,7 +87,7 @@ long paper_arm_ram_simulate_sensed(long periods, int substeps, int vision_every,
     memcpy(in + 10, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = paper_arm_ram_step_flat(st, in, gains, tau, diag);
+    status = paper_arm_ram_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 3, diag, sizeof diag);
     memcpy(y + 21, xt, sizeof xt);
@@ -122,6 +123,7 @@ long paper_arm_ram_paper_simulate_sensed(long periods, int substeps, int vision_
   double q[3], qd[3], st[211], xt[3], cam[3];
   double line[64][3], qm[3], vm[3], qprev[3];
   double in[19], tau[3], diag[18];
+  paper_arm_ram_paper_work work;   /* the step's work memory (PAPER_ARM_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -184,7 +186,7 @@ long paper_arm_ram_paper_simulate_sensed(long periods, int substeps, int vision_
     memcpy(in + 10, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = paper_arm_ram_paper_step_flat(st, in, gains, tau, diag);
+    status = paper_arm_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 3, diag, sizeof diag);
     memcpy(y + 21, xt, sizeof xt);
@@ -220,6 +222,7 @@ long paper_arm_ch_simulate_sensed(long periods, int substeps, int vision_every, 
   double q[3], qd[3], st[13], xt[3], cam[3];
   double line[64][3], qm[3], vm[3], qprev[3];
   double in[19], tau[3], diag[18];
+  paper_arm_ch_work work;   /* the step's work memory (PAPER_ARM_CH_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -282,7 +285,7 @@ long paper_arm_ch_simulate_sensed(long periods, int substeps, int vision_every, 
     memcpy(in + 10, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = paper_arm_ch_step_flat(st, in, gains, tau, diag);
+    status = paper_arm_ch_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 3, diag, sizeof diag);
     memcpy(y + 21, xt, sizeof xt);

@@ -30,9 +30,12 @@ extern "C" {
  * calls), with planar2_ch.h and planar2_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 2816 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PLANAR2_CH_STATE_SIZE doubles) and a work struct (PLANAR2_CH_WORK_SIZE
+ * doubles, 680 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 3840 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (planar2_ch_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -62,6 +65,7 @@ extern "C" {
 #define PLANAR2_CH_GAINS_SIZE 41
 #define PLANAR2_CH_INPUTS_SIZE 13
 #define PLANAR2_CH_DIAG_SIZE 14
+#define PLANAR2_CH_WORK_SIZE 85
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -107,6 +111,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } planar2_ch_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[1]; /* the kernel's work vector */
+  double prev[7]; /* the state on entry (restored on a non-finite result) */
+  double state[7]; /* planar2_ch_step: the state as a flat vector */
+  double gains[41]; /* planar2_ch_step: the gains as a flat vector */
+  double inputs[13]; /* planar2_ch_step: the inputs as a flat vector */
+  double tau[2]; /* planar2_ch_step: the command */
+  double diag[14]; /* planar2_ch_step: the diagnostics as a flat vector */
+} planar2_ch_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (C-H has no other state).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -117,14 +133,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int planar2_ch_init(planar2_ch_state *s, const double *theta_d0, const double *theta_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int planar2_ch_step(planar2_ch_state *s, const planar2_ch_gains *g, const planar2_ch_inputs *in,
-                    planar2_ch_outputs *out);
+                    planar2_ch_outputs *out, planar2_ch_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 2 doubles, diag: 14 doubles. */
+ * updated in place.  tau: 2 doubles, diag: 14 doubles; work as for
+ * planar2_ch_step (any PLANAR2_CH_WORK_SIZE doubles, suitably aligned, will do). */
 int planar2_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                         double *diag);
+                         double *diag, planar2_ch_work *work);
 
 #ifdef __cplusplus
 }

@@ -2124,15 +2124,17 @@ static int planar2_ram_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar2_ram_work_is_flat[(sizeof(planar2_ram_work) == PLANAR2_RAM_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar2_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                          double *diag) {
+                          double *diag, planar2_ram_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[148];
-  double prev[80];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR2_RAM_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR2_RAM_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 2; ++k) tau[k] = 0.0;
   for (k = 0; k < 14; ++k) diag[k] = 0.0;
   if (!planar2_ram_finite(inputs, 13) || !planar2_ram_finite(gains, 40) ||
@@ -2173,9 +2175,9 @@ int planar2_ram_step_flat(double *state, const double *inputs, const double *gai
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar2_ram_step_kernel(arg, res, iw, w, 0) != 0 || !planar2_ram_finite(state, 80) ||
+  if (planar2_ram_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar2_ram_finite(state, 80) ||
       !planar2_ram_finite(tau, 2) || !planar2_ram_finite(diag, 14)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 80);   /* the state as it was */
     for (k = 0; k < 2; ++k) tau[k] = 0.0;
     for (k = 0; k < 14; ++k) diag[k] = 0.0;
     return PLANAR2_RAM_ERR_NONFINITE_RESULT;
@@ -2184,10 +2186,15 @@ int planar2_ram_step_flat(double *state, const double *inputs, const double *gai
 }
 
 int planar2_ram_step(planar2_ram_state *s, const planar2_ram_gains *g, const planar2_ram_inputs *in,
-                     planar2_ram_outputs *out) {
-  double zs[80], zg[40], zi[13], tau[2], diag[14];
+                     planar2_ram_outputs *out, planar2_ram_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR2_RAM_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR2_RAM_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 5);
   memcpy(zs + 5, s->theta_k, sizeof(double) * 2);
   memcpy(zs + 7, s->theta_dk, sizeof(double) * 6);
@@ -2240,8 +2247,8 @@ int planar2_ram_step(planar2_ram_state *s, const planar2_ram_gains *g, const pla
   memcpy(zi + 9, in->xd_dot, sizeof(double) * 2);
   memcpy(zi + 11, in->xd_ddot, sizeof(double) * 2);
 
-  status = planar2_ram_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar2_ram_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 2);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

@@ -2042,15 +2042,17 @@ static int planar2_ram_paper_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar2_ram_paper_work_is_flat[(sizeof(planar2_ram_paper_work) == PLANAR2_RAM_PAPER_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar2_ram_paper_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                                double *diag) {
+                                double *diag, planar2_ram_paper_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[143];
-  double prev[78];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR2_RAM_PAPER_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR2_RAM_PAPER_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 2; ++k) tau[k] = 0.0;
   for (k = 0; k < 14; ++k) diag[k] = 0.0;
   if (!planar2_ram_paper_finite(inputs, 13) || !planar2_ram_paper_finite(gains, 37) ||
@@ -2088,9 +2090,9 @@ int planar2_ram_paper_step_flat(double *state, const double *inputs, const doubl
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar2_ram_paper_step_kernel(arg, res, iw, w, 0) != 0 || !planar2_ram_paper_finite(state, 78) ||
+  if (planar2_ram_paper_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar2_ram_paper_finite(state, 78) ||
       !planar2_ram_paper_finite(tau, 2) || !planar2_ram_paper_finite(diag, 14)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 78);   /* the state as it was */
     for (k = 0; k < 2; ++k) tau[k] = 0.0;
     for (k = 0; k < 14; ++k) diag[k] = 0.0;
     return PLANAR2_RAM_PAPER_ERR_NONFINITE_RESULT;
@@ -2099,10 +2101,15 @@ int planar2_ram_paper_step_flat(double *state, const double *inputs, const doubl
 }
 
 int planar2_ram_paper_step(planar2_ram_paper_state *s, const planar2_ram_paper_gains *g, const planar2_ram_paper_inputs *in,
-                           planar2_ram_paper_outputs *out) {
-  double zs[78], zg[37], zi[13], tau[2], diag[14];
+                           planar2_ram_paper_outputs *out, planar2_ram_paper_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR2_RAM_PAPER_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR2_RAM_PAPER_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 5);
   memcpy(zs + 5, s->theta_k, sizeof(double) * 2);
   memcpy(zs + 7, s->theta_dk, sizeof(double) * 6);
@@ -2151,8 +2158,8 @@ int planar2_ram_paper_step(planar2_ram_paper_state *s, const planar2_ram_paper_g
   memcpy(zi + 9, in->xd_dot, sizeof(double) * 2);
   memcpy(zi + 11, in->xd_ddot, sizeof(double) * 2);
 
-  status = planar2_ram_paper_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar2_ram_paper_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 2);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

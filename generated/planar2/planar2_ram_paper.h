@@ -30,9 +30,12 @@ extern "C" {
  * calls), with planar2_ram_paper.h and planar2_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 5120 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PLANAR2_RAM_PAPER_STATE_SIZE doubles) and a work struct (PLANAR2_RAM_PAPER_WORK_SIZE
+ * doubles, 1784 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 4864 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (planar2_ram_paper_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -72,6 +75,7 @@ extern "C" {
 #define PLANAR2_RAM_PAPER_GAINS_SIZE 37
 #define PLANAR2_RAM_PAPER_INPUTS_SIZE 13
 #define PLANAR2_RAM_PAPER_DIAG_SIZE 14
+#define PLANAR2_RAM_PAPER_WORK_SIZE 223
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -145,6 +149,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } planar2_ram_paper_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[1]; /* the kernel's work vector */
+  double prev[78]; /* the state on entry (restored on a non-finite result) */
+  double state[78]; /* planar2_ram_paper_step: the state as a flat vector */
+  double gains[37]; /* planar2_ram_paper_step: the gains as a flat vector */
+  double inputs[13]; /* planar2_ram_paper_step: the inputs as a flat vector */
+  double tau[2]; /* planar2_ram_paper_step: the command */
+  double diag[14]; /* planar2_ram_paper_step: the diagnostics as a flat vector */
+} planar2_ram_paper_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (theta_dk0 may be NULL: theta_dk(theta_d0, theta_k0)).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -159,14 +175,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int planar2_ram_paper_init(planar2_ram_paper_state *s, const double *theta_d0, const double *theta_k0, const double *theta_dk0, const double *D0, const double *P_d0, const double *P_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int planar2_ram_paper_step(planar2_ram_paper_state *s, const planar2_ram_paper_gains *g, const planar2_ram_paper_inputs *in,
-                           planar2_ram_paper_outputs *out);
+                           planar2_ram_paper_outputs *out, planar2_ram_paper_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 2 doubles, diag: 14 doubles. */
+ * updated in place.  tau: 2 doubles, diag: 14 doubles; work as for
+ * planar2_ram_paper_step (any PLANAR2_RAM_PAPER_WORK_SIZE doubles, suitably aligned, will do). */
 int planar2_ram_paper_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                                double *diag);
+                                double *diag, planar2_ram_paper_work *work);
 
 #ifdef __cplusplus
 }

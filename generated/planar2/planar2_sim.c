@@ -24,6 +24,7 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
   double q[2], qd[2], st[80], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
+  planar2_ram_work work;   /* the step's work memory (PLANAR2_RAM_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -86,7 +87,7 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
     memcpy(in + 7, w + 1, sizeof(double) * 6);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar2_ram_step_flat(st, in, gains, tau, diag);
+    status = planar2_ram_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 2, diag, sizeof diag);
     memcpy(y + 16, xt, sizeof xt);
@@ -122,6 +123,7 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
   double q[2], qd[2], st[78], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
+  planar2_ram_paper_work work;   /* the step's work memory (PLANAR2_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -184,7 +186,7 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
     memcpy(in + 7, w + 1, sizeof(double) * 6);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar2_ram_paper_step_flat(st, in, gains, tau, diag);
+    status = planar2_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 2, diag, sizeof diag);
     memcpy(y + 16, xt, sizeof xt);
@@ -220,6 +222,7 @@ long planar2_ch_simulate_sensed(long periods, int substeps, int vision_every, in
   double q[2], qd[2], st[7], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
+  planar2_ch_work work;   /* the step's work memory (PLANAR2_CH_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -282,7 +285,7 @@ long planar2_ch_simulate_sensed(long periods, int substeps, int vision_every, in
     memcpy(in + 7, w + 1, sizeof(double) * 6);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar2_ch_step_flat(st, in, gains, tau, diag);
+    status = planar2_ch_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 2, diag, sizeof diag);
     memcpy(y + 16, xt, sizeof xt);

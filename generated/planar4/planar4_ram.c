@@ -14456,15 +14456,17 @@ static int planar4_ram_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar4_ram_work_is_flat[(sizeof(planar4_ram_work) == PLANAR4_RAM_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar4_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                          double *diag) {
+                          double *diag, planar4_ram_work *work) {
   const casadi_real *arg[3];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[827];
-  double prev[498];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR4_RAM_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR4_RAM_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 4; ++k) tau[k] = 0.0;
   for (k = 0; k < 21; ++k) diag[k] = 0.0;
   if (!planar4_ram_finite(inputs, 21) || !planar4_ram_finite(gains, 76) ||
@@ -14511,9 +14513,9 @@ int planar4_ram_step_flat(double *state, const double *inputs, const double *gai
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar4_ram_step_kernel(arg, res, iw, w, 0) != 0 || !planar4_ram_finite(state, 498) ||
+  if (planar4_ram_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar4_ram_finite(state, 498) ||
       !planar4_ram_finite(tau, 4) || !planar4_ram_finite(diag, 21)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 498);   /* the state as it was */
     for (k = 0; k < 4; ++k) tau[k] = 0.0;
     for (k = 0; k < 21; ++k) diag[k] = 0.0;
     return PLANAR4_RAM_ERR_NONFINITE_RESULT;
@@ -14522,10 +14524,15 @@ int planar4_ram_step_flat(double *state, const double *inputs, const double *gai
 }
 
 int planar4_ram_step(planar4_ram_state *s, const planar4_ram_gains *g, const planar4_ram_inputs *in,
-                     planar4_ram_outputs *out) {
-  double zs[498], zg[76], zi[21], tau[4], diag[21];
+                     planar4_ram_outputs *out, planar4_ram_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR4_RAM_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR4_RAM_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 14);
   memcpy(zs + 14, s->theta_k, sizeof(double) * 7);
   memcpy(zs + 21, s->theta_dk, sizeof(double) * 70);
@@ -14583,8 +14590,8 @@ int planar4_ram_step(planar4_ram_state *s, const planar4_ram_gains *g, const pla
   memcpy(zi + 15, in->xd_dot, sizeof(double) * 3);
   memcpy(zi + 18, in->xd_ddot, sizeof(double) * 3);
 
-  status = planar4_ram_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar4_ram_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 4);
   out->sigma = diag[0];
   out->damping = diag[1];
   out->mu = diag[2];

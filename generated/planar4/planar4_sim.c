@@ -24,6 +24,7 @@ long planar4_ram_simulate_sensed(long periods, int substeps, int vision_every, i
   double q[4], qd[4], st[498], xt[3], cam[3];
   double line[64][3], qm[4], vm[4], qprev[4];
   double in[21], tau[4], diag[21];
+  planar4_ram_work work;   /* the step's work memory (PLANAR4_RAM_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -86,7 +87,7 @@ long planar4_ram_simulate_sensed(long periods, int substeps, int vision_every, i
     memcpy(in + 12, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar4_ram_step_flat(st, in, gains, tau, diag);
+    status = planar4_ram_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 4, diag, sizeof diag);
     memcpy(y + 25, xt, sizeof xt);
@@ -122,6 +123,7 @@ long planar4_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
   double q[4], qd[4], st[490], xt[3], cam[3];
   double line[64][3], qm[4], vm[4], qprev[4];
   double in[21], tau[4], diag[21];
+  planar4_ram_paper_work work;   /* the step's work memory (PLANAR4_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -184,7 +186,7 @@ long planar4_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
     memcpy(in + 12, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar4_ram_paper_step_flat(st, in, gains, tau, diag);
+    status = planar4_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 4, diag, sizeof diag);
     memcpy(y + 25, xt, sizeof xt);
@@ -220,6 +222,7 @@ long planar4_ch_simulate_sensed(long periods, int substeps, int vision_every, in
   double q[4], qd[4], st[21], xt[3], cam[3];
   double line[64][3], qm[4], vm[4], qprev[4];
   double in[21], tau[4], diag[21];
+  planar4_ch_work work;   /* the step's work memory (PLANAR4_CH_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -282,7 +285,7 @@ long planar4_ch_simulate_sensed(long periods, int substeps, int vision_every, in
     memcpy(in + 12, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar4_ch_step_flat(st, in, gains, tau, diag);
+    status = planar4_ch_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 4, diag, sizeof diag);
     memcpy(y + 25, xt, sizeof xt);

@@ -26,6 +26,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
 static const casadi_real ramgen_zeros[380];
@@ -252,7 +258,7 @@ static void casadi_mtimes_dense_5x5x1(const casadi_real* RAMGEN_RESTRICT x, cons
 }
 
 /* planar5_Yk_trig */
-static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   a0 = arg[3] ? arg[3][0] : 0;
@@ -409,7 +415,7 @@ static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_ch_resolution_trig */
-static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -2412,7 +2418,7 @@ static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Ydr_trig */
-static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -3240,15 +3246,17 @@ static int planar5_ch_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar5_ch_work_is_flat[(sizeof(planar5_ch_work) == PLANAR5_CH_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar5_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                         double *diag) {
+                         double *diag, planar5_ch_work *work) {
   const casadi_real *arg[15];
   casadi_real *res[14];
   casadi_int iw[1];
-  casadi_real w[1560];
-  double prev[26];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR5_CH_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR5_CH_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 5; ++k) tau[k] = 0.0;
   for (k = 0; k < 30; ++k) diag[k] = 0.0;
   if (!planar5_ch_finite(inputs, 27) || !planar5_ch_finite(gains, 380) ||
@@ -3270,9 +3278,9 @@ int planar5_ch_step_flat(double *state, const double *inputs, const double *gain
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar5_ch_step_kernel(arg, res, iw, w, 0) != 0 || !planar5_ch_finite(state, 26) ||
+  if (planar5_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar5_ch_finite(state, 26) ||
       !planar5_ch_finite(tau, 5) || !planar5_ch_finite(diag, 30)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 26);   /* the state as it was */
     for (k = 0; k < 5; ++k) tau[k] = 0.0;
     for (k = 0; k < 30; ++k) diag[k] = 0.0;
     return PLANAR5_CH_ERR_NONFINITE_RESULT;
@@ -3281,10 +3289,15 @@ int planar5_ch_step_flat(double *state, const double *inputs, const double *gain
 }
 
 int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar5_ch_inputs *in,
-                    planar5_ch_outputs *out) {
-  double zs[26], zg[380], zi[27], tau[5], diag[30];
+                    planar5_ch_outputs *out, planar5_ch_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR5_CH_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR5_CH_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 15);
   memcpy(zs + 15, s->theta_k, sizeof(double) * 11);
 
@@ -3306,8 +3319,8 @@ int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar
   memcpy(zi + 19, in->xd_dot, sizeof(double) * 4);
   memcpy(zi + 23, in->xd_ddot, sizeof(double) * 4);
 
-  status = planar5_ch_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar5_ch_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 5);
   memcpy(out->sigma, diag + 0, sizeof(double) * 2);
   memcpy(out->damping, diag + 2, sizeof(double) * 2);
   memcpy(out->mu, diag + 4, sizeof(double) * 2);

@@ -30,9 +30,12 @@ extern "C" {
  * calls), with planar5_ch.h and planar5_model.h on the include path, and -lm;
  * C99, math.h and string.h only.
  *
- * Stack use of one step: at most 19456 bytes (the step's work arrays, copies and the
- * kernel's scalars, plus 1 kB; gcc's -fstack-usage of step + step_flat + kernel stays below
- * it from -O0 to -O3 and -Os).
+ * Memory: the state (PLANAR5_CH_STATE_SIZE doubles) and a work struct (PLANAR5_CH_WORK_SIZE
+ * doubles, 16432 bytes) are the caller's; the work holds nothing from one call
+ * to the next (one work may serve every controller that one thread steps in turn; two
+ * threads stepping at once need two).  Stack use of one step: at most 5376 bytes
+ * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
+ * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
  * Inputs (planar5_ch_inputs), per period:
  *   t        [s]: not used by the law, which advances by g.h at every call (a clock that
@@ -64,6 +67,7 @@ extern "C" {
 #define PLANAR5_CH_GAINS_SIZE 380
 #define PLANAR5_CH_INPUTS_SIZE 27
 #define PLANAR5_CH_DIAG_SIZE 30
+#define PLANAR5_CH_WORK_SIZE 2054
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -110,6 +114,18 @@ typedef struct {
   double saturated; /* 1 while the command is clipped to tau_limit (RAM), else 0 */
 } planar5_ch_outputs;
 
+/* Work memory of one step (all fields double), the caller's: static, global or on a
+ * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
+typedef struct {
+  double w[1560]; /* the kernel's work vector */
+  double prev[26]; /* the state on entry (restored on a non-finite result) */
+  double state[26]; /* planar5_ch_step: the state as a flat vector */
+  double gains[380]; /* planar5_ch_step: the gains as a flat vector */
+  double inputs[27]; /* planar5_ch_step: the inputs as a flat vector */
+  double tau[5]; /* planar5_ch_step: the command */
+  double diag[30]; /* planar5_ch_step: the diagnostics as a flat vector */
+} planar5_ch_work;
+
 /* Set the state to its start: the initial estimates given, every filter and the
  * shaping empty (C-H has no other state).
  * Arrays (read during the call only), with their lengths in doubles:
@@ -120,14 +136,15 @@ typedef struct {
  * then incomplete: do not step it, call init again with finite values). */
 int planar5_ch_init(planar5_ch_state *s, const double *theta_d0, const double *theta_k0);
 
-/* One control period. */
+/* One control period; work: the caller's work memory (contents on entry do not matter). */
 int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar5_ch_inputs *in,
-                    planar5_ch_outputs *out);
+                    planar5_ch_outputs *out, planar5_ch_work *work);
 
 /* The same step on flat vectors (layouts in manifest.json, "controllers"); the state is
- * updated in place.  tau: 5 doubles, diag: 30 doubles. */
+ * updated in place.  tau: 5 doubles, diag: 30 doubles; work as for
+ * planar5_ch_step (any PLANAR5_CH_WORK_SIZE doubles, suitably aligned, will do). */
 int planar5_ch_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                         double *diag);
+                         double *diag, planar5_ch_work *work);
 
 #ifdef __cplusplus
 }

@@ -16,13 +16,12 @@
  *   <controller>_gains_default(g)   fills a gains struct;
  *   <controller>_init_default(s)    calls <controller>_init with the scenario's estimates.
  * Header-only (static inline functions): include it where the gains are filled; it adds
- * no source to link. */
+ * no source to link.  It includes planar5_ram.h; the functions of another variant
+ * are defined where that variant's header is included before this file. */
 
 #include <string.h>
 
 #include "planar5_ram.h"
-#include "planar5_ram_paper.h"
-#include "planar5_ch.h"
 
 /* planar5_ram (ram_default) */
 static inline void planar5_ram_gains_default(planar5_ram_gains *g) {
@@ -76,7 +75,8 @@ static inline int planar5_ram_init_default(planar5_ram_state *s) {
   return planar5_ram_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
 
-/* planar5_ram_paper (ram_paper) */
+/* planar5_ram_paper (ram_paper): present where planar5_ram_paper.h is included before this file */
+#ifdef PLANAR5_RAM_PAPER_H
 static inline void planar5_ram_paper_gains_default(planar5_ram_paper_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -121,8 +121,10 @@ static inline int planar5_ram_paper_init_default(planar5_ram_paper_state *s) {
   static const double P_k0[121] = {1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5};
   return planar5_ram_paper_init(s, theta_d0, theta_k0, theta_dk0, D0, P_d0, P_k0);
 }
+#endif /* PLANAR5_RAM_PAPER_H */
 
-/* planar5_ch (ch) */
+/* planar5_ch (ch): present where planar5_ch.h is included before this file */
+#ifdef PLANAR5_CH_H
 static inline void planar5_ch_gains_default(planar5_ch_gains *g) {
   g->h = 0.001;
   g->alpha = 10.0;
@@ -144,5 +146,6 @@ static inline int planar5_ch_init_default(planar5_ch_state *s) {
   static const double theta_k0[11] = {0.36, 0.29, 0.23, 0.18, 0.25, 0.037, 0.047, 0.064, 0.0096, 0.049, 0.0074};
   return planar5_ch_init(s, theta_d0, theta_k0);
 }
+#endif /* PLANAR5_CH_H */
 
 #endif /* PLANAR5_GAINS_H */

@@ -27,6 +27,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_dot(casadi_int n, const casadi_real* x, const casadi_real* y) {
   casadi_int i;
@@ -880,7 +886,7 @@ static void casadi_mtimes_dense_sparse_15_p0(const casadi_real* RAMGEN_RESTRICT 
 }
 
 /* planar5_Yk_trig */
-static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   a0 = arg[3] ? arg[3][0] : 0;
@@ -1037,7 +1043,7 @@ static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_ram_default_resolution_trig */
-static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -2958,7 +2964,7 @@ static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Ydr_trig */
-static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -3597,7 +3603,7 @@ static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_dM_products_gram_trig */
-static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -4855,7 +4861,7 @@ static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Ya_trig */
-static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -5070,7 +5076,7 @@ static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* bgf_factor_5 */
-static int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -5419,7 +5425,7 @@ static int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* bgf_factor_4 */
-static int ramgen_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -5622,7 +5628,7 @@ static int ramgen_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Yb_trig */
-static int ramgen_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -6472,15 +6478,17 @@ static int planar5_ram_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar5_ram_work_is_flat[(sizeof(planar5_ram_work) == PLANAR5_RAM_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar5_ram_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                          double *diag) {
+                          double *diag, planar5_ram_work *work) {
   const casadi_real *arg[15];
   casadi_real *res[14];
   casadi_int iw[1];
-  casadi_real w[3552];
-  double prev[773];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR5_RAM_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR5_RAM_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 5; ++k) tau[k] = 0.0;
   for (k = 0; k < 30; ++k) diag[k] = 0.0;
   if (!planar5_ram_finite(inputs, 27) || !planar5_ram_finite(gains, 105) ||
@@ -6530,9 +6538,9 @@ int planar5_ram_step_flat(double *state, const double *inputs, const double *gai
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar5_ram_step_kernel(arg, res, iw, w, 0) != 0 || !planar5_ram_finite(state, 773) ||
+  if (planar5_ram_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar5_ram_finite(state, 773) ||
       !planar5_ram_finite(tau, 5) || !planar5_ram_finite(diag, 30)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 773);   /* the state as it was */
     for (k = 0; k < 5; ++k) tau[k] = 0.0;
     for (k = 0; k < 30; ++k) diag[k] = 0.0;
     return PLANAR5_RAM_ERR_NONFINITE_RESULT;
@@ -6541,10 +6549,15 @@ int planar5_ram_step_flat(double *state, const double *inputs, const double *gai
 }
 
 int planar5_ram_step(planar5_ram_state *s, const planar5_ram_gains *g, const planar5_ram_inputs *in,
-                     planar5_ram_outputs *out) {
-  double zs[773], zg[105], zi[27], tau[5], diag[30];
+                     planar5_ram_outputs *out, planar5_ram_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR5_RAM_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR5_RAM_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 15);
   memcpy(zs + 15, s->theta_k, sizeof(double) * 11);
   memcpy(zs + 26, s->theta_dk, sizeof(double) * 165);
@@ -6604,8 +6617,8 @@ int planar5_ram_step(planar5_ram_state *s, const planar5_ram_gains *g, const pla
   memcpy(zi + 19, in->xd_dot, sizeof(double) * 4);
   memcpy(zi + 23, in->xd_ddot, sizeof(double) * 4);
 
-  status = planar5_ram_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar5_ram_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 5);
   memcpy(out->sigma, diag + 0, sizeof(double) * 2);
   memcpy(out->damping, diag + 2, sizeof(double) * 2);
   memcpy(out->mu, diag + 4, sizeof(double) * 2);

@@ -27,6 +27,12 @@
 #else
 #define RAMGEN_RESTRICT restrict
 #endif
+/* the SX functions keep frames of their own (the headers' stack figure counts one at a time) */
+#if defined(__GNUC__)
+#define RAMGEN_NOINLINE __attribute__((noinline))
+#else
+#define RAMGEN_NOINLINE
+#endif
 
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
 static const casadi_real ramgen_zeros[758];
@@ -762,7 +768,7 @@ static void casadi_mtimes_dense_5x5x1(const casadi_real* RAMGEN_RESTRICT x, cons
 }
 
 /* planar5_Yk_trig */
-static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   a0 = arg[3] ? arg[3][0] : 0;
@@ -919,7 +925,7 @@ static int ramgen_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_ram_paper_resolution_trig */
-static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -3005,7 +3011,7 @@ static int ramgen_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Ydr_trig */
-static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -3644,7 +3650,7 @@ static int ramgen_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_dM_products_trig */
-static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -4298,7 +4304,7 @@ static int ramgen_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Ya_trig */
-static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -4513,7 +4519,7 @@ static int ramgen_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* planar5_Yb_trig */
-static int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static RAMGEN_NOINLINE int ramgen_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
@@ -5236,15 +5242,17 @@ static int planar5_ram_paper_finite_copy(const double *v, double *out, int k) {
   return !((a0 | a1 | a2 | a3) >> 63);
 }
 
+typedef char planar5_ram_paper_work_is_flat[(sizeof(planar5_ram_paper_work) == PLANAR5_RAM_PAPER_WORK_SIZE * sizeof(double)) ? 1 : -1];
+
 int planar5_ram_paper_step_flat(double *state, const double *inputs, const double *gains, double *tau,
-                                double *diag) {
+                                double *diag, planar5_ram_paper_work *work) {
   const casadi_real *arg[15];
   casadi_real *res[14];
   casadi_int iw[1];
-  casadi_real w[4289];
-  double prev[758];   /* the state on entry: the kernel reads it, writes state */
+  double *prev;   /* the state on entry: the kernel reads it, writes state */
   int k;
-  if (!state || !inputs || !gains || !tau || !diag) return PLANAR5_RAM_PAPER_ERR_ARGUMENT;
+  if (!state || !inputs || !gains || !tau || !diag || !work) return PLANAR5_RAM_PAPER_ERR_ARGUMENT;
+  prev = work->prev;
   for (k = 0; k < 5; ++k) tau[k] = 0.0;
   for (k = 0; k < 30; ++k) diag[k] = 0.0;
   if (!planar5_ram_paper_finite(inputs, 27) || !planar5_ram_paper_finite(gains, 99) ||
@@ -5288,9 +5296,9 @@ int planar5_ram_paper_step_flat(double *state, const double *inputs, const doubl
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar5_ram_paper_step_kernel(arg, res, iw, w, 0) != 0 || !planar5_ram_paper_finite(state, 758) ||
+  if (planar5_ram_paper_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar5_ram_paper_finite(state, 758) ||
       !planar5_ram_paper_finite(tau, 5) || !planar5_ram_paper_finite(diag, 30)) {
-    memcpy(state, prev, sizeof prev);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 758);   /* the state as it was */
     for (k = 0; k < 5; ++k) tau[k] = 0.0;
     for (k = 0; k < 30; ++k) diag[k] = 0.0;
     return PLANAR5_RAM_PAPER_ERR_NONFINITE_RESULT;
@@ -5299,10 +5307,15 @@ int planar5_ram_paper_step_flat(double *state, const double *inputs, const doubl
 }
 
 int planar5_ram_paper_step(planar5_ram_paper_state *s, const planar5_ram_paper_gains *g, const planar5_ram_paper_inputs *in,
-                           planar5_ram_paper_outputs *out) {
-  double zs[758], zg[99], zi[27], tau[5], diag[30];
+                           planar5_ram_paper_outputs *out, planar5_ram_paper_work *work) {
+  double *zs, *zg, *zi, *tau, *diag;
   int status;
-  if (!s || !g || !in || !out) return PLANAR5_RAM_PAPER_ERR_ARGUMENT;
+  if (!s || !g || !in || !out || !work) return PLANAR5_RAM_PAPER_ERR_ARGUMENT;
+  zs = work->state;
+  zg = work->gains;
+  zi = work->inputs;
+  tau = work->tau;
+  diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 15);
   memcpy(zs + 15, s->theta_k, sizeof(double) * 11);
   memcpy(zs + 26, s->theta_dk, sizeof(double) * 165);
@@ -5354,8 +5367,8 @@ int planar5_ram_paper_step(planar5_ram_paper_state *s, const planar5_ram_paper_g
   memcpy(zi + 19, in->xd_dot, sizeof(double) * 4);
   memcpy(zi + 23, in->xd_ddot, sizeof(double) * 4);
 
-  status = planar5_ram_paper_step_flat(zs, zi, zg, tau, diag);
-  memcpy(out->tau, tau, sizeof tau);
+  status = planar5_ram_paper_step_flat(zs, zi, zg, tau, diag, work);
+  memcpy(out->tau, tau, sizeof(double) * 5);
   memcpy(out->sigma, diag + 0, sizeof(double) * 2);
   memcpy(out->damping, diag + 2, sizeof(double) * 2);
   memcpy(out->mu, diag + 4, sizeof(double) * 2);

@@ -24,6 +24,7 @@ long planar5_ram_simulate_sensed(long periods, int substeps, int vision_every, i
   double q[5], qd[5], st[773], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
+  planar5_ram_work work;   /* the step's work memory (PLANAR5_RAM_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -86,7 +87,7 @@ long planar5_ram_simulate_sensed(long periods, int substeps, int vision_every, i
     memcpy(in + 15, w + 1, sizeof(double) * 12);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar5_ram_step_flat(st, in, gains, tau, diag);
+    status = planar5_ram_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 5, diag, sizeof diag);
     memcpy(y + 35, xt, sizeof xt);
@@ -122,6 +123,7 @@ long planar5_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
   double q[5], qd[5], st[758], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
+  planar5_ram_paper_work work;   /* the step's work memory (PLANAR5_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -184,7 +186,7 @@ long planar5_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
     memcpy(in + 15, w + 1, sizeof(double) * 12);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar5_ram_paper_step_flat(st, in, gains, tau, diag);
+    status = planar5_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 5, diag, sizeof diag);
     memcpy(y + 35, xt, sizeof xt);
@@ -220,6 +222,7 @@ long planar5_ch_simulate_sensed(long periods, int substeps, int vision_every, in
   double q[5], qd[5], st[26], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
+  planar5_ch_work work;   /* the step's work memory (PLANAR5_CH_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -282,7 +285,7 @@ long planar5_ch_simulate_sensed(long periods, int substeps, int vision_every, in
     memcpy(in + 15, w + 1, sizeof(double) * 12);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = planar5_ch_step_flat(st, in, gains, tau, diag);
+    status = planar5_ch_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 5, diag, sizeof diag);
     memcpy(y + 35, xt, sizeof xt);

@@ -91,6 +91,18 @@ def c_function(sc: Scenario, suffix: str, restype):
     return fn
 
 
+def c_step(sc: Scenario):
+    """``<robot>_<variant>_step_flat`` with its work memory bound (one buffer of the
+    manifest's ``work_size`` doubles, kept for the closure's life): ``step(state, inputs, gains,
+    tau, diag)`` with double pointers, returning the status."""
+    fn = c_function(sc, "_step_flat", ctypes.c_int)
+    size = sc.model.manifest["c_controllers"][sc.options.tag].get("work_size")
+    if size is None:
+        raise CBackendError(f"{sc.model.folder}: generated before the work struct; run `ramgen generate` again")
+    work = np.zeros(size)
+    return lambda state, inputs, gains, tau, diag: fn(state, inputs, gains, tau, diag, ptr(work))
+
+
 class CLoop:
     """The generated C loop (controller, RK4 plant and sensing in C), chunk by chunk: each
     chunk a multiple of the vision period, run one period longer to read the state it ends

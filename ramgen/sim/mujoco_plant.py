@@ -179,8 +179,8 @@ def c_controller(sc: Scenario):
     """The generated C step of the scenario's variant as (state, inputs, gains) -> (state', tau, diag);
     a status other than OK (non-finite input or result: tau = 0, state untouched) comes back as
     a non-finite tau, which the driver reports as a divergence as it does for the built-in C loop."""
-    from ramgen.sim.cbackend import ptr, c_function
-    fn, n, nd = c_function(sc, "_step_flat", ctypes.c_int), sc.model.n, diag_layout(sc.model).size
+    from ramgen.sim.cbackend import ptr, c_step
+    fn, n, nd = c_step(sc), sc.model.n, diag_layout(sc.model).size
 
     def step(st, inputs, g):
         st, tau, diag = np.array(st, dtype=float), np.zeros(n), np.zeros(nd)
