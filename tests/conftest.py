@@ -86,7 +86,7 @@ HEAVY_FIRST = [
 
 # the fast tier: whole modules, and single tests (by function name) of the others
 FAST_MODULES = {"test_identities", "test_layers", "test_priority", "test_trajectory", "test_tiers",
-                "test_numpy_oracle", "test_gain_table", "test_task_kinds", "test_scenario_schema"}
+                "test_numpy_oracle", "test_gain_table", "test_task_kinds", "test_scenario_schema", "test_docs"}
 FAST_TESTS = {
     "test_cli": {"test_bad_scenario_one_line_exit_2", "test_bad_arguments_one_line_exit_2", "test_out_is_a_file",
                  "test_missing_scenario_file"},
