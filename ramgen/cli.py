@@ -277,6 +277,17 @@ def storage_plan(sc, save_every: int | None) -> int:
     return save_every
 
 
+def stored_note(runs) -> str:
+    """What the written series hold when a run stored only every K-th period ('' otherwise)."""
+    from ramgen.report.metrics import stored_every
+    every = stored_every(runs)
+    if not every:
+        return ""
+    k = " / ".join(str(e) for e in every)
+    return (f"; the stored series hold 1 period in {k} (as with --save-every {k}; "
+            "max |tau| and sum |dtau| are over every period)")
+
+
 def cmd_simulate(args) -> int:
     from ramgen.report.metrics import table
     from ramgen.report.plots import all_figures
@@ -294,7 +305,8 @@ def cmd_simulate(args) -> int:
             from ramgen.report.video import Run, write_video
             write_video(Run.from_result(r, metrics), args.video)
     print(table([metrics]))
-    print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)" + (f" and {args.video}" if args.video else ""))
+    print(f"wrote {args.out}/ (results.npz, results.csv, metrics.json, figures)" + (f" and {args.video}" if args.video else "")
+          + stored_note([r]))
     return _divergence_status([r], [metrics])
 
 
@@ -332,7 +344,7 @@ def cmd_compare(args) -> int:
         text = table(metrics)
         (tmp / "metrics_table.txt").write_text(text + "\n")
     print(text)
-    print(f"wrote {args.out}/")
+    print(f"wrote {args.out}/" + stored_note(runs))
     return _divergence_status(runs, metrics)
 
 

@@ -1,6 +1,7 @@
 """Rough edges a new user hit: output paths under a file, a missing --generated folder, a
-substep longer than the period, derived matrices printed by rows; each one line, exit 2,
-naming what was typed, nothing written."""
+substep longer than the period, derived matrices printed by rows (each one line, exit 2,
+naming what was typed, nothing written); figures that shaded only the main singular window,
+thinned series stored without a word, a 43-entry legend over Fig. 7(c)."""
 from __future__ import annotations
 
 import subprocess
@@ -89,3 +90,83 @@ def test_sweep_grid_cells_that_never_ran_say_so():
     assert labels[0][1] == "div.\n0% ok"
     assert labels[1][2] == "div.\n50% ok"   # half diverged: no median
     assert [labels[0][2], labels[1][0], labels[1][1]] == [NOT_RUN] * 3
+
+
+# ------------------------------------------------------------ reports and sweeps
+
+def _fake_run(t, sigma, eps=0.04, save_every=1, scheme="ram"):
+    """What the figure helpers read of a Result: times, per-level sigma, the scenario's eps."""
+    from types import SimpleNamespace as NS
+    sc = NS(gains={"eps": np.array([[eps]])}, h=float(t[1] - t[0]), model=NS(tasks=[{}, {}]),
+            options=NS(scheme=scheme, resolution="bounded"))
+    return NS(t=t, diag={"sigma": np.asarray(sigma, float).reshape(len(t), -1)}, scenario=sc, diverged=False,
+              diverged_at=None, meta={"save_every": save_every})
+
+
+def test_every_singular_window_is_shaded():
+    """metrics.json lists a short window at the start and the main one: both are shaded, one
+    legend entry."""
+    import matplotlib.pyplot as plt
+
+    from ramgen.report import plots
+    from ramgen.report.metrics import singular_windows
+    t = np.arange(0.0, 1.0, 0.01)
+    sigma = np.where((t < 0.1) | ((t >= 0.5) & (t < 0.7)), 0.01, 0.5)
+    r = _fake_run(t, sigma)
+    listed = singular_windows(r, 0.04)
+    assert len(listed) == 2
+    fig, ax = plt.subplots()
+    plots._mark(ax, [r])
+    spans = [(p.get_label(), p.get_x(), p.get_x() + p.get_width()) for p in ax.patches]
+    plt.close(fig)
+    np.testing.assert_allclose([s[1:] for s in spans], listed, rtol=0, atol=1e-12)
+    assert [s[0] for s in spans if not s[0].startswith("_")] == ["σ(Ĵ2N̂1) < ε"]
+
+
+def test_thinned_series_are_said_in_the_figures_and_on_the_console(tmp_path):
+    from ramgen.report.plots import _stored_note
+    t = np.arange(0.0, 1.0, 0.01)
+    assert _stored_note([_fake_run(t, 0.5 + 0 * t)]) == ""
+    assert "1 period in 5" in _stored_note([_fake_run(t, 0.5 + 0 * t, save_every=5)])
+    out = tmp_path / "thin"
+    p = ramgen("simulate", "--duration", "0.1", "--save-every", "5", "--out", out, "--no-progress")
+    assert p.returncode == 0, p.stderr
+    line = p.stdout.strip().splitlines()[-1]
+    assert line.startswith(f"wrote {out}/") and "1 period in 5" in line and "--save-every 5" in line, line
+    p = ramgen("simulate", "--duration", "0.1", "--out", tmp_path / "full", "--no-progress")
+    assert p.returncode == 0 and "period in" not in p.stdout, p.stdout
+
+
+def test_many_estimates_are_summarized_not_one_line_each():
+    """43 estimates (the Panda's theta_d) are two lines, median and largest relative error,
+    not a 43-entry legend over the plot; a few keep one line each with their true values."""
+    from types import SimpleNamespace as NS
+
+    import matplotlib.pyplot as plt
+
+    from ramgen.report import plots
+    t = np.linspace(0.0, 1.0, 50)
+
+    def run(p):
+        true = np.linspace(0.1, 2.0, p)
+        true[0] = 0.0   # a true value 0 has no relative error: left out, and said
+        est = true[None, :] * (1 + 0.5 * np.exp(-t))[:, None] + 0.01
+        gm = NS(names=lambda key: [f"theta_k{j + 1}" for j in range(p)], true=lambda key: true)
+        return NS(t=t, state={"theta_k": est}, scenario=NS(model=gm))
+    fig, ax = plt.subplots()
+    plots._estimates(ax, run(43), "theta_k", "(d) kinematic parameter estimates")
+    labels = [h.get_label() for h in ax.get_legend().legend_handles]
+    texts = [x.get_text() for x in ax.get_legend().get_texts()]
+    assert len(ax.lines) <= 3 and len(texts) <= 3, texts
+    assert texts[0] == "median over 42 entries" and texts[1] == "largest" and "1 with true value 0" in texts[2]
+    assert ax.get_yscale() == "log" and "43 entries" in ax.get_title() and labels
+    curves, _ = plots._estimate_curves(run(43), "theta_k")
+    err, zero = plots.relative_errors(curves)
+    np.testing.assert_allclose(ax.lines[1].get_ydata(), err.max(axis=1))
+    assert zero == 1 and err.shape == (50, 42)
+    plt.close(fig)
+    fig, ax = plt.subplots()
+    plots._estimates(ax, run(plots.MAX_CURVES), "theta_k", "(d)")
+    assert len([ln for ln in ax.lines if ln.get_linestyle() == "-"]) == plots.MAX_CURVES
+    assert ax.get_yscale() == "linear"
+    plt.close(fig)

@@ -20,7 +20,7 @@ from ramgen.sim import cbackend
 from ramgen.cli import _parser
 from ramgen.control.laws import LawOptions
 from ramgen.control.layouts import state_layout
-from ramgen.report.metrics import compute_metrics, main_singular_window
+from ramgen.report.metrics import compute_metrics, main_singular_window, singular_windows
 from ramgen.model.loader import load_model
 from ramgen.scenario.parse import load_scenario
 from ramgen.sim.simulate import controller_function, gains_vector, initial_state, simulate
@@ -266,8 +266,12 @@ def test_figures_shade_each_runs_own_window_and_mark_divergence():
     plots._mark(ax, runs)
     spans = sorted((p.get_label(), p.get_x(), p.get_x() + p.get_width()) for p in ax.patches)
     plt.close(fig)
-    assert [s[0] for s in spans] == ["σ(Ĵ2N̂1) < ε, C-H", "σ(Ĵ2N̂1) < ε, RAM"]
-    np.testing.assert_allclose([s[1:] for s in spans], [wins[1], wins[0]], rtol=0, atol=1e-12)
+    # every window metrics.json lists is shaded; one legend entry per run
+    every = [w for r in runs for w in singular_windows(r, float(sc.gains["eps"][0, 0]))]
+    assert sorted(s[1:] for s in spans) == sorted(tuple(w) for w in every)
+    labelled = [s for s in spans if not s[0].startswith("_")]
+    assert [s[0] for s in labelled] == ["σ(Ĵ2N̂1) < ε, C-H", "σ(Ĵ2N̂1) < ε, RAM"]
+    assert all(tuple(w) in {s[1:] for s in spans} for w in wins)
     div = cbackend.simulate_c(sc.with_overrides(law="paper"))
     fig, ax = plt.subplots()
     plots._mark(ax, [div])

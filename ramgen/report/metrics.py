@@ -39,6 +39,12 @@ def main_singular_window(r: Result, eps: float, level: int = 0):
     return max(w, key=lambda iv: iv[1] - iv[0]) if w else None
 
 
+def stored_every(runs) -> list[int]:
+    """The K > 1 of runs that stored only every K-th period (``--save-every``), sorted; [] when
+    every run stored every period."""
+    return sorted({int(r.meta.get("save_every", 1)) for r in runs} - {1})
+
+
 def _stats(e: np.ndarray) -> dict:
     ok = np.isfinite(e).all(axis=1)
     if not ok.any():

@@ -1,7 +1,9 @@
 """Figures like the paper's Figs 5-7, drawn from measured runs (PNG), for any task list.
 
-Each run's panels shade that run's own singular window (σ < ε of the Jacobian it
-inverts) and mark where it diverged."""
+Each run's panels shade every singular window of that run that metrics.json lists (σ < ε of
+the Jacobian it inverts, per lower level) and mark where it diverged.  A run that stored only
+every K-th period says so in each figure's title.  Estimates of more than MAX_CURVES entries
+are drawn as the median and largest relative error over the entries, not one line each."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from ramgen.report.metrics import identifiable_sums, main_singular_window  # noqa: E402
+from ramgen.report.metrics import identifiable_sums, singular_windows, stored_every  # noqa: E402
 from ramgen.model.loader import task_rows  # noqa: E402
 from ramgen import tasks as registry  # noqa: E402
 from ramgen.sim.simulate import Result  # noqa: E402
@@ -41,9 +43,18 @@ def _levels(r: Result) -> int:
     return r.diag["sigma"].shape[1]
 
 
-def _window(r: Result, level: int = 0):
-    """The run's own longest singular window (each scheme inverts its own Jacobian)."""
-    return main_singular_window(r, float(r.scenario.gains["eps"][0, 0]), level=level)
+def _windows(r: Result, level: int = 0) -> list[list[float]]:
+    """Every singular window of the run's lower level, as metrics.json lists them (each scheme
+    inverts its own Jacobian)."""
+    return singular_windows(r, float(r.scenario.gains["eps"][0, 0]), level=level)
+
+
+def _stored_note(runs: list[Result]) -> str:
+    """'' when every run stored every period, else what was stored (for a figure's title)."""
+    every = stored_every(runs)
+    if not every:
+        return ""
+    return "\n(stored series: 1 period in " + " / ".join(map(str, every)) + ")"
 
 
 LEVEL_SHADES = ("#f3e0c0", "#d8e8f3", "#e3f0d8")
@@ -52,18 +63,18 @@ SHADE = {"ram": dict(color="0.85"), "ch": dict(facecolor="none", edgecolor="tab:
 
 
 def _mark(ax, runs: list[Result]):
-    """Shade each run's singular window and mark where a run diverged."""
+    """Shade each run's singular windows (every one, one legend entry per run and level) and
+    mark where a run diverged."""
     for r in runs:
         sch = r.scenario.options.scheme
-        for lv in range(_levels(r)):   # each lower level's own window, a lighter shade further down
-            win = _window(r, lv)
-            if win is None:
-                continue
+        for lv in range(_levels(r)):   # each lower level's own windows, a lighter shade further down
             who = f", {LABEL[sch]}" if len(runs) > 1 else ""
             style = dict(SHADE[sch])
             if lv and sch == "ram":
                 style["color"] = LEVEL_SHADES[(lv - 1) % len(LEVEL_SHADES)]
-            ax.axvspan(win[0], win[1], zorder=0, label=f"σ({_sigma_name(r, lv)}) < ε{who}", **style)
+            for k, win in enumerate(_windows(r, lv)):
+                label = f"σ({_sigma_name(r, lv)}) < ε{who}" if k == 0 else "_nolegend_"
+                ax.axvspan(win[0], win[1], zorder=0, label=label, **style)
         if r.diverged and r.diverged_at is not None:
             ax.axvline(r.diverged_at, color="k", lw=1.0, ls="-.",
                        label=f"{LABEL[sch]} diverged, t = {r.diverged_at:.3f} s")
@@ -113,7 +124,7 @@ def fig5(runs: list[Result], path: Path):
         ax.legend(fontsize=8)
     for ax in list(axs.flat)[panels:]:
         ax.set_visible(False)
-    fig.suptitle("Multi-task tracking (cf. Fig. 5)")
+    fig.suptitle("Multi-task tracking (cf. Fig. 5)" + _stored_note(runs))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -131,15 +142,18 @@ def fig6(runs: list[Result], path: Path):
         ax.set_ylabel("τ [N m]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, ncol=4)
-    fig.suptitle("Joint commanded torques (cf. Fig. 6)")
+    fig.suptitle("Joint commanded torques (cf. Fig. 6)" + _stored_note(runs))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def _estimates(ax, r: Result, key: str, title: str):
-    """Estimates as solid lines, their true values dotted in the same colour; theta_d
-    entries that act only through their sum are drawn as that sum."""
+MAX_CURVES = 8   # more estimates than this are summarized (a legend of 43 entries covers the plot)
+
+
+def _estimate_curves(r: Result, key: str) -> tuple[list, bool]:
+    """(label, estimate series, true value) per plotted entry; theta_d entries that act only
+    through their sum are that sum.  Also whether such sums were formed."""
     gm = r.scenario.model
     names, true, est = gm.names(key), gm.true(key), r.state[key]
     curves = []
@@ -147,21 +161,50 @@ def _estimates(ax, r: Result, key: str, title: str):
     grouped = {i for g in groups for i in g}
     for j, nm in enumerate(names):
         if j not in grouped:
-            curves.append((nm.replace("theta_", "θ"), est[:, j], true[j]))
+            curves.append((nm.replace("theta_", "θ"), est[:, j], float(true[j])))
     for g in groups:
         curves.append(("+".join(names[i].replace("theta_", "θ") for i in g),
                        est[:, list(g)].sum(axis=1), float(true[list(g)].sum())))
-    for label, y, y_true in curves:
-        line, = ax.plot(r.t, y, lw=1.0, label=label)
-        ax.axhline(y_true, color=line.get_color(), lw=0.9, ls=":")
-    h, lab = ax.get_legend_handles_labels()
-    h.append(Line2D([], [], color="0.3", lw=0.9, ls=":"))
-    lab.append("true value (dotted, same colour)")
-    ax.legend(h, lab, fontsize=7, ncol=2)
-    note = " (sums where only the sum is identifiable)" if groups else ""
-    ax.set_title(title + note)
+    return curves, bool(groups)
+
+
+def relative_errors(curves) -> tuple[np.ndarray, int]:
+    """|estimate - true| / |true| per time (rows) and entry (columns) over the entries whose true
+    value is not zero, and the number of entries left out (true value zero)."""
+    keep = [(y, yt) for _, y, yt in curves if yt != 0.0]
+    if not keep:
+        return np.zeros((len(curves[0][1]) if curves else 0, 0)), len(curves)
+    err = np.column_stack([np.abs(y - yt) / abs(yt) for y, yt in keep])
+    return err, len(curves) - len(keep)
+
+
+def _estimates(ax, r: Result, key: str, title: str):
+    """Estimates as solid lines, their true values dotted in the same colour; more than
+    MAX_CURVES entries as the median and largest relative error over the entries."""
+    curves, summed = _estimate_curves(r, key)
+    note = " (sums where only the sum is identifiable)" if summed else ""
+    if len(curves) > MAX_CURVES:
+        err, zero = relative_errors(curves)
+        with np.errstate(all="ignore"):
+            ax.plot(r.t, np.nanmedian(err, axis=1), lw=1.3, label=f"median over {err.shape[1]} entries")
+            ax.plot(r.t, np.nanmax(err, axis=1), lw=1.0, label="largest")
+        if zero:
+            ax.plot([], [], " ", label=f"({zero} with true value 0 left out)")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+        ax.set_title(f"{title}: |θ̂ − θ|/|θ|, {len(curves)} entries{note}")
+        ax.set_ylabel("relative error [1]")
+    else:
+        for label, y, y_true in curves:
+            line, = ax.plot(r.t, y, lw=1.0, label=label)
+            ax.axhline(y_true, color=line.get_color(), lw=0.9, ls=":")
+        h, lab = ax.get_legend_handles_labels()
+        h.append(Line2D([], [], color="0.3", lw=0.9, ls=":"))
+        lab.append("true value (dotted, same colour)")
+        ax.legend(h, lab, fontsize=7, ncol=2)
+        ax.set_title(title + note)
+        ax.set_ylabel("estimate [SI]")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("estimate [SI]")
     ax.grid(alpha=0.3)
 
 
@@ -210,7 +253,7 @@ def fig7(r: Result, path: Path):
     for ax in (axs[1, 0], axs[1, 1]):
         if r.diverged and r.diverged_at is not None:
             ax.axvline(r.diverged_at, color="k", lw=1.0, ls="-.")
-    fig.suptitle(f"Parameter adaptation, {_label(r)} (cf. Fig. 7)")
+    fig.suptitle(f"Parameter adaptation, {_label(r)} (cf. Fig. 7)" + _stored_note([r]))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
