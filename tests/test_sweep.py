@@ -1,4 +1,5 @@
-"""`ramgen sweep`: samples, resumable results, Dask (a worker killed mid-sweep, SIGINT), bad input."""
+"""`ramgen sweep`: samples, resumable results (a rerun with fewer samples summarizes every stored
+row), Dask (a worker killed mid-sweep, SIGINT, SIGTERM's clean shutdown), bad input."""
 from __future__ import annotations
 
 import json
@@ -151,6 +152,18 @@ def _interruptible():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _signal_mid_sweep(args, sig, rows: int, runs: Path) -> tuple[int, str]:
+    """Start ``ramgen *args``, send ``sig`` once runs.jsonl holds ``rows`` lines: (exit status, stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "ramgen", *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible)
+    t0 = time.time()
+    while time.time() - t0 < 120 and not (runs.exists() and len(runs.read_bytes().splitlines()) >= rows):
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
 def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     out = tmp_path / "o"
     # enough runs that the interrupt lands mid-sweep even when a loaded machine delivers the
@@ -158,15 +171,9 @@ def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     N = 600
     args = ["sweep", scen, "--samples", N, "--seed", 2, "--workers", 2, "--batch", 1, "--duration", 2.0,
             "--schemes", "ram", "--out", out, "--no-progress"]
-    proc = subprocess.Popen([sys.executable, "-m", "ramgen", *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible)
     runs = out / "runs.jsonl"
-    t0 = time.time()
-    while time.time() - t0 < 120 and not (runs.exists() and len(runs.read_bytes().splitlines()) >= 4):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    rc, err = _signal_mid_sweep(args, signal.SIGINT, 4, runs)
+    assert rc == 130, err
     before = len(sweep.read_rows(runs))
     assert 4 <= before < N, "interrupted after the sweep had finished"
     p = ramgen(*args)
@@ -289,3 +296,36 @@ def test_scale_multiplies_the_files_value(tmp_path):
     bad.write_text(BASE + '[sweep]\n"sensing.vision_noise" = { dist = "uniform", low = 0.5, high = 1.5, scale = true }\n')
     with pytest.raises(ScenarioError, match="needs the field in the file"):
         sweep.plan(bad, 2, 0, ("ram",), "c", OVR)
+
+
+def test_rerun_with_fewer_samples_reports_and_summarizes_every_stored_row(scen, tmp_path):
+    """6 samples stored, rerun with --samples 3: nothing computed, the line says what the file
+    holds, and summary.json and the figures still cover all 6 rows (not the first 3)."""
+    out = tmp_path / "o"
+    st = sweep.run_sweep(sweep.plan(scen, 6, 0, ("ram",), "c", {**OVR, "duration": 0.3}), out,
+                         workers=0, progress=False)
+    assert st == {"computed": 6, "recorded": 6, "samples": 6}
+    p = ramgen("sweep", scen, "--samples", 3, "--workers", 0, "--duration", 0.3, "--schemes", "ram", "--out", out,
+               "--no-progress")
+    assert p.returncode == 0, p.stderr
+    assert f"computed 0 runs; 6 rows in {out / 'runs.jsonl'}" in p.stdout
+    assert "holds 6 samples, more than --samples 3; the summary and figures cover all 6 rows" in p.stdout
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["rows"] == 6 and summ["samples"] == 6 and summ["schemes"]["ram"]["runs"] == 6
+    assert "/6 = " in p.stdout
+    assert len(sweep.read_rows(out / "runs.jsonl")) == 6
+
+
+def test_sigterm_shuts_the_pool_down_cleanly(scen, tmp_path):
+    """SIGTERM mid-sweep: exit 143 after closing the Dask client and cluster (no leaked
+    semaphores from killed workers), the finished rows kept for the rerun."""
+    out = tmp_path / "o"
+    args = ["sweep", scen, "--samples", 300, "--workers", 2, "--batch", 1, "--duration", 1.0, "--schemes", "ram",
+            "--out", out, "--no-progress"]
+    runs = out / "runs.jsonl"
+    rc, err = _signal_mid_sweep(args, signal.SIGTERM, 2, runs)
+    assert rc == 128 + signal.SIGTERM, err
+    kept = len(sweep.read_rows(runs))
+    assert 2 <= kept < 300, "terminated after the sweep had finished"
+    assert "leaked" not in err and "Traceback" not in err, err
+    assert f"interrupted (SIGTERM): {kept} rows kept" in err, err

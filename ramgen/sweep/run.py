@@ -31,13 +31,16 @@ interval) and the figures.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import json
 import math
 import os
 import re
+import signal
 import sys
+import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -436,9 +439,10 @@ def batches(items: list, size: int) -> list[list]:
 
 def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int | None = None,
               progress: bool = True, on_rows=None, max_rms: float | None = None) -> dict:
-    """Run the missing rows of the plan into ``out`` and summarize; returns the stats
-    {"computed": rows computed now, "recorded": rows in the file}.  ``client`` None and
-    ``workers`` 0: serial, in this process."""
+    """Run the missing rows of the plan into ``out`` and summarize every stored row (also those
+    of an earlier, larger --samples); returns the stats {"computed": rows computed now,
+    "recorded": rows in the file, "samples": the sample indices they cover}.  ``client`` None
+    and ``workers`` 0: serial, in this process."""
     out.mkdir(parents=True, exist_ok=True)
     ident = p.identity()
     idf = out / "sweep.json"
@@ -490,9 +494,11 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
     finally:
         bar.close()
         rec.close()
-    rows = [r for r in read_rows(runs) if r["index"] < p.samples]
-    summarize(p, rows, out, max_rms)
-    return {"computed": computed, "recorded": len(rows)}
+    # the summary and figures cover every stored row: a rerun with a smaller --samples neither
+    # hides the rows beyond it nor overwrites the figures with a subset
+    rows = read_rows(runs)
+    summarize(dataclasses.replace(p, samples=samples), rows, out, max_rms)
+    return {"computed": computed, "recorded": len(rows), "samples": len({r["index"] for r in rows})}
 
 
 # --- summary and figures -----------------------------------------------------------------------
@@ -626,6 +632,30 @@ def add_parser(sub, finite_positive):
     return p
 
 
+class Stopped(BaseException):
+    """SIGTERM or SIGINT during a sweep: the finished rows are kept and the pool shut down."""
+
+    def __init__(self, signum: int):
+        self.signum, self.name = signum, signal.Signals(signum).name
+        super().__init__(self.name)
+
+
+def _stop(signum, frame):
+    raise Stopped(signum)
+
+
+def _catch_stop_signals() -> dict:
+    """SIGTERM and SIGINT raise Stopped (where they are not ignored); returns the previous
+    handlers to restore."""
+    caught = {}
+    if threading.current_thread() is not threading.main_thread():   # handlers belong to the main thread
+        return caught
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            caught[sig] = signal.signal(sig, _stop)
+    return caught
+
+
 def cmd_sweep(args) -> int:
     from ramgen.output import check_out
     from ramgen.scenario.parse import load_scenario
@@ -646,18 +676,34 @@ def cmd_sweep(args) -> int:
     overrides = {"rate": args.rate, "duration": args.duration, "law": args.law}
     p = plan(args.scenario, args.samples, args.seed, schemes, args.backend, overrides, sweep_file=args.sweep)
     client = cluster = None
-    if args.scheduler or args.workers > 0:
-        client, cluster = connect(args.scheduler, args.workers)
+    stop = None
+    caught = _catch_stop_signals()
     try:
+        if args.scheduler or args.workers > 0:
+            client, cluster = connect(args.scheduler, args.workers)
         st = run_sweep(p, args.out, client=client, workers=args.workers, batch=args.batch,
                        progress=not args.no_progress and sys.stderr.isatty(), max_rms=args.max_rms)
-    finally:
+    except Stopped as exc:
+        stop = exc
+    finally:   # the worker pool shut down cleanly (no leaked processes or semaphores), not interrupted
+        for sig in caught:
+            signal.signal(sig, signal.SIG_IGN)
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
+        for sig, handler in caught.items():
+            signal.signal(sig, handler)
+    if stop is not None:
+        kept = len(read_rows(args.out / "runs.jsonl"))
+        print(f"interrupted ({stop.name}): {kept} rows kept in {args.out / 'runs.jsonl'}; the same command "
+              "computes the rest", file=sys.stderr)
+        return 128 + stop.signum
     summ = json.loads((args.out / "summary.json").read_text())
     print(f"computed {st['computed']} runs; {st['recorded']} rows in {args.out / 'runs.jsonl'}")
+    if st["samples"] > args.samples:
+        print(f"note: {args.out / 'runs.jsonl'} holds {st['samples']} samples, more than --samples {args.samples}; "
+              f"the summary and figures cover all {st['recorded']} rows")
     for s, v in summ["schemes"].items():
         q = v["primary_rms_m"]
         med = "-" if q["q50"] is None else f"{q['q50'] * 1e3:.3g} mm"
