@@ -6,6 +6,7 @@ every K-th period says so in each figure's title.  Estimates of more than MAX_CU
 are drawn as the median and largest relative error over the entries, not one line each."""
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +186,8 @@ def _estimates(ax, r: Result, key: str, title: str):
     note = " (sums where only the sum is identifiable)" if summed else ""
     if len(curves) > MAX_CURVES:
         err, zero = relative_errors(curves)
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's all-NaN periods
             ax.plot(r.t, np.nanmedian(err, axis=1), lw=1.3, label=f"median over {err.shape[1]} entries")
             ax.plot(r.t, np.nanmax(err, axis=1), lw=1.0, label="largest")
         if zero:
