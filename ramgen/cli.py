@@ -201,10 +201,13 @@ def _gain_lines(sc):
 def gate_gains(sc, force: bool = False):
     """The sampled-loop check before a run: warnings to stderr; an unstable loop refuses the
     run in one line (exit 2) unless ``--force`` or ``[scenario] gain_check = "warn"``."""
+    from ramgen.control.layouts import gains_layout
     from ramgen.scenario.parse import derived_value
-    if sc.derived:
+    GL = gains_layout(sc.model, sc.options)     # only what this variant uses (C-H has no T_D, say)
+    shown = [k for k in sc.derived if k in GL or (k in ("P_d", "P_k") and sc.options.scheme == "ram")]
+    if shown:
         print(f"{sc.source}: derived gains ({sc.options.tag} at {sc.rate:g} Hz): "
-              + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in sc.derived), file=sys.stderr)
+              + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in shown), file=sys.stderr)
     if sc.gain_check == "off" or sc.options.scheme != "ram":
         return
     refused, warned, found = _gain_lines(sc)
@@ -247,6 +250,7 @@ def cmd_check_gains(args) -> int:
     print(table(findings))
     if args.json:
         rows = [{"loop": f.loop, "gain": f.gain, "value": f.value, "bound": f.bound if math.isfinite(f.bound) else None,
+                 "bound_kind": "lower" if f.gain.startswith("T_") else "upper",
                  "h_crit": f.h_crit if math.isfinite(f.h_crit) else None, "margin": f.margin if math.isfinite(f.margin) else None,
                  "severity": f.severity} for f in findings]
         args.json.write_text(json.dumps({"scenario": str(sc.source), "rate": sc.rate, "findings": rows}, indent=2) + "\n")

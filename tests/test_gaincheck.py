@@ -329,3 +329,50 @@ def test_omitted_gains_are_derived_and_stated(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["gains_derived"]) == {"Kp", "nu"}
     assert np.array(m["gains_derived"]["Kp"]).shape == (3, 3)
+
+
+def test_robust_bound_loop_models_the_default_laws_filter(scenario):
+    """Item 6 of the check: the share of the relay's 2-cycle that reaches the bound's driver is
+    the held filter's gain at the Nyquist frequency, tanh(h / (2 T_D)) (checked by running the
+    filter on +-1 until it settles), 1 for the paper law; the paper scenario's L_r = 200 then
+    holds with margin > 2 in the default law (the bound 2 N l_min(M) / (h g)), while the paper
+    law, driven by s_q itself, still gets the plain bound 2 N l_min(M) / h."""
+    from ramgen.control.adaptation import robust_driver
+    h, T_D = scenario.h, 0.05
+    s_f = 0.0
+    for k in range(4000):
+        s_f = float(robust_driver(ca.DM((-1.0) ** k), ca.DM(s_f), h, T_D))
+    assert abs(abs(s_f) - np.tanh(h / (2 * T_D))) <= 1e-12
+    assert gaincheck.robust_drive(1.0, h, T_D) == pytest.approx(h * np.tanh(h / (2 * T_D)), rel=1e-15)
+    assert gaincheck.robust_drive(3.0, h, None) == 3.0 * h
+    f = next(x for x in gaincheck.check(scenario) if x.loop == "robust-bound adaptation")
+    P = gaincheck.path_samples(scenario)
+    lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
+    N = float(scenario.gains["N"][0, 0])
+    assert f.severity == "ok" and f.margin > 2 and f.value == 200.0
+    assert f.bound == pytest.approx(2 * N * lmin / (h * np.tanh(h / (2 * scenario.gains["T_D"][0, 0]))), rel=1e-12)
+    paper = scenario.with_overrides(law="paper")
+    fp = next(x for x in gaincheck.check(paper) if x.loop == "robust-bound adaptation")
+    assert fp.bound == pytest.approx(2 * N * lmin / h, rel=1e-12)
+
+
+def test_check_table_bound_column_reads_as_a_bound(scenario):
+    """The bound column says the relation (T_ gains: a lower bound) and '-' where the loop
+    has margin and no bound was searched, never a bound equal to the value by default."""
+    findings = gaincheck.check(scenario)
+    text = gaincheck.table(findings)
+    assert "bound at this rate" in text and "holds below" not in text
+    rows = {ln.split(" | ")[1]: ln.split(" | ") for ln in text.splitlines()[1:] if " | " in ln}
+    assert rows["T_v"][3].startswith("T_v > ") and rows["L_r"][3].startswith("L_r < ")
+    assert rows["Kp"][3] == "-" and "not searched" in text
+    for f in findings:
+        assert not (np.isfinite(f.bound) and f.bound == f.value), (f.loop, f.bound)
+
+
+def test_a_short_run_is_not_judged_inside_its_start_up_transient(scenario):
+    """--duration 0.2: the kinematic path is still closing the paper's 3 cm initial offset at
+    alpha = 10 (e^-1 of it at 0.1 s): not a reach warning; 5/alpha = 0.5 s is where the check
+    starts judging (a full run is judged from there on, and the paper's path is reachable)."""
+    short = scenario.with_overrides(duration=0.2)
+    assert all(x.loop != "path" for x in gaincheck.check(short))
+    assert all(x.loop != "path" for x in gaincheck.check(scenario))

@@ -170,3 +170,19 @@ def test_many_estimates_are_summarized_not_one_line_each():
     assert len([ln for ln in ax.lines if ln.get_linestyle() == "-"]) == plots.MAX_CURVES
     assert ax.get_yscale() == "linear"
     plt.close(fig)
+
+
+def test_derived_gains_print_only_what_the_variant_uses(tmp_path, capsys):
+    """T_D left to derivation: the RAM run prints it among the derived gains, the C-H run
+    (which has no T_D) does not."""
+    from ramgen.cli import gate_gains
+    from ramgen.scenario.parse import load_scenario
+    f = tmp_path / "s.toml"
+    text = "\n".join(ln for ln in PAPER.splitlines() if not ln.startswith("T_D ="))
+    f.write_text(text + "\n")
+    sc = load_scenario(f)
+    assert "T_D" in sc.derived
+    gate_gains(sc.with_overrides(duration=0.1), force=True)
+    assert "T_D = " in capsys.readouterr().err
+    gate_gains(sc.with_overrides(scheme="ch", law="paper"), force=True)
+    assert "T_D" not in capsys.readouterr().err

@@ -25,7 +25,8 @@ the controller's own exact filters and read at the samples.
 The loops (s = qdr - qd, theta~ = theta - theta^)
 -------------------------------------------------
 0. **Path** (warning).  When the kinematic path stays more than REACH_TOL = 1 cm from the
-   desired primary task after its first second, the motion leaves the workspace or crosses a
+   desired primary task after its start-up transient (the first second, or 5/alpha where that
+   is sooner: ``path_error``), the motion leaves the workspace or crosses a
    singularity of the primary task: the samples there (huge qd, qdd) make every finding
    unreliable, and the check says so first.
 1. **Joint loop** (gains Kp, Km1, Km2, alpha; refusal).  Within one period the torque is held,
@@ -67,8 +68,11 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    as in 3 (information form in the default law).
 6. **Robust-bound adaptation** (L_r; warning).  Once D/zeta is past the joint loop's bound the
    tanh term chatters at the sampling rate with |s| = h D / (2 l_min(M)) (the relay's 2-cycle),
-   and D' = L_r |s| - N D grows exponentially when L_r h / (2 l_min(M)) > N: the bound is
-   L_r < 2 N l_min(M) / h (a describing-function argument, hence a warning).
+   and D' = L_r g |s| - N D grows exponentially when L_r h g / (2 l_min(M)) > N, g the share
+   of the chatter that reaches the bound's driver: 1 in the paper law (driven by s_q), and
+   tanh(h / (2 T_D)) in the default law, whose driver s_f is s_q through the T_D filter
+   (0.01 for T_D = 50 ms at 1 kHz; ``robust_drive``).  The bound is L_r < 2 N l_min(M) / (h g)
+   (a describing-function argument, hence a warning).
 7. **Filters** (lambda_f, lambda_fk, T_v, T_shape).  The default law integrates them exactly
    (stable for every h): a bandwidth beyond 1/h is only warned about (the filter then passes
    nothing it was meant to smooth).  The paper law uses forward Euler: lambda h < 2 and
@@ -96,7 +100,7 @@ the path and the rate, for every robot:
 * Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
   raises it (in the default law the theta_d loop's margin is set by its tracking coupling
   Y_dr P Y_dr^T through M^-1, which Rd does not lower: then Rd stays 5);
-* L_r = min(1, 0.25 * 2 N l_min(M) / h);
+* L_r = min(200, 2 N l_min(M) / (4 h g(4 h))) (item 6: margin 4 on the robust bound's loop);
 * lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
 * k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F); where the theta_d (theta_k) loop's
   margin is still below 4 after Rd (Rk), k0_d (k0_k) is scaled down to the largest scale with
@@ -278,10 +282,13 @@ def joint_hcrit(P: Path, gains: dict, D0, n: int) -> tuple[float, int]:
 
 
 def path_error(gm, P: Path, sc) -> tuple[float, float]:
-    """The largest primary-task error [m] of the kinematic path after its first second (or
-    after half the run), and when."""
+    """The largest primary-task error [m] of the kinematic path once its start-up transient
+    is over, and when: after the first second, or after 5/alpha where that is sooner (the
+    resolution closes the task error at the rate alpha: 5/alpha leaves e^-5 of the initial
+    offset).  A run shorter than that is all transient and is not judged."""
     xd, _, _ = sc.desired(P.t)
-    late = P.t >= min(1.0, sc.duration / 2)
+    alpha = _scalar(sc.gains, "alpha") if "alpha" in sc.gains else PAPER["alpha"]
+    late = P.t >= min(1.0, 5.0 / alpha)
     err = [float(np.linalg.norm(gm.eval("x", q, gm.theta_kb)[:P.m1] - xd[k, :P.m1]))
            for k, q in enumerate(P.q)]
     err = np.where(late, err, 0.0)
@@ -306,6 +313,21 @@ def _radius(Amat) -> float:
 
 def _stable(Amat) -> bool:
     return _radius(Amat) <= 1 + 1e-9
+
+
+def robust_drive(L_r: float, h: float, T_D: float | None) -> float:
+    """L_r h g: the growth per period of the robust bound D per unit of D / (2 l_min(M)) when
+    the tanh term chatters in the sampling rate's 2-cycle (module docstring, item 6); g is the
+    share of the chatter that reaches the bound's driver: 1 for the paper law (s_q itself),
+    the held first-order filter's gain at the Nyquist frequency, tanh(h / (2 T_D)), for the
+    default law's s_f (s_q alternating +-a leaves s_f alternating +-a (1 - e)/(1 + e), e =
+    exp(-h/T_D))."""
+    return L_r * h * (1.0 if T_D is None else math.tanh(h / (2 * T_D)))
+
+
+def _robust_filter(sc, g) -> float | None:
+    """T_D of the robust bound's driver filter: None in the paper law (no filter)."""
+    return None if sc.options.law == "paper" else _scalar(g, "T_D") if "T_D" in g else PAPER["T_D"]
 
 
 def _hcrit_by_bisection(stable_at, h0: float) -> float:
@@ -379,7 +401,8 @@ class Finding:
     loop: str
     gain: str            # the gain named in the message
     value: float
-    bound: float         # largest value of the gain that holds at h (others fixed); inf: none
+    bound: float         # largest value of the gain that holds at h (others fixed; smallest for a T_ gain);
+                         # inf: every value holds; nan: not searched (margin >= WARN_MARGIN)
     h_crit: float        # the loop is stable for h < h_crit
     h: float
     severity: str        # "ok" | "warn" | "refuse"
@@ -398,7 +421,8 @@ class Finding:
         rate = 1 / self.h_crit if self.h_crit > 0 else math.inf
         rate_s = "no rate" if not math.isfinite(rate) else f"a rate >= {rate:.4g} Hz ({2 * rate:.4g} Hz for margin 2)"
         rel = ">" if self.gain.startswith("T_") else "<"
-        bound = "no value" if self.bound <= 0 else f"{self.gain} {rel} {self.bound:.4g}"
+        bound = ("no value" if self.bound <= 0 else "any value" if self.bound == math.inf
+                 else "another value" if math.isnan(self.bound) else f"{self.gain} {rel} {self.bound:.4g}")
         what = "unstable" if self.severity == "refuse" else f"margin {self.margin:.2f} < {WARN_MARGIN:g}"
         return (f"{src}: {self.where}.{self.gain} = {self.value:.4g}: the sampled {self.loop} loop is {what} at "
                 f"{1 / self.h:.4g} Hz (h_c = {self.h_crit:.4g} s"
@@ -448,7 +472,7 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     hc, kw = joint_hcrit(P, g, D0, n)
     hc_joint = hc
     kp = float(np.linalg.norm(_g(g, "Kp"), 2))
-    bound = kp
+    bound = math.nan             # searched only where the margin is short
     if hc <= WARN_MARGIN * h:
         bound = _scale_bound(g, "Kp", lambda g2: joint_hcrit(P, g2, D0, n)[0] > h, kp)
     d_room = robust_room(P, g, D0, n, h)
@@ -469,7 +493,7 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
         return theta_d_stable(P, gg, D0, n, Pd, hh, sc.options.law)
     hc = _hcrit_by_bisection(lambda hh: theta_d_holds(g, hh), h)
     rd = float(np.linalg.norm(_g(g, "Rd"), 2))
-    bound = rd if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
+    bound = math.nan if hc > WARN_MARGIN * h else _scale_bound(g, "Rd", lambda g2: theta_d_holds(g2, h), rd)
     found = Finding("theta_d adaptation", "Rd", rd, bound, hc, h, _severity(hc, h), None,
                     f" (with |P_d| <= {Pd:.3g}, from k0_d)")
     if found.severity != "ok" and (bound <= 0 or not math.isfinite(bound)):
@@ -489,9 +513,14 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
     # 6. robust bound
     lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
     lr, nN = _scalar(g, "L_r"), _scalar(g, "N")
-    hc = 2 * nN * lmin / lr
-    out.append(Finding("robust-bound adaptation", "L_r", lr, lr * hc / h, hc, h, _severity(hc, h, refusing=False),
-                       None, f" (D chatters and grows when L_r h / (2 l_min(M)) > N = {nN:g})"))
+    T_D = _robust_filter(sc, g)
+    hc = _hcrit_by_bisection(lambda hh: robust_drive(lr, hh, T_D) < 2 * nN * lmin, h)
+    out.append(Finding("robust-bound adaptation", "L_r", lr, 2 * nN * lmin / robust_drive(1.0, h, T_D), hc, h,
+                       _severity(hc, h, refusing=False), None,
+                       f" (D chatters and grows when L_r h g / (2 l_min(M)) > N = {nN:g}, g = "
+                       + ("1: the paper law drives D with s_q itself)" if T_D is None else
+                          f"tanh(h / (2 T_D)) = {robust_drive(1.0, h, T_D) / h:.3g}: the share of the chatter "
+                          f"that passes the T_D = {T_D:g} s filter of s_f)")))
     # 7. filters
     paper = sc.options.law == "paper"
     for key, rate in (("lambda_f", _scalar(g, "lambda_f")), ("lambda_fk", float(np.max(_g(g, "lambda_fk")))),
@@ -540,7 +569,7 @@ def _theta_dk_finding(sc, P, g, Yb, D0, hc_joint) -> Finding:
         return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], hh, sc.options.law)) for k in range(len(P.t)))
     hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
     ldk = _scalar(g, "L_dk")
-    bound = ldk if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
+    bound = math.nan if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
     return _adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
                                f" (nu = {_scalar(g, 'nu'):.3g})"), hc_joint)
 
@@ -572,7 +601,7 @@ def _adaptation(f: Finding, hc_joint: float) -> Finding:
     """An adaptation loop whose h_c is the joint loop's (its map contains the joint loop) adds
     nothing: the joint loop's finding names the gain."""
     if f.h_crit >= 0.98 * hc_joint and f.severity != "ok":
-        f.severity, f.bound = "ok", f.value
+        f.severity, f.bound = "ok", math.nan
         f.note += " (limited by the joint loop)"
     return f
 
@@ -581,13 +610,25 @@ def problems(findings) -> tuple[list, list]:
     return ([f for f in findings if f.severity == "refuse"], [f for f in findings if f.severity == "warn"])
 
 
+def bound_text(f: Finding) -> str:
+    """The bound column: the gain's range that holds at this rate, the others fixed (an upper
+    bound, or a lower one for a time constant), or why there is none."""
+    if math.isnan(f.bound):
+        return "-"
+    rel = ">" if f.gain.startswith("T_") else "<"
+    if f.bound <= 0:
+        return "none holds"
+    return "any" if not math.isfinite(f.bound) else f"{f.gain} {rel} {f.bound:.4g}"
+
+
 def table(findings) -> str:
-    rows = ["loop | gain | value | holds below | h_c [s] | margin h_c/h | rate that holds [Hz] | verdict"]
+    rows = ["loop | gain | value | bound at this rate | h_c [s] | margin h_c/h | rate that holds [Hz] | verdict"]
     for f in findings:
-        rows.append(" | ".join([f.loop, f.gain, f"{f.value:.4g}",
-                                "-" if not math.isfinite(f.bound) else f"{f.bound:.4g}",
+        rows.append(" | ".join([f.loop, f.gain, f"{f.value:.4g}", bound_text(f),
                                 f"{f.h_crit:.4g}", f"{f.margin:.3g}",
                                 f"{1 / f.h_crit:.4g}" if f.h_crit > 0 else "none", f.severity]))
+    if any(math.isnan(f.bound) for f in findings):
+        rows.append(f"(bound -: not searched, the loop's margin is at least {WARN_MARGIN:g} at this rate)")
     return "\n".join(rows)
 
 
@@ -653,7 +694,8 @@ def derive_gains(sc, missing) -> dict:
                 put(key, val)
     lmin = min(np.linalg.eigvalsh(M).min() for M in P.M)
     nN = _scalar(g, "N")
-    put("L_r", min(PAPER["L_r"], 2 * nN * lmin / (DERIVE_MARGIN * h)))
+    T_D = _robust_filter(sc, g)
+    put("L_r", min(PAPER["L_r"], 2 * nN * lmin / robust_drive(1.0, DERIVE_MARGIN * h, T_D)))
     if "nu" in missing:
         put("nu", PAPER["nu"])
     if "nu" in missing and gm.manifest["coupling"]:
