@@ -31,6 +31,7 @@ from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.paths import SCENARIOS
 from ramgen.scenario.sensing import MAX_LATENCY
 from ramgen.sim.plant import build_plant_substep, plant_layout
+from ramgen.tasks import kind as task_kind
 
 from . import emit
 from .functions import model_functions
@@ -75,8 +76,11 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
     records = [emit.function_record(s, k.name()) for s, k in zip(specs, kernels)]
     row, tasks = 0, []
     for t, tm in zip(model.robot.tasks, model.tasks):
-        tasks.append({"name": t.name, "kind": t.kind, "frame_from": t.frame_from,
-                      "frame_to": t.frame_to, "dim": tm.dim, "row": row})
+        entry = {"name": t.name, "kind": t.kind, "frame_from": t.frame_from,
+                 "frame_to": t.frame_to, "dim": tm.dim, "row": row}
+        if getattr(task_kind(t.kind), "AXES", False):   # rows of a 3-vector in the base frame: x, y, z
+            entry["axes"] = "".join("xyz"[r] for r in t.rows)
+        tasks.append(entry)
         row += tm.dim
     ctx = {
         "prefix": prefix,

@@ -135,12 +135,12 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def csv_header(n: int, rows: list[str], levels: int = 1) -> list[str]:
+def csv_header(n: int, rows: list[str], levels: int = 1, first: int = 2) -> list[str]:
     """Columns of results.csv: joints by number, task values by task row name (SI units:
-    s, rad, m or m^2, N m; sigma, damping and mu are dimensionless: level 2's, or level 1's
-    with one task, then sigma_3, damping_3, mu_3 ... for the further lower levels)."""
-    diag = ["sigma", "damping", "mu"] + [f"{c}_{i + 3}" for i in range(levels - 1)
-                                          for c in ("sigma", "damping", "mu")]
+    s, rad, m or m^2, N m); sigma_i, damping_i, mu_i (dimensionless) of each level i the
+    diagnostics describe: the lower levels 2, 3, ... (``first`` = 2), or level 1 with one
+    task (``first`` = 1)."""
+    diag = [f"{c}_{i + first}" for i in range(levels) for c in ("sigma", "damping", "mu")]
     return (["t"] + [f"q{i + 1}" for i in range(n)] + rows + [f"{nm}_desired" for nm in rows]
             + [f"tau{i + 1}" for i in range(n)] + diag)
 
@@ -157,7 +157,7 @@ def save_result(r, folder: Path, prefix: str = ""):
     with open(folder / f"{prefix}results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         lv = r.diag["sigma"].shape[1]
-        w.writerow(csv_header(n, rows, lv))
+        w.writerow(csv_header(n, rows, lv, first=1 if len(r.scenario.model.tasks) == 1 else 2))
         for k in range(len(r.t)):
             w.writerow([f"{r.t[k]:.10g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]

@@ -186,3 +186,21 @@ def test_derived_gains_print_only_what_the_variant_uses(tmp_path, capsys):
     assert "T_D = " in capsys.readouterr().err
     gate_gains(sc.with_overrides(scheme="ch", law="paper"), force=True)
     assert "T_D" not in capsys.readouterr().err
+
+
+def test_names_say_the_axis_the_level_and_the_unit(tmp_path):
+    """Spatial task rows are named by their base-frame axis (x1_x ... x2_y, not x1_0); the
+    CSV's diagnostics carry their level (sigma_2, mu_2, sigma_3, ...); an axis error plotted
+    in deg says how it relates to metrics.json's unit 1."""
+    from ramgen.cli import csv_header
+    from ramgen.model.loader import load_model, task_rows
+    from ramgen.report.plots import _rows
+    gm = load_model("panda")
+    rows = task_rows(gm.tasks)
+    assert [r.name for r in rows] == ["x1_x", "x1_y", "x1_z", "x2_x", "x2_y", "x3"]
+    assert rows[2].what == "position of tool, z (base frame)"
+    head = csv_header(7, [r.name for r in rows], levels=2)
+    assert head[-6:] == ["sigma_2", "damping_2", "mu_2", "sigma_3", "damping_3", "mu_3"]
+    assert csv_header(2, ["r"], levels=1, first=1)[-3:] == ["sigma_1", "damping_1", "mu_1"]
+    axis = [u for title, _, u, _, _ in _rows(gm) if "axis" in title]
+    assert axis and all(u.startswith("deg: 57.3 × the component") and "in 1" in u for u in axis)

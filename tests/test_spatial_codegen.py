@@ -54,11 +54,11 @@ def test_controller_header_documents_the_spatial_task_rows():
     from ramgen.report.metrics import task_rows
     gm = load_model("panda")
     head = (gm.folder / "panda_ram.h").read_text()
-    for line in ("x1_0: position of tool, row 0 [m]", "x2_1: axis of tool, component 1 [1]",
-                 "x3: position of panda_link4 [m]"):
+    for line in ("x1_x: position of tool, x (base frame) [m]", "x2_y: axis of tool, y (base frame) [1]",
+                 "x3: position of panda_link4, z (base frame) [m]"):
         assert line in head
     assert "squared distance" not in head
-    assert [nm for nm, _ in task_rows(gm)] == ["x1_0", "x1_1", "x1_2", "x2_0", "x2_1", "x3"]
+    assert [nm for nm, _ in task_rows(gm)] == ["x1_x", "x1_y", "x1_z", "x2_x", "x2_y", "x3"]
 
 
 def test_controllers_evaluate_cos_and_sin_of_q_once(gmodel):

@@ -189,6 +189,8 @@ def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     assert summary["rows"] == N and summary["schemes"]["ram"]["runs"] == N
     for f in ("sweep_errors.png", "sweep_success.png", "sweep_grid.png", "runs.csv"):
         assert (out / f).stat().st_size > 0
+    head = (out / "runs.csv").read_text().splitlines()[0].split(",")   # columns named by task row
+    assert "rms_x1_x[0,10]" in head and "rms_x2[0,10]" in head and not any(c.startswith("rms[") for c in head)
 
 
 BAD = [

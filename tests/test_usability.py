@@ -115,7 +115,7 @@ def test_one_row_task_robot_simulates_and_plots(reach, tmp_path):
     assert e["[1,10]"]["rms"][0] < 0.1 * e["[0,10]"]["rms"][0]
     with open(out / "results.csv") as fh:
         assert next(csv.reader(fh)) == ["t", "q1", "q2", "r", "r_desired", "tau1", "tau2",
-                                        "sigma", "damping", "mu"]
+                                        "sigma_1", "damping_1", "mu_1"]
     assert "RMS r [0,2] [m^2]" in p.stdout
 
 

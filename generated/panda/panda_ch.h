@@ -42,12 +42,12 @@ extern "C" {
  *            jumps or runs backwards changes nothing); kept for logging;
  *   q, qd    [rad], [rad/s]: 7 joint angles and velocities;
  *   x        the 6 measured task values, in row order:
- *              x1_0: position of tool, row 0 [m]
- *              x1_1: position of tool, row 1 [m]
- *              x1_2: position of tool, row 2 [m]
- *              x2_0: axis of tool, component 0 [1]
- *              x2_1: axis of tool, component 1 [1]
- *              x3: position of panda_link4 [m]
+ *              x1_x: position of tool, x (base frame) [m]
+ *              x1_y: position of tool, y (base frame) [m]
+ *              x1_z: position of tool, z (base frame) [m]
+ *              x2_x: axis of tool, x (base frame) [1]
+ *              x2_y: axis of tool, y (base frame) [1]
+ *              x3: position of panda_link4, z (base frame) [m]
  *   xd, xd_dot, xd_ddot: desired task values, in the units of x, per s and per s^2.
  *
  * Status codes: PANDA_CH_OK, PANDA_CH_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:

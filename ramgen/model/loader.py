@@ -18,7 +18,7 @@ class ModelNotFound(FileNotFoundError):
 
 @dataclass(frozen=True)
 class TaskRow:
-    """One row of the task vector x: its name (x1_x, x1_0, x2, ...), SI unit, what it is,
+    """One row of the task vector x: its name (x1_x, x1_z, x2, ...), SI unit, what it is,
     column in x, and the task it belongs to (name and kind)."""
 
     name: str

@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ramgen.scenario.parse import ScenarioError, scenario_from_dict
+from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.sweep.stats import field_bins, primary_rms, wilson
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-uniform": ("low", "high"),
@@ -557,7 +558,7 @@ def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None
                           f"{b}_better": sum(eb[i] < ea[i] for i in common),
                           "median_ratio": _median_ratio([ea[i] for i in common], [eb[i] for i in common])}
     (out / "summary.json").write_text(json.dumps(summ, indent=2, sort_keys=True) + "\n")
-    write_csv(rows, out / "runs.csv")
+    write_csv(rows, out / "runs.csv", [r.name for r in model_task_rows(gm.tasks)])
     from ramgen.sweep.plots import sweep_figures
     sweep_figures(p, by, win, prim, out)
     return summ
@@ -579,12 +580,14 @@ def _by_field(e: Entry, rs, ok) -> list:
     return out
 
 
-def flat(row: dict) -> dict:
+def flat(row: dict, names: list[str] | None = None) -> dict:
+    """One CSV row: the draw, each window's RMS per task row (``rms_<row name><window>``,
+    e.g. ``rms_x1_x[1,10]``; by index where ``names`` is not given) and the torque figures."""
     out = {"index": row["index"], "scheme": row["scheme"]}
     out.update({k: v for k, v in row["params"].items()})
     for w, st in row["task_errors"].items():
         for i, v in enumerate(st["rms"]):
-            out[f"rms{w}_{i}"] = v
+            out[f"rms_{names[i] if names else i}{w}"] = v
     for i, v in enumerate(row["max_abs_tau"]):
         out[f"max_abs_tau_{i + 1}"] = v
     for i, v in enumerate(row["sum_abs_dtau"]):
@@ -594,9 +597,9 @@ def flat(row: dict) -> dict:
     return out
 
 
-def write_csv(rows, path: Path):
+def write_csv(rows, path: Path, names: list[str] | None = None):
     import csv
-    fl = [flat(r) for r in sorted(rows, key=lambda r: (r["index"], r["scheme"]))]
+    fl = [flat(r, names) for r in sorted(rows, key=lambda r: (r["index"], r["scheme"]))]
     cols = list(dict.fromkeys(k for r in fl for k in r))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)

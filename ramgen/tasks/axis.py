@@ -12,6 +12,7 @@ NAME = "axis"
 ROBOTS = ("spatial",)
 FIELDS = ("frame", "rows")
 KNOWN = False
+AXES = True          # its rows are components of a 3-vector in the base frame (named x, y, z)
 TOOL_AXIS = True    # theta_kb holds the tool axis a
 PLOT = ("deg", 180 / math.pi)   # components of a unit axis: their small-angle reading
 PLANE_PATH = False

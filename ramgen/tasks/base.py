@@ -89,8 +89,12 @@ def default_frame(ctx):
 
 
 def named_rows(t: dict, unit: str, what: str, part: str = "row") -> list[tuple[str, str, str]]:
-    """Rows named by the task (one row) or name_i, each with its unit and what it is."""
-    name, dim = t["name"], int(t["dim"])
+    """Rows named by the task (one row) or name_i, each with its unit and what it is; the
+    rows of a 3-vector in the base frame (the manifest's ``axes``: position, axis,
+    orientation) by their axis: name_x, name_y, name_z, "position of tool, z (base frame)"."""
+    name, dim, axes = t["name"], int(t["dim"]), t.get("axes")
+    if axes:
+        return [(name if dim == 1 else f"{name}_{a}", unit, f"{what}, {a} (base frame)") for a in axes]
     return [(name if dim == 1 else f"{name}_{i}", unit, what if dim == 1 else f"{what}, {part} {i}")
             for i in range(dim)]
 

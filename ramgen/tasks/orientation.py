@@ -27,6 +27,7 @@ NAME = "orientation"
 ROBOTS = ("spatial",)
 FIELDS = ("frame", "reference")
 KNOWN = True
+AXES = True          # its rows are components of a 3-vector in the base frame (named x, y, z)
 TOOL_AXIS = False
 PLOT = ("deg", 360 / math.pi)   # 2 asin|x| ~ 2 |x| rad for a small error
 PLANE_PATH = False

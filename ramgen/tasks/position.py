@@ -11,6 +11,7 @@ NAME = "position"
 ROBOTS = ("spatial",)
 FIELDS = ("frame", "rows")
 KNOWN = False
+AXES = True          # its rows are components of a 3-vector in the base frame (named x, y, z)
 TOOL_AXIS = False
 PLOT = ("mm", 1e3)
 PLANE_PATH = False
