@@ -96,6 +96,15 @@ def test_falls_back_without_privileges(rt_loop):
     assert re.search(r"^deadline misses: \d+ of 300 ", proc.stdout, re.M), proc.stdout
 
 
+def test_helgrind_clean(rt_loop):
+    """The mailbox is race-free: helgrind finds no data race or lock-order error."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind not found: the thread check of examples/rt_loop is not run")
+    proc = _run([valgrind, "--tool=helgrind", "--error-exitcode=1", rt_loop, "--duration", "0.3"], timeout=300)
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr, proc.stderr
+
+
 @pytest.mark.slow
 def test_ten_second_run(rt_loop):
     proc = _run([rt_loop], timeout=120)
