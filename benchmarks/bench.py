@@ -16,7 +16,9 @@
        (outputs left as casadi.DM), always on the mid-run state (it is pure);
      - the plain NumPy step of benchmarks/numpy_step.py, always on the mid-run state.
 1b. The Panda's structured RAM step (welding scenario, t = 2 s), timed in C the same way,
-   built with the same flags and with -O3 -march=native (the two builds interleaved).
+   built with the same flags, with -O3 -march=native, with the work struct on the step's
+   stack (the layout before the caller-owned work struct) and as the previous text emitter
+   wrote it (the builds interleaved).
 1c. Worst case: every call of a whole run (the paper arm's 10 s, the welding Panda's 10 s)
    timed alone in C (benchmarks/wcet_bench.c), each period's recorded inputs replayed through
    the evolving state; p50, p99, p99.9 and max over all calls of all replays.
@@ -356,6 +358,8 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
         builds[native] = build_step_bench(tmp, gm, rec, "panda_native", [*NATIVE, "-std=c99"])
     except RuntimeError as e:
         log(f"section 1b: no {native} build ({str(e).splitlines()[0]})")
+    stack = f"{plain}, work on the step's stack (the layout before the work struct)"
+    builds[stack] = build_step_bench(tmp, gm, rec, "panda_stack", [*CFLAGS, "-DWORK_ON_STACK"])
     text = f"{plain}, previous text emitter"
     log("section 1b: the Panda generated with the previous text emitter ...")
     text_emitter.generate(ROOT / "robots" / "panda.toml", tmp / "text_emitter")
@@ -380,6 +384,11 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     ratio = float(np.median(S[plain, "restore"]) / np.median(S[text, "restore"]))
     tab.note(f"graph emitter / previous text emitter, Panda step ({plain}): {ratio:.3f}x the time; "
              f"torques {'bit for bit equal' if same else 'DIFFER'}")
+    same_ws = all(np.array_equal(a, b) for a, b in zip(taus[plain], taus[stack]))
+    ws = float(np.median(S[plain, "restore"]) / np.median(S[stack, "restore"]))
+    tab.note(f"caller's work struct / work on the stack, Panda step ({plain}): {ws:.3f}x the time; "
+             f"torques {'bit for bit equal' if same_ws else 'DIFFER'}")
+    results["panda_work_vs_stack"], results["panda_work_stack_same"] = ws, same_ws
     results["step_c_panda"] = float(np.median(S[plain, "restore"]))
     results["panda_graph_vs_text"] = ratio
     results["panda_graph_text_same"] = same
@@ -845,6 +854,10 @@ def main(argv=None) -> int:
     tab.target("Panda C step, graph emitter / previous text emitter (same torques)",
                f"{gv:.3f}x ({'bit for bit' if results['panda_graph_text_same'] else 'torques DIFFER'})", "<= 1.00x",
                gv <= 1.0 and results["panda_graph_text_same"])
+    wv = results["panda_work_vs_stack"]
+    tab.target("Panda C step, caller's work struct / work on the stack (same torques)",
+               f"{wv:.3f}x ({'bit for bit' if results['panda_work_stack_same'] else 'torques DIFFER'})", "<= 1.03x",
+               wv <= 1.03 and results["panda_work_stack_same"])
     tab.target("NumPy step / C step (timed in C)", f"{speed:.0f}x", f">= {TARGET_SPEEDUP:g}x", speed >= TARGET_SPEEDUP)
     perf_ms, wall_ms = results["sim_c_1k_perf"] * 1e3, results["sim_c_1k_wall"] * 1e3
     tab.target("C backend, 10 s at 1 kHz (perf_counter; wall_time)",

@@ -24,11 +24,25 @@
  *
  * The robot and variant are chosen at compile time (default: the paper's arm, RAM):
  *     -DRAM_HEADER='"planar2_ram.h"' -DRAM_PREFIX=planar2_ram -DRAM_MACRO=PLANAR2_RAM
+ * -DWORK_ON_STACK puts the step's work struct on the stack of a wrapper called per step (the
+ * memory layout before the caller-owned work struct), for the side-by-side row of bench.py.
  */
 #define _POSIX_C_SOURCE 199309L
 #include "bench_step.h"
 
+#ifdef WORK_ON_STACK
+/* The layout before the work struct: the work arrays on the step's own stack, per call. */
+static int step_call(double *s, const double *in, const double *g, double *tau, double *diag) {
+  WORK w;
+  return STEP(s, in, g, tau, diag, &w);
+}
+#else
 static WORK work;   /* the step's work memory (the caller's) */
+
+static int step_call(double *s, const double *in, const double *g, double *tau, double *diag) {
+  return STEP(s, in, g, tau, diag, &work);
+}
+#endif
 
 static const char *KINDS[3] = {"restore", "replay", "memcpy"};
 
@@ -59,7 +73,7 @@ int main(int argc, char **argv) {
   /* warm-up (about 20 ms): caches, branch predictors, the CPU's clock */
   for (k = 0; k < 20000; ++k) {
     memcpy(s, s0, sizeof s);
-    STEP(s, in, g, tau, diag, &work);
+    step_call(s, in, g, tau, diag);
   }
 
   for (b = 0; b < batches; ++b) {
@@ -71,10 +85,10 @@ int main(int argc, char **argv) {
       if (kind == 0) {
         for (k = 0; k < calls; ++k) {
           memcpy(s, s0, sizeof s);
-          bad += STEP(s, in, g, tau, diag, &work) != STEP_OK;
+          bad += step_call(s, in, g, tau, diag) != STEP_OK;
         }
       } else if (kind == 1) {
-        for (k = 0; k < periods; ++k) bad += STEP(s, in + NI * k, g, tau, diag, &work) != STEP_OK;
+        for (k = 0; k < periods; ++k) bad += step_call(s, in + NI * k, g, tau, diag) != STEP_OK;
         n = (double)periods;
       } else {
         for (k = 0; k < calls; ++k) {
@@ -88,8 +102,8 @@ int main(int argc, char **argv) {
     }
   }
   memcpy(s, s0, sizeof s);
-  STEP(s, in, g, tau_first, diag, &work);
-  for (k = 1; k < periods; ++k) STEP(s, in + NI * k, g, tau, diag, &work);
+  step_call(s, in, g, tau_first, diag);
+  for (k = 1; k < periods; ++k) step_call(s, in + NI * k, g, tau, diag);
   memcpy(tau_last, periods > 1 ? tau : tau_first, sizeof tau_last);
   printf("tau_first");
   for (i = 0; i < N; ++i) printf(" %.17g", tau_first[i]);
