@@ -376,3 +376,18 @@ def test_a_short_run_is_not_judged_inside_its_start_up_transient(scenario):
     short = scenario.with_overrides(duration=0.2)
     assert all(x.loop != "path" for x in gaincheck.check(short))
     assert all(x.loop != "path" for x in gaincheck.check(scenario))
+
+
+def test_theta_k_warning_names_the_lever_that_lifts_it(scenario):
+    """The paper scenario's theta_k loop is at margin 0.68 with P_k at its bound k0_k = 30: no
+    Rk lifts it to margin 2 (the tracking term 2 alpha Y1^T Km1 Y1 does not scale with Rk:
+    halving Rk leaves margin 0.64), so the warning names k0_k with the bound it states, and
+    k0_k just below that bound gives margin 2."""
+    f = next(x for x in gaincheck.check(scenario) if x.loop == "theta_k adaptation")
+    assert f.severity == "warn" and f.gain == "k0_k" and f.value == 30.0 and 3.67 < f.bound < 30.0
+    assert f"k0_k < {f.bound:.4g}" in f.message("paper")
+    half = replace(scenario, gains={**scenario.gains, "Rk": scenario.gains["Rk"] / 2})
+    assert next(x for x in gaincheck.check(half) if x.loop == "theta_k adaptation").margin < 2
+    lifted = replace(scenario, gains={**scenario.gains, "k0_k": np.array([[0.99 * f.bound]])})
+    g = next(x for x in gaincheck.check(lifted) if x.loop == "theta_k adaptation")
+    assert g.severity == "ok" and g.margin >= 2

@@ -100,7 +100,7 @@ the path and the rate, for every robot:
 * Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
   raises it (in the default law the theta_d loop's margin is set by its tracking coupling
   Y_dr P Y_dr^T through M^-1, which Rd does not lower: then Rd stays 5);
-* L_r = min(200, 2 N l_min(M) / (4 h g(4 h))) (item 6: margin 4 on the robust bound's loop);
+* L_r = min(1, 2 N l_min(M) / (4 h g(4 h))) (item 6: margin 4 on the robust bound's loop);
 * lambda_f = min(2, 0.1/h), lambda_fk = min(20, 0.1/h) per row, T_shape = max(0.01, 10 h);
 * k0_d = max(20, 3 |P_d(0)|_F), k0_k = max(10, 3 |P_k(0)|_F); where the theta_d (theta_k) loop's
   margin is still below 4 after Rd (Rk), k0_d (k0_k) is scaled down to the largest scale with
@@ -575,16 +575,18 @@ def _theta_dk_finding(sc, P, g, Yb, D0, hc_joint) -> Finding:
 
 
 def _theta_k_finding(sc, P, g, alpha) -> Finding:
-    """Loop 5 (module docstring)."""
+    """Loop 5 (module docstring).  The bound on Rk is searched (the loop's gain is not linear
+    in Rk: the tracking term 2 alpha Y1^T Km1 Y1 stays); where no Rk holds, the lever is the
+    BGF bound k0_k (or P_k(0)), named with a value that holds (``_gain_bound_lever``)."""
     gm, h = sc.model, sc.h
     Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
 
-    def theta_k_hcrit(Pk):
+    def theta_k_hcrit(Pk, gg=g):
         lk = 0.0
         for k in range(len(P.t)):
             Y, W = P.Yk[k], P.Wk[k]
-            H = 2 * alpha * Y[:P.m1].T @ _g(g, "Km1") @ Y[:P.m1] + W.T @ _g(g, "Rk") @ W
-            Pe = effective_gain(Pk, W, _g(g, "Rk"), h, sc.options.law)
+            H = 2 * alpha * Y[:P.m1].T @ _g(gg, "Km1") @ Y[:P.m1] + W.T @ _g(gg, "Rk") @ W
+            Pe = effective_gain(Pk, W, _g(gg, "Rk"), h, sc.options.law)
             lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
         return 2 / lk if lk > 0 else math.inf
     hc = theta_k_hcrit(Pk)
@@ -593,8 +595,13 @@ def _theta_k_finding(sc, P, g, alpha) -> Finding:
     # P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
     hc0 = theta_k_hcrit(float(np.linalg.norm(sc.estimates["P_k"], 2)))
     severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
-    return Finding("theta_k adaptation", "Rk", rk, rk * hc / h, hc, h, severity, None,
-                   f" (with |P_k| <= {Pk:.3g}, from k0_k)")
+    hh = h if severity == "refuse" else WARN_MARGIN * h
+    bound = math.nan if severity == "ok" else _scale_bound(g, "Rk", lambda g2: theta_k_hcrit(Pk, g2) > hh, rk)
+    found = Finding("theta_k adaptation", "Rk", rk, bound, hc, h, severity, None,
+                    f" (with |P_k| <= {Pk:.3g}, from k0_k)")
+    if severity != "ok" and (bound <= 0 or not math.isfinite(bound)):
+        found = _gain_bound_lever(found, sc, g, "k0_k", "P_k", lambda P0: theta_k_hcrit(P0) > hh)
+    return found
 
 
 def _adaptation(f: Finding, hc_joint: float) -> Finding:

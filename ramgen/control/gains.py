@@ -96,7 +96,7 @@ SPECS: tuple[GainSpec, ...] = (
     GainSpec("L_dk", "1", "positive", "coupling adaptation gain L_dk", when=RAM, when_doc="RAM", default=1.2),
     GainSpec("S", "1", "positive", "coupling leakage (fraktur S) [1/s]", when=RAM, when_doc="RAM", default=0.1),
     GainSpec("L_r", "1", "positive", "robust bound adaptation gain L_r", when=RAM, when_doc="RAM", default=1.0,
-             design="min(1, 0.25 * 2 N l_min(M) / h)"),
+             design="min(1, 2 N l_min(M) / (4 h g)), g = tanh(2 h / T_D) (1 in the paper law)"),
     GainSpec("N", "1", "positive", "robust bound leakage (fraktur N) [1/s]", when=RAM, when_doc="RAM", default=0.1),
     GainSpec("zeta", "1", "positive", "tanh smoothing width zeta [rad/s]", when=RAM, when_doc="RAM", default=0.01),
     GainSpec("lambda_d", "1", "positive", "BGF maximum forgetting rate for P_d [1/s]", when=RAM, when_doc="RAM",
