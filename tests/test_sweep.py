@@ -105,7 +105,7 @@ def test_torn_last_line_is_dropped_and_rerun(scen, tmp_path):
     lines = (out / "runs.jsonl").read_bytes().splitlines(keepends=True)
     (out / "runs.jsonl").write_bytes(b"".join(lines[:1]) + lines[1][:40])   # a crash mid-line
     st = sweep.run_sweep(p, out, workers=0, progress=False)
-    assert st == {"computed": 2, "recorded": 3}
+    assert st == {"computed": 2, "recorded": 3, "samples": 3}
     assert strip(sweep.read_rows(out / "runs.jsonl")) == ref
     # a different sweep into the same folder is refused
     with pytest.raises(sweep.SweepError):
@@ -189,7 +189,8 @@ def test_sigint_then_rerun_computes_only_the_missing_rows(scen, tmp_path):
     assert summary["rows"] == N and summary["schemes"]["ram"]["runs"] == N
     for f in ("sweep_errors.png", "sweep_success.png", "sweep_grid.png", "runs.csv"):
         assert (out / f).stat().st_size > 0
-    head = (out / "runs.csv").read_text().splitlines()[0].split(",")   # columns named by task row
+    with open(out / "runs.csv", newline="") as fh:      # columns named by task row
+        head = next(__import__("csv").reader(fh))
     assert "rms_x1_x[0,10]" in head and "rms_x2[0,10]" in head and not any(c.startswith("rms[") for c in head)
 
 

@@ -323,7 +323,8 @@ def test_header_documents_init_inputs_and_linking(header):
     units = {"tip_position": "[m]", "squared_distance": "[m^2]", "joint": "[rad]", "position": "[m]", "axis": "[1]"}
     for t in gm.tasks:     # every row of every task, with its task's unit
         rows = ([f"{t['name']}_x", f"{t['name']}_y"] if t["kind"] == "tip_position" else
-                [t["name"]] if t["dim"] == 1 else [f"{t['name']}_{i}" for i in range(t["dim"])])
+                [t["name"]] if t["dim"] == 1 else [f"{t['name']}_{a}" for a in t["axes"]] if "axes" in t
+                else [f"{t['name']}_{i}" for i in range(t["dim"])])
         for name in rows:
             assert re.search(rf"\*\s+{name}: .*{re.escape(units[t['kind']])}", text), (t, name)
     if ram:
