@@ -331,23 +331,32 @@ def test_header_documents_init_inputs_and_linking(header):
         assert "The first command is 0" in text and "nu < 0\n * is rejected" in text
 
 
+# the optimization levels each header's figure is measured at: every level where the
+# compile is quick; the Panda at -O0 and -O2 in the fast suite (a minute per -O3 compile),
+# -O3 and -Os in the slow tier; planar4's and planar5's kernels take a minute each to
+# optimize, so -O0 only (the largest frames; measured with gcc 12: planar4 RAM 7056 bytes at
+# -O0, 7040 at -O2, 7024 at -O3, 6800 at -Os)
+STACK_CASES = [pytest.param(h, o, id=f"{h.stem}{o}",
+                            marks=[pytest.mark.slow] if h.parent.name == "panda" and o in ("-O3", "-Os") else [])
+               for h in HEADERS
+               for o in (("-O0",) if h.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-O3", "-Os"))]
+
+
 @needs_cc
-@pytest.mark.parametrize("header", HEADERS, ids=lambda p: p.stem)
-def test_stack_figure_bounds_the_measured_frames(header, tmp_path):
+@pytest.mark.parametrize("header,opt", STACK_CASES)
+def test_stack_figure_bounds_the_measured_frames(header, opt, tmp_path):
     """The deepest chain of frames below ``<p>_step`` (gcc's call graph with each function's
     -fstack-usage: the step, step_flat, the kernel and the kernels and Functions it calls) stays
-    below the header's figure.  -O0 needs the most; planar4's and planar5's kernels take a
-    minute each to optimize, so they are measured at -O0 only (planar4 measured at -O2: 23840
-    and 27408 bytes, against 34144 and 39648 at -O0)."""
+    below the header's figure, which is at most 16 kB (the work arrays are the caller's work
+    struct)."""
     stated = int(re.search(r"at most (\d+) bytes", header.read_text()).group(1))
-    assert stated <= 16384, stated    # the work arrays are the caller's work struct
+    assert stated <= 16384, stated
     p = header.stem
-    for opt in ("-O0",) if header.parent.name in ("planar4", "planar5") else ("-O0", "-O2", "-O3", "-Os"):
-        frames, calls = _call_graph(header.with_suffix(".c"), opt, tmp_path)
-        used = _deepest(f"{p}_step", frames, calls)
-        assert used >= frames[f"{p}_step"] + frames[f"{p}_step_flat"] or opt != "-O0", (opt, used)
-        print(f"[stack] {p:<22s} {opt}: {used} bytes (stated {stated})")
-        assert used <= stated, (opt, used, stated)
+    frames, calls = _call_graph(header.with_suffix(".c"), opt, tmp_path)
+    used = _deepest(f"{p}_step", frames, calls)
+    assert used >= frames[f"{p}_step"] + frames[f"{p}_step_flat"] or opt != "-O0", (opt, used)
+    print(f"[stack] {p:<22s} {opt}: {used} bytes (stated {stated})")
+    assert used <= stated, (opt, used, stated)
 
 
 def _call_graph(src: Path, opt: str, tmp: Path) -> tuple[dict, dict]:
