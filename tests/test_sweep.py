@@ -332,3 +332,21 @@ def test_sigterm_shuts_the_pool_down_cleanly(scen, tmp_path):
     assert 2 <= kept < 300, "terminated after the sweep had finished"
     assert "leaked" not in err and "Traceback" not in err, err
     assert f"interrupted (SIGTERM): {kept} rows kept" in err, err
+
+
+def test_runs_that_fail_the_verdict_are_not_successes(tmp_path):
+    """Torque limits the paper arm clips at most of the time: the runs do not diverge, but each
+    fails the health verdict (clipped beyond [limits] clip_fraction), so the summary counts
+    them as failed, not as successes, and each row says why."""
+    text = BASE.replace("tau_max = 1e4 ", "torque = [4.0, 1.0, 0.3]\ntau_max = 1e4 ", 1)
+    assert text != BASE
+    p = tmp_path / "sweep.toml"
+    p.write_text(text + '[sweep]\n"gains.Kp" = { dist = "uniform", low = 19.0, high = 21.0 }\n')
+    out = tmp_path / "o"
+    sweep.run_sweep(sweep.plan(p, 2, 0, ("ram",), "c", {**OVR, "duration": 1.5}), out, workers=0, progress=False)
+    rows = sweep.read_rows(out / "runs.jsonl")
+    assert all(not r["diverged"] and not r["health"]["ok"] for r in rows)
+    assert all("clipped" in [q["what"] for q in r["health"]["problems"]] for r in rows)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["schemes"]["ram"]["failed"] == 2 and s["schemes"]["ram"]["successes"] == 0
+    assert "clip_fraction" in s["success"]

@@ -88,7 +88,9 @@ def health(r) -> dict:
                                        f"(limit {err_max:g}, [limits] task_error)"})
     # joint position and velocity limits
     lo, hi, vel = joint_limits(sc)
-    if ok.any():
+    if r.q.shape[1] != gm.n:       # a run that recorded no joint states (a sweep's): not judged
+        margins["joint_limits"] = "not recorded"
+    elif ok.any():
         q, qd = r.q[ok], r.qd[ok]
         room = np.minimum(q - lo, hi - q)          # > 0 inside the range
         margins["q_room_min"] = [float(v) if np.isfinite(v) else None for v in room.min(axis=0)]

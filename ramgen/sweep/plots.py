@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ramgen.sweep.stats import field_bins, primary_rms, wilson  # noqa: E402
+from ramgen.sweep.stats import field_bins, held, primary_rms, wilson  # noqa: E402
 
 COLOR = {"ram": "tab:blue", "ch": "tab:red"}
 LABEL = {"ram": "RAM", "ch": "C-H"}
@@ -24,7 +24,8 @@ NOT_RUN = "not run"
 
 def grid_cells(rs, gx, gy, win, prim):
     """(M, S, labels) of a two-grid sweep: per cell the median primary RMS [mm] of its runs
-    (NaN where half or more diverged, or none ran), the fraction that did not diverge, and
+    (NaN where half or more diverged, or none ran), the fraction that held (neither diverged nor
+    failed the health verdict), and
     its label: the median, "div." when diverged, "not run" when no sample fell in it (a
     sweep with fewer samples than cells), with the success rate where below 100 %."""
     M = np.full((len(gy.args["values"]), len(gx.args["values"])), np.nan)
@@ -32,12 +33,12 @@ def grid_cells(rs, gx, gy, win, prim):
     labels = [[NOT_RUN] * M.shape[1] for _ in range(M.shape[0])]
     for iy, vy in enumerate(gy.args["values"]):
         for ix, vx in enumerate(gx.args["values"]):
-            sel = [primary_rms(r, win, prim) for r in rs
-                   if r["params"][gx.path] == vx and r["params"][gy.path] == vy]
+            cell = [r for r in rs if r["params"][gx.path] == vx and r["params"][gy.path] == vy]
+            sel = [primary_rms(r, win, prim) for r in cell]
             if not sel:
                 continue
             fin = [v for v in sel if math.isfinite(v)]
-            S[iy, ix] = len(fin) / len(sel)
+            S[iy, ix] = sum(math.isfinite(v) and held(r) for v, r in zip(sel, cell)) / len(sel)
             M[iy, ix] = np.median(fin) * 1e3 if len(fin) * 2 > len(sel) else np.nan
             txt = "div." if not np.isfinite(M[iy, ix]) else f"{M[iy, ix]:.2g}"
             labels[iy][ix] = txt + (f"\n{100 * S[iy, ix]:.0f}% ok" if S[iy, ix] < 1 else "")
@@ -72,7 +73,7 @@ def sweep_figures(p, by: dict, win: str, prim: list, out: Path):
         for s, rs in by.items():
             if not rs:
                 continue
-            ok = np.isfinite(err[s])
+            ok = np.isfinite(err[s]) & np.array([held(r) for r in rs], dtype=bool)
             labels, order = field_bins(e, [r["params"][e.path] for r in rs])
             xs, ys, lo, hi = [], [], [], []
             for j, lb in enumerate(order):

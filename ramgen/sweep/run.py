@@ -50,7 +50,7 @@ import numpy as np
 
 from ramgen.scenario.parse import ScenarioError, scenario_from_dict
 from ramgen.model.loader import task_rows as model_task_rows
-from ramgen.sweep.stats import field_bins, primary_rms, wilson
+from ramgen.sweep.stats import field_bins, held, primary_rms, wilson
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-uniform": ("low", "high"),
                  "choice": ("values",), "grid": ("values",)}
@@ -263,6 +263,9 @@ def run_one(job: dict, index: int, scheme: str) -> dict:
     t0 = time.perf_counter()
     r = run(sc, plant="builtin", backend=job["backend"], progress=False, states=False)
     row = {"index": index, "scheme": scheme, "params": params, **run_metrics(r)}
+    from ramgen.report.health import health
+    v = health(r)    # clipping and the primary error (a sweep records no joint states: no limits)
+    row["health"] = {"ok": v["ok"], "problems": [{"what": q["what"], "t_s": q["t_s"]} for q in v["problems"]]}
     row["run_time_s"] = time.perf_counter() - t0
     return row
 
@@ -526,13 +529,14 @@ def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None
         return summ
     win = window_of(rows)
     summ["window"] = win
-    summ["success"] = "not diverged" + (f" and primary RMS <= {max_rms:g} m" if max_rms else "")
+    summ["success"] = ("not diverged, not failed (clipped beyond [limits] clip_fraction or the primary error "
+                       "beyond task_error after settling)" + (f", and primary RMS <= {max_rms:g} m" if max_rms else ""))
     by = {s: sorted([r for r in rows if r["scheme"] == s], key=lambda r: r["index"]) for s in p.schemes}
     for s, rs in by.items():
         if not rs:
             continue
         e = [primary_rms(r, win, prim) for r in rs]
-        ok = [math.isfinite(v) and (max_rms is None or v <= max_rms) for v in e]
+        ok = [math.isfinite(v) and held(r) and (max_rms is None or v <= max_rms) for v, r in zip(e, rs)]
         k, n = sum(ok), len(ok)
         per_row = {}
         for i in range(len(rs[0]["task_errors"][win]["rms"])):
@@ -541,6 +545,7 @@ def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None
         summ["schemes"][s] = {
             "runs": n, "successes": k, "success_rate": k / n, "wilson_95": wilson(k, n),
             "diverged": sum(r["diverged"] for r in rs),
+            "failed": sum(not r["diverged"] and not held(r) for r in rs),
             "primary_rms_m": _quant(e), "task_row_rms": per_row,
             "max_abs_tau": _quant([max(x for x in r["max_abs_tau"] if x is not None) if r["max_abs_tau"][0]
                                    is not None else math.inf for r in rs]),

@@ -1,5 +1,5 @@
 """Statistics of sweep rows shared by the summary and the figures: binomial intervals,
-the primary task's RMS of a row, the bins of a swept field."""
+the primary task's RMS of a row, whether a run held, the bins of a swept field."""
 from __future__ import annotations
 
 import json
@@ -17,6 +17,13 @@ def wilson(k: int, n: int, z: float = 1.959963984540054) -> list:
     c = (ph + z * z / (2 * n)) / den
     hw = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / den
     return [max(0.0, min(ph, c - hw)), min(1.0, max(ph, c + hw))]   # round-off kept off the wrong side
+
+
+def held(row) -> bool:
+    """A run that did not diverge and passed the verdict of ramgen.report.health (command
+    clipped within [limits] clip_fraction, primary error within task_error after settling);
+    rows recorded before the verdict existed count by divergence alone."""
+    return not row["diverged"] and row.get("health", {"ok": True})["ok"]
 
 
 def primary_rms(row, window, rows_primary) -> float:
