@@ -89,7 +89,7 @@ def health(r) -> dict:
     # joint position and velocity limits
     lo, hi, vel = joint_limits(sc)
     if r.q.shape[1] != gm.n:       # a run that recorded no joint states (a sweep's): not judged
-        margins["joint_limits"] = "not recorded"
+        margins["joint_ranges"] = "not recorded"
     elif ok.any():
         q, qd = r.q[ok], r.qd[ok]
         room = np.minimum(q - lo, hi - q)          # > 0 inside the range
