@@ -250,7 +250,7 @@ def cmd_check_gains(args) -> int:
     print(table(findings))
     if args.json:
         rows = [{"loop": f.loop, "gain": f.gain, "value": f.value, "bound": f.bound if math.isfinite(f.bound) else None,
-                 "bound_kind": "lower" if f.gain.startswith("T_") else "upper",
+                 "bound_kind": "lower" if f.lower_bound else "upper",
                  "h_crit": f.h_crit if math.isfinite(f.h_crit) else None, "margin": f.margin if math.isfinite(f.margin) else None,
                  "severity": f.severity} for f in findings]
         args.json.write_text(json.dumps({"scenario": str(sc.source), "rate": sc.rate, "findings": rows}, indent=2) + "\n")

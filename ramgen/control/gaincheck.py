@@ -411,6 +411,11 @@ class Finding:
     where: str = "gains"           # the table the gain is in (estimates: P_d(0), P_k(0))
 
     @property
+    def lower_bound(self) -> bool:
+        """Whether the gain's bound is a lower one (a time constant, T_...), not an upper one."""
+        return self.gain.startswith("T_")
+
+    @property
     def margin(self) -> float:
         return self.h_crit / self.h if self.h > 0 else math.inf
 
@@ -420,7 +425,7 @@ class Finding:
                     f"{self.value:.3g} m from the primary task at t = {self.t_worst:.3g} s{self.note}")
         rate = 1 / self.h_crit if self.h_crit > 0 else math.inf
         rate_s = "no rate" if not math.isfinite(rate) else f"a rate >= {rate:.4g} Hz ({2 * rate:.4g} Hz for margin 2)"
-        rel = ">" if self.gain.startswith("T_") else "<"
+        rel = ">" if self.lower_bound else "<"
         bound = ("no value" if self.bound <= 0 else "any value" if self.bound == math.inf
                  else "another value" if math.isnan(self.bound) else f"{self.gain} {rel} {self.bound:.4g}")
         what = "unstable" if self.severity == "refuse" else f"margin {self.margin:.2f} < {WARN_MARGIN:g}"
@@ -622,7 +627,7 @@ def bound_text(f: Finding) -> str:
     bound, or a lower one for a time constant), or why there is none."""
     if math.isnan(f.bound):
         return "-"
-    rel = ">" if f.gain.startswith("T_") else "<"
+    rel = ">" if f.lower_bound else "<"
     if f.bound <= 0:
         return "none holds"
     return "any" if not math.isfinite(f.bound) else f"{f.gain} {rel} {f.bound:.4g}"

@@ -87,8 +87,9 @@ def identifiable_sums(gm) -> list[tuple[int, ...]]:
 
 
 def run_metrics(r: Result) -> dict:
-    """The tracking, torque and divergence metrics of a run: what every run reports
-    (metrics.json, and each row of a sweep, whose runs record no state rows)."""
+    """The tracking, torque and divergence metrics of a run and its verdict (``health``): what
+    every run reports (metrics.json, and each row of a sweep, whose runs record no state rows:
+    their verdict judges no joint limits)."""
     sc = r.scenario
     errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
     if sc.duration > WINDOWS[0][1]:   # a longer run also gets its whole length
@@ -101,7 +102,8 @@ def run_metrics(r: Result) -> dict:
         dtau = np.sum(np.abs(np.diff(tau, axis=0)), axis=0).tolist()
     return {"task_errors": errors, "max_abs_tau": max_tau, "sum_abs_dtau": dtau,
             "diverged": bool(r.diverged), "diverged_at_s": r.diverged_at,
-            "divergence_reason": r.divergence_reason, "wall_time_s": r.wall_time}
+            "divergence_reason": r.divergence_reason, "wall_time_s": r.wall_time,
+            "health": health(r)}
 
 
 def compute_metrics(r: Result) -> dict:
@@ -163,7 +165,7 @@ def compute_metrics(r: Result) -> dict:
                   "estimates": "SI (per parameter: kg m^2, kg m, m, m^2; D in N m)",
                   "max_norm_P": "1 (Frobenius norm of the gain matrix)"},
     }
-    out["health"] = health(r)
+    out["health"] = core["health"]
     out["units"]["health"] = "margins: clipped fraction 1, primary error its task's unit, q_room rad or m, qd_ratio 1"
     if "P_d" in r.state:
         okp = np.isfinite(r.state["P_d"]).all(axis=1)

@@ -263,9 +263,6 @@ def run_one(job: dict, index: int, scheme: str) -> dict:
     t0 = time.perf_counter()
     r = run(sc, plant="builtin", backend=job["backend"], progress=False, states=False)
     row = {"index": index, "scheme": scheme, "params": params, **run_metrics(r)}
-    from ramgen.report.health import health
-    v = health(r)    # clipping and the primary error (a sweep records no joint states: no limits)
-    row["health"] = {"ok": v["ok"], "problems": [{"what": q["what"], "t_s": q["t_s"]} for q in v["problems"]]}
     row["run_time_s"] = time.perf_counter() - t0
     return row
 
