@@ -20,8 +20,9 @@ matrices, the quantities as CasADi SX graphs of the recursions in
   dM/dtheta_d slices.
 * Tasks: ``position`` of a frame or the tool tip (row selection) and ``axis`` (the tool
   axis, two rows), linear in the kinematic parameters theta_kb: joint-origin
-  translations along the task's path, the task frame's offset, the tool tip t, the tool
-  axis a.  theta_k is their identifiable reduction (the same exact row reduction on the
+  translations along the task's path, the travel direction of each prismatic joint on it
+  (per unit of q_j: the origin moves by q_j times it), the task frame's offset, the tool
+  tip t, the tool axis a.  theta_k is their identifiable reduction (the same exact row reduction on the
   kinematic regressor), so Y_k theta_k = J qd.  ``joint`` (posture: x = q_j) is known
   exactly: its J row is the unit row and its Y_k row is zero (J qd = qd_j).
 * Ybar_dr is evaluated from the dM slices, G and Y_k (an MX Function: one n x n times
@@ -128,8 +129,10 @@ def _task_frames(task) -> list:
 def _kin_layout(robot: SpatialRobot):
     """theta_kb entries: (name, value, kind, body, rotation, component).
 
-    kind "origin": translation of joint j's origin (in body j-1); "offset": a task frame's
-    translation in its body; "tool_tip": t (tip link frame); "tool_axis": a."""
+    kind "origin": translation of joint j's origin (in body j-1); "slide": the travel of a
+    prismatic joint j per unit q_j (its axis in body j-1, ``R_origin k``: the translation
+    is ``origin + q_j slide``); "offset": a task frame's translation in its body;
+    "tool_tip": t (tip link frame); "tool_axis": a."""
     bodies_used, frames = 0, []
     for t in robot.tasks:
         for name in _task_frames(t):
@@ -137,11 +140,15 @@ def _kin_layout(robot: SpatialRobot):
             bodies_used = max(bodies_used, fr.body)
             if fr.name not in frames:
                 frames.append(fr.name)
-    assert all(j.kind == "revolute" for j in robot.joints[:bodies_used])  # checked on load
     out = []
     for j in range(bodies_used):
+        joint = robot.joints[j]
         for c in range(3):
-            out.append((f"o{j + 1}{'xyz'[c]}", robot.joints[j].translation[c], "origin", j, None, c))
+            out.append((f"o{j + 1}{'xyz'[c]}", joint.translation[c], "origin", j, None, c))
+        if joint.kind == "prismatic":
+            travel = [sum((joint.rotation[r][k] * joint.axis[k] for k in range(3)), Fraction(0)) for r in range(3)]
+            for c in range(3):
+                out.append((f"s{j + 1}{'xyz'[c]}", travel[c], "slide", j, None, c))
     for name in frames:
         fr = robot.frame(name)
         tag = name.replace("-", "_")
@@ -162,7 +169,7 @@ def _frame_uses(robot, frame: str, entry) -> bool:
     """Whether the position of a frame (or the tool tip) depends on a theta_kb entry."""
     name, _, kind, body, _, _ = entry
     fr = robot.frame(robot.tip if frame == "tool" else frame)
-    if kind == "origin":
+    if kind in ("origin", "slide"):
         return body < fr.body
     if kind == "offset":
         return name.startswith(fr.name.replace("-", "_") + "_")
@@ -177,18 +184,23 @@ def _unit(c):
     return [1 if k == c else 0 for k in range(3)]
 
 
-def _entry_vector(entry, R0, w):
-    """(value, velocity) of one theta_kb entry's unit vector in the base frame."""
+def _entry_vector(entry, R0, w, q, qd):
+    """(value, velocity) of one theta_kb entry's coefficient vector in the base frame: the
+    entry's unit vector e rotated with its body, R0 e (velocity R0 (w x e)); a slide entry
+    of joint j moves with q_j, q_j R0 e (velocity qd_j R0 e + q_j R0 (w x e))."""
     _, _, kind, body, rot, c = entry
     e = _unit(c) if rot is None else [rot[r][c] for r in range(3)]  # tool vectors: tip link frame
-    return rc.matvec(R0[body], e), rc.matvec(R0[body], rc.cross(w[body], e))
+    x, v = rc.matvec(R0[body], e), rc.matvec(R0[body], rc.cross(w[body], e))
+    if kind == "slide":   # joint index = its parent body's index
+        return rc.vscale(q[body], x), rc.vadd(rc.vscale(qd[body], x), rc.vscale(q[body], v))
+    return x, v
 
 
-def _linear_columns(uses, layout, R0, w):
+def _linear_columns(uses, layout, R0, w, q, qd):
     xs, vs = [], []
     for entry in layout:
         if uses(entry):
-            x, v = _entry_vector(entry, R0, w)
+            x, v = _entry_vector(entry, R0, w, q, qd)
         else:
             x, v = [0, 0, 0], [0, 0, 0]
         xs.append(x)
@@ -199,21 +211,23 @@ def _linear_columns(uses, layout, R0, w):
 class TaskContext:
     """What a spatial kind's derivation functions read (ramgen.tasks): the arm, theta_kb's
     layout, the bodies' base-frame rotations R0 and angular velocities w (None where only
-    the layout matters), the scalar operations (``derive/recursion.py``: Fraction or SX),
-    and for the graphs the joint angles q, theta_kb and the SX functions a value may use
+    the layout matters), the joint positions q and velocities qd (a prismatic joint's
+    travel multiplies its slide entries), the scalar operations (``derive/recursion.py``:
+    Fraction or SX), and for the graphs theta_kb and the SX functions a value may use
     (sqrt, fmax, sumsqr, d/dq)."""
 
     ops = rc
 
-    def __init__(self, robot: SpatialRobot, layout, R0=None, w=None, q=None, theta_kb=None):
+    def __init__(self, robot: SpatialRobot, layout, R0=None, w=None, q=None, theta_kb=None, qd=None):
         self.robot, self.layout, self.R0, self.w, self.q, self.theta_kb = robot, layout, R0, w, q, theta_kb
+        self.qd = qd
 
     def frame_uses(self, frame: str, entry) -> bool:
         return _frame_uses(self.robot, frame, entry)
 
     def linear(self, uses):
         """(value, velocity) 3-vectors of every theta_kb entry ``uses`` selects (zero else)."""
-        return _linear_columns(uses, self.layout, self.R0, self.w)
+        return _linear_columns(uses, self.layout, self.R0, self.w, self.q, self.qd)
 
     def joint_index(self, name: str) -> int:
         return [j.name for j in self.robot.joints].index(name)
@@ -246,10 +260,10 @@ def kin_columns(robot: SpatialRobot, layout) -> list:
     return cols
 
 
-def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w):
+def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w, q, qd):
     """Rows of the kinematic regressor over ``cols`` (xdot = rows . columns' values)."""
     index = {c: k for k, c in enumerate(cols)}
-    ctx = TaskContext(robot, layout, R0, w)
+    ctx = TaskContext(robot, layout, R0, w, q, qd=qd)
     V = []
     for task in robot.tasks:
         V += registry.kind(task.kind).regressor_rows(task, ctx, cols, index)
@@ -270,7 +284,7 @@ def kinematic_reduction(robot: SpatialRobot, layout, cols) -> Reduction:
     def rows(rng):
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        return kinematic_rows(robot, layout, cols, R0, w)
+        return kinematic_rows(robot, layout, cols, R0, w, q, qd)
 
     return reduce_columns(rows, len(cols), KIN_SEED)
 
@@ -307,7 +321,7 @@ def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_cols, kin_red, 
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         dM = _exact_mass_matrix(chain, cs, q, dyn_cols)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        V = kinematic_rows(robot, kin_layout, kin_cols, R0, w)
+        V = kinematic_rows(robot, kin_layout, kin_cols, R0, w, q, qd)
         Yk = [[row[p] for p in kin_red.pivots] for row in V]
         samples.append((dM, Yk))
     n = robot.n
@@ -430,7 +444,7 @@ class SpatialSX:
         poses = rc.poses(chain, self.cs, qv)
         R0 = [P[0] for P in poses]
         w = [[0, 0, 0]] + [v[2] for v in vel]
-        ctx = TaskContext(robot, layout, R0, w, q, S["theta_kb"])
+        ctx = TaskContext(robot, layout, R0, w, q, S["theta_kb"], [qd[i] for i in range(n)])
         xs_rows = []
         known = []   # (first row, task, its rows) of the tasks whose J is known exactly
         for task in robot.tasks:
@@ -440,7 +454,7 @@ class SpatialSX:
                 known.append((len(xs_rows), task, rows))
             xs_rows += rows
         self.x = ca.vertcat(*xs_rows)
-        V = kinematic_rows(robot, layout, model.kin_columns, R0, w)
+        V = kinematic_rows(robot, layout, model.kin_columns, R0, w, qv, [qd[i] for i in range(n)])
         Vm = ca.vertcat(*[ca.horzcat(*[_sx(x) for x in row]) for row in V])
         self.Yk = Vm[:, list(model.kin_reduction.pivots)]
         self.J = ca.jacobian(ca.mtimes(self.Yk, S["theta_k"]), qd)

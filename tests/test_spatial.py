@@ -392,15 +392,6 @@ def test_squared_distance_tasks(sqdist, pin_arm):
     assert np.linalg.matrix_rank(Y) == len(model.theta_k)
 
 
-def test_prismatic_joint_on_a_task_path_is_refused(tmp_path):
-    urdf = URDF_TEXT.replace('<joint name="panda_joint3" type="revolute">', '<joint name="panda_joint3" type="prismatic">')
-    proc, out = _run_bad(tmp_path, urdf, TOML_TEXT)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    line, = proc.stderr.strip().splitlines()
-    assert "panda.toml" in line and "tasks[0]" in line and "panda_joint3" in line, line
-    assert not out.exists()
-
-
 # ----------------------------------------------------------------------------- joint task
 
 JOINT_TASKS = '''

@@ -572,14 +572,6 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         where = f"tasks[{i}]"
         tk, tname, kind = task_header(src, where, tk, tasks, allowed, SPATIAL_TASK_KINDS)
         tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "spatial"))
-    for i, t in enumerate(tasks):
-        ends = registry.kind(t.kind).frames(t)
-        if not ends:
-            continue
-        for j in jout[:max(robot_frame_body(f) for f in ends)]:
-            if j.kind != "revolute":
-                raise DescriptionError(src, f"tasks[{i}]", f"prismatic joint {j.name!r} on the task's path: "
-                                       "tasks are supported through revolute joints only")
     if sum(t.dim for t in tasks) > len(moving):
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {len(moving)} joints")
     return SpatialRobot(name=name, description=desc, urdf=urdf,
