@@ -72,6 +72,7 @@ HEAVY_FIRST = [
     "test_usability.py::test_stack_figure_bounds_the_measured_frames",
     "test_weld.py",
     "test_own_arm.py",
+    "test_prismatic.py::test_rail_arm_generates_designs_and_tracks_at_1khz",
     "test_structured.py",
     "test_sweep.py::test_worker_killed_mid_sweep_is_rescheduled",
     "test_spatial.py",
