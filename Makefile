@@ -54,6 +54,6 @@ $(VENV)/.bench: $(VENV)/.installed
 
 bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py
-	$(PY) benchmarks/robustness.py --draws 200
+	$(PY) benchmarks/robustness.py --n 200
 	$(PY) benchmarks/sweep_bench.py
 	$(PY) benchmarks/mujoco_bench.py

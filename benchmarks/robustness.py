@@ -11,13 +11,27 @@ The paper's scenario (paper_arm, 10 s, 1 kHz, C backend) is run for draws of
   plant keeps the nominal equivalent-link angle delta_3e (a known constant of Appendix 2's
   model), so a draw's plant is the arm with the scaled tool mass whose combined COM keeps its
   nominal direction; the controller's model class is unchanged.
+* ``path`` class: the estimates and disturbance of the issue class, and a task the gains were
+  not tuned on: the figure-eight shifted by U(-3, 3) cm in each primary coordinate, scaled
+  about its centre by U(0.7, 1.2) and sped up by U(0.8, 1.5) (every frequency; still 10 s),
+  q(0) = q_ref + U(-4, 4) deg per joint, where q_ref starts the drawn path as the paper's
+  q(0) starts the paper's (solved from x(q_ref) = x_d(0) - e0, e0 = x_d(0) - x(q(0)) of
+  the paper scenario).  Every row's offset is then recomputed from the perturbed q(0), so
+  that x_d(0) - x(q(0)) = e0 on every draw (the start error of the paper's own run; the
+  q(0) perturbation moves the path with it by about J dq).  Realistic sensing on every draw
+  and on its nominal reference: 0.5 mm camera noise on every task row, one period of
+  latency, 2^16-count encoders, q_dot from the backward difference through a 200 Hz
+  low-pass (``[sensing]``), the noise seed drawn per draw.  The reference is the paper
+  scenario with the same sensing; it is also run with perfect sensing.
 
 For each draw: RAM (default law: bounded resolution, 1 kHz discretization) and C-H on the
-same draw, and RAM with actuator limits of 60, 60, 30 N m.  Reported per scheme: divergence
+same draw, and (issue, wide) RAM with actuator limits of 60, 60, 30 N m.  Reported per scheme: divergence
 count, quantiles of max |tau|, sum |dtau|, peak |qd|, the primary and subtask RMS on [1, 10] s,
 and the saturation time.  Draws come from ``numpy.random.default_rng(SEED)``: the same draws
 on every machine.  A figure of max |tau| over the draws and a JSON of every run go to
-``--out`` (default results/robustness/).
+``--out`` (default results/robustness/); for the path class also a table of every draw
+(robustness_path.txt) and a figure of each draw's peak against its time and speed-up
+(robustness_path.png).
 """
 from __future__ import annotations
 
@@ -37,20 +51,82 @@ if str(ROOT) not in sys.path:
 
 from ramgen.sim.cbackend import simulate_c  # noqa: E402
 from ramgen.scenario.parse import load_scenario  # noqa: E402
+from ramgen.scenario.sensing import Sensing  # noqa: E402
 
 SEED = 20261213
 LIMITS = np.array([60.0, 60.0, 30.0])
 CLASSES = {
     "issue": dict(s=(0.2, 1.8), tk=(0.6, 1.4), dist=(0.5, 3.0), tool=(1.0, 1.0)),
     "wide": dict(s=(0.1, 2.0), tk=(0.5, 1.5), dist=(0.0, 4.0), tool=(0.5, 2.0)),
+    "path": dict(s=(0.2, 1.8), tk=(0.6, 1.4), dist=(0.5, 3.0), tool=(1.0, 1.0),
+                 shift=(-0.03, 0.03), scale=(0.7, 1.2), speed=(0.8, 1.5), dq_deg=(-4.0, 4.0)),
 }
+N_JOINTS, M_PRIMARY = 3, 2   # the paper arm: joints, primary task rows (the path class's draw sizes)
+
+
+def realistic_sensing(m: int, n: int, seed: int = 0) -> Sensing:
+    """The path class's sensing: 0.5 mm camera noise on every task row, one period of
+    latency, 2^16-count encoders, q_dot through a 200 Hz filtered difference."""
+    return Sensing(vision_noise=(0.5e-3,) * m, vision_latency=1, encoder_counts=(2 ** 16,) * n,
+                   velocity_cutoff_hz=200.0, seed=seed)
 
 
 def draws(kind: str, n: int, seed: int = SEED) -> list[dict]:
     c = CLASSES[kind]
     rng = np.random.default_rng([seed, list(CLASSES).index(kind)])
-    return [dict(s=rng.uniform(*c["s"]), tk=rng.uniform(*c["tk"], 6), dist=rng.uniform(*c["dist"]),
-                 tool=rng.uniform(*c["tool"])) for _ in range(n)]
+    out = []
+    for _ in range(n):
+        d = dict(s=rng.uniform(*c["s"]), tk=rng.uniform(*c["tk"], 6), dist=rng.uniform(*c["dist"]),
+                 tool=rng.uniform(*c["tool"]))
+        if "shift" in c:
+            d.update(shift=rng.uniform(*c["shift"], M_PRIMARY), scale=rng.uniform(*c["scale"]),
+                     speed=rng.uniform(*c["speed"]), dq=np.radians(rng.uniform(*c["dq_deg"], N_JOINTS)),
+                     noise_seed=int(rng.integers(2 ** 31)))
+        out.append(d)
+    return out
+
+
+def task_x(gm, q) -> np.ndarray:
+    """x(q) of the true arm (as ramgen.scenario.new computes it: the generated function, no SymPy)."""
+    return np.asarray(gm.eval("x", np.asarray(q, float), gm.theta_kb)).ravel()
+
+
+def start_of(trajectory) -> np.ndarray:
+    """x_d(0) of sinusoidal rows (offset, [(amplitude, omega, phase), ...])."""
+    return np.array([off + sum(a * np.sin(ph) for a, _, ph in terms) for off, terms in trajectory])
+
+
+def solve_q(gm, target, q, tol: float = 1e-12) -> np.ndarray:
+    """q with x(q) = target (a square task: Newton from q, central-difference Jacobian)."""
+    q = np.asarray(q, float).copy()
+    for _ in range(50):
+        r = task_x(gm, q) - target
+        if np.abs(r).max() < tol:
+            return q
+        J = np.column_stack([(task_x(gm, q + 1e-6 * e) - task_x(gm, q - 1e-6 * e)) / 2e-6 for e in np.eye(len(q))])
+        q -= np.linalg.solve(J, r)
+    raise RuntimeError(f"no q reaches x = {target} (residual {np.abs(r).max():.3g})")
+
+
+def drawn_path(base, d: dict):
+    """(q0, trajectory, info) of a path-class draw (module docstring): the paper's figure-eight
+    shifted, scaled about its centre and sped up; q0 = q_ref + dq; offsets from x(q0)."""
+    gm = base.model
+    e0 = start_of(base.trajectory) - task_x(gm, base.q0)   # the paper's start error
+    rows = []
+    for r, (off, terms) in enumerate(base.trajectory):
+        if r < M_PRIMARY:   # the figure-eight's centre is its offset
+            rows.append((off + d["shift"][r], [(a * d["scale"], w * d["speed"], ph) for a, w, ph in terms]))
+        else:
+            rows.append((off, list(terms)))
+    q_ref = solve_q(gm, start_of(rows) - e0, base.q0)
+    q0 = q_ref + d["dq"]
+    x0 = task_x(gm, q0)
+    rows = [(float(x0[r] + e0[r] - sum(a * np.sin(ph) for a, _, ph in terms)), terms)
+            for r, (_, terms) in enumerate(rows)]
+    info = dict(q0=q0.tolist(), q_ref=q_ref.tolist(), offsets=[off for off, _ in rows],
+                start_error=(start_of(rows) - x0).tolist())
+    return q0, rows, info
 
 
 def tool_theta(gm, scale: float) -> np.ndarray:
@@ -62,7 +138,7 @@ def tool_theta(gm, scale: float) -> np.ndarray:
     return derived(gm, vals)["theta_d"]
 
 
-def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None):
+def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None, **extra):
     gm = base.model
     est = dict(base.estimates)
     est["theta_d"] = d["s"] * gm.theta_d
@@ -71,8 +147,13 @@ def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None):
     dist = dict(base.disturbance)
     for k in ("viscous", "coulomb", "bias", "amplitude"):
         dist[k] = base.disturbance[k] * d["dist"]
-    sc = dataclasses.replace(base, estimates=est, disturbance=dist, plant_theta_d=theta_plant, tau_limit=limits)
+    sc = dataclasses.replace(base, estimates=est, disturbance=dist, plant_theta_d=theta_plant, tau_limit=limits,
+                             **extra)
     return sc.with_overrides(scheme=scheme)
+
+
+def peak(a) -> float:
+    return float(np.abs(a).max()) if a.size else float("nan")
 
 
 def run_metrics(r) -> dict:
@@ -81,8 +162,11 @@ def run_metrics(r) -> dict:
     e = (r.xd - r.x)[mk]
     tau = r.tau[ok]
     sat = np.abs(tau) >= r.scenario.tau_limit_vector
+    k, j = np.unravel_index(int(np.argmax(np.abs(tau))), tau.shape)
     return {"diverged": bool(r.diverged), "diverged_at": r.diverged_at,
-            "max_tau": float(np.abs(tau).max()), "tv": float(np.abs(np.diff(tau, axis=0)).sum()),
+            "max_tau": float(np.abs(tau).max()), "t_max_tau": float(r.t[ok][k]), "joint_max_tau": int(j),
+            "max_tau_first_1s": peak(r.tau[ok & (r.t < 1.0)]), "max_tau_after_1s": peak(r.tau[ok & (r.t >= 1.0)]),
+            "tv": float(np.abs(np.diff(tau, axis=0)).sum()),
             "max_qd": float(np.abs(r.qd[ok]).max()),
             "rms_primary": np.sqrt(np.mean(e[:, :2] ** 2, axis=0)).tolist(),
             "rms_subtask": float(np.sqrt(np.mean(e[:, 2] ** 2))),
@@ -109,6 +193,13 @@ def summarize(rows: list[dict]) -> dict:
             "max_abs_theta_d": float(max(r["max_abs_theta_d"] for r in rows))}
 
 
+def relative_rms(summary: dict, nominal: dict) -> dict:
+    """The draws' median primary RMS over the nominal run's, per coordinate and for the norm."""
+    x, y = nominal["rms_primary"]
+    return {"x": summary["rms_primary_x_q50"] / x, "y": summary["rms_primary_y_q50"] / y,
+            "norm": summary["rms_primary_norm_q50"] / float(np.hypot(x, y))}
+
+
 def figure(results: dict, path: Path):
     import matplotlib
     matplotlib.use("Agg")
@@ -117,6 +208,8 @@ def figure(results: dict, path: Path):
     for ax, (kind, by) in zip(axs[0], results.items()):
         for key, style in (("ram", dict(color="tab:blue")), ("ram_limits", dict(color="tab:green")),
                            ("ch", dict(color="tab:red"))):
+            if key not in by:
+                continue
             rows = by[key]
             mt = np.sort([r["max_tau"] for r in rows])
             nd = sum(r["diverged"] for r in rows)
@@ -134,16 +227,89 @@ def figure(results: dict, path: Path):
     plt.close(fig)
 
 
+def path_figure(rows: list[dict], nominal: dict, path: Path):
+    """RAM's max |tau| per path-class draw against the time of its peak and the speed-up."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axs = plt.subplots(1, 2, figsize=(12.4, 4.2))
+    mt = np.array([r["max_tau"] for r in rows])
+    sp = axs[0].scatter([r["t_max_tau"] for r in rows], mt, c=[r["speed"] for r in rows], cmap="viridis", s=14)
+    fig.colorbar(sp, ax=axs[0], label="speed-up")
+    axs[0].set_xlabel("time of the peak [s]")
+    axs[1].scatter([r["speed"] for r in rows], mt, c=[r["scale"] for r in rows], cmap="plasma", s=14)
+    fig.colorbar(axs[1].collections[0], ax=axs[1], label="scale")
+    axs[1].set_xlabel("speed-up")
+    for ax in axs:
+        for ref, ls in (("sensing", "-"), ("ideal", "-.")):
+            ax.axhline(nominal[ref]["ram"]["max_tau"], color="tab:gray", lw=0.8, ls=ls, label=f"nominal, {ref}")
+        ax.axhline(100, color="k", lw=0.8, ls=":")
+        ax.axhline(200, color="k", lw=0.8, ls="--")
+        ax.set_ylabel("RAM: max |τ| over the run [N m]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"path class, {len(rows)} draws: RAM's peak torque, realistic sensing")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+PATH_COLUMNS = ("draw", "dx mm", "dy mm", "scale", "speed", "dq1 deg", "dq2 deg", "dq3 deg", "s", "dist",
+                "RAM max|tau|", "t peak s", "RAM rms x mm", "RAM rms y mm", "C-H max|tau|", "C-H div")
+
+
+def path_table(by: dict) -> str:
+    lines = ["  ".join(f"{c:>12s}" for c in PATH_COLUMNS)]
+    for r, c in zip(by["ram"], by["ch"]):
+        vals = [r["index"], *(1e3 * np.asarray(r["shift"])), r["scale"], r["speed"], *np.degrees(r["dq"]), r["s"],
+                r["dist"], r["max_tau"], r["t_max_tau"], *(1e3 * np.asarray(r["rms_primary"])), c["max_tau"],
+                int(c["diverged"])]
+        lines.append("  ".join(f"{v:12d}" if isinstance(v, int) else f"{v:12.4g}" for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def run_path_class(base, n: int, t0: float):
+    """The path class's draws and its nominal references (the paper scenario with the same
+    sensing, and with perfect sensing): RAM and C-H on each."""
+    gm = base.model
+    m = len(base.trajectory)
+    nominal = {}
+    for ref, sens in (("sensing", realistic_sensing(m, gm.n)), ("ideal", Sensing())):
+        sc = dataclasses.replace(base, sensing=sens)
+        nominal[ref] = {key: run_metrics(simulate_c(sc.with_overrides(scheme=key))) for key in ("ram", "ch")}
+    by = {"ram": [], "ch": []}
+    for i, d in enumerate(draws("path", n)):
+        q0, traj, info = drawn_path(base, d)
+        extra = dict(q0=q0, trajectory=traj, sensing=realistic_sensing(m, gm.n, d["noise_seed"]))
+        for key in by:
+            row = run_metrics(simulate_c(scenario_for(base, d, key, None, None, **extra)))
+            row.update(index=i, s=d["s"], tk=d["tk"].tolist(), dist=d["dist"], shift=d["shift"].tolist(),
+                       scale=d["scale"], speed=d["speed"], dq=d["dq"].tolist(), noise_seed=d["noise_seed"], **info)
+            by[key].append(row)
+        print(f"\rpath: {i + 1}/{n} draws ({time.perf_counter() - t0:.0f} s)", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    return by, nominal
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=200)
-    ap.add_argument("--classes", default="issue,wide")
+    ap.add_argument("--n", "--draws", dest="draws", type=int, default=200, help="draws per class (default 200)")
+    ap.add_argument("--classes", default="issue,wide,path")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "robustness")
+    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "paper.toml",
+                    help="the base scenario (default: the paper's; a modified copy to try other gains)")
     args = ap.parse_args(argv)
-    base = load_scenario(ROOT / "scenarios" / "paper.toml")
-    results, summary = {}, {}
+    base = load_scenario(args.scenario)
+    results, summary, nominal = {}, {}, {}
     t0 = time.perf_counter()
     for kind in args.classes.split(","):
+        if kind == "path":
+            by, nominal = run_path_class(base, args.draws, t0)
+            results[kind] = by
+            summary[kind] = {k: summarize(v) for k, v in by.items()}
+            for k, v in summary[kind].items():
+                v["rms_primary_vs_nominal"] = {ref: relative_rms(v, nominal[ref][k]) for ref in nominal}
+            continue
         by = {"ram": [], "ch": [], "ram_limits": []}
         for i, d in enumerate(draws(kind, args.draws)):
             theta_plant = None if d["tool"] == 1.0 else tool_theta(base.model, d["tool"])
@@ -157,9 +323,16 @@ def main(argv=None) -> int:
         results[kind] = by
         summary[kind] = {k: summarize(v) for k, v in by.items()}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "robustness.json").write_text(json.dumps({"seed": SEED, "summary": summary, "runs": results},
-                                                         indent=1) + "\n")
+    doc = {"seed": SEED, "summary": summary, "runs": results}
+    if nominal:
+        doc["nominal_path_class"] = nominal
+    (args.out / "robustness.json").write_text(json.dumps(doc, indent=1) + "\n")
     figure(results, args.out / "robustness_max_tau.png")
+    wrote = ["robustness.json", "robustness_max_tau.png"]
+    if "path" in results:
+        (args.out / "robustness_path.txt").write_text(path_table(results["path"]))
+        path_figure(results["path"]["ram"], nominal, args.out / "robustness_path.png")
+        wrote += ["robustness_path.txt", "robustness_path.png"]
     keys = ["diverged", "max_tau_q50", "max_tau_q95", "max_tau_max", "frac_max_tau_le_100", "tv_q50",
             "max_qd_q50", "max_qd_max", "rms_primary_x_q50", "rms_primary_y_q50", "rms_subtask_q50",
             "saturation_s_q50", "max_abs_theta_d"]
@@ -173,7 +346,20 @@ def main(argv=None) -> int:
                     f"{v * 1e3:14.3f}" if k.startswith("rms_s") else f"{v:14.3g}"))
             print(f"{k + (' [mm]' if k.startswith('rms_p') else ' [1e-3 m2]' if k.startswith('rms_s') else ''):22s}"
                   + "".join(fmt(v) for v in vals))
-    print(f"\nwrote {args.out}/robustness.json, robustness_max_tau.png")
+        if kind == "path":
+            for ref in nominal:
+                print(f"{'rms x, y / nom. ' + ref:22s}" + "".join(
+                    f"{by[s]['rms_primary_vs_nominal'][ref]['x']:7.2f}{by[s]['rms_primary_vs_nominal'][ref]['y']:7.2f}"
+                    for s in by))
+            for ref, runs in nominal.items():
+                print(f"nominal ({'realistic' if ref == 'sensing' else 'perfect'} sensing): " + "; ".join(
+                    f"{s} max|tau| {v['max_tau']:.3g} N m, rms x, y {v['rms_primary'][0] * 1e3:.2f}, "
+                    f"{v['rms_primary'][1] * 1e3:.2f} mm" for s, v in runs.items()))
+            worst = sorted(results["path"]["ram"], key=lambda r: -r["max_tau"])[:5]
+            print("RAM's largest peaks: " + "; ".join(
+                f"draw {r['index']} {r['max_tau']:.0f} N m at {r['t_max_tau']:.2f} s (joint {r['joint_max_tau'] + 1})"
+                for r in worst))
+    print(f"\nwrote {args.out}/" + ", ".join(wrote))
     return 0
 
 
