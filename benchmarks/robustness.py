@@ -25,9 +25,11 @@ The paper's scenario (paper_arm, 10 s, 1 kHz, C backend) is run for draws of
   scenario with the same sensing; it is also run with perfect sensing.
 
 For each draw: RAM (default law: bounded resolution, 1 kHz discretization) and C-H on the
-same draw, and (issue, wide) RAM with actuator limits of 60, 60, 30 N m.  Reported per scheme: divergence
-count, quantiles of max |tau|, sum |dtau|, peak |qd|, the primary and subtask RMS on [1, 10] s,
-and the saturation time.  Draws come from ``numpy.random.default_rng(SEED)``: the same draws
+same draw, and (issue, wide) RAM with actuator limits of 60, 60, 30 N m.  Reported per scheme:
+divergence count, quantiles of max |tau| (per run also when it occurs, and its largest value
+in the first second), sum |dtau|, peak |qd|, the primary and subtask RMS on [1, 10] s, and the
+saturation time; for the path class also sigma_min of the primary task's Jacobian J1 over
+the run and at the peak (how near the run comes to the primary task's own singularity).  Draws come from ``numpy.random.default_rng(SEED)``: the same draws
 on every machine.  A figure of max |tau| over the draws and a JSON of every run go to
 ``--out`` (default results/robustness/); for the path class also a table of every draw
 (robustness_path.txt) and a figure of each draw's peak against its time and speed-up
@@ -193,6 +195,19 @@ def summarize(rows: list[dict]) -> dict:
             "max_abs_theta_d": float(max(r["max_abs_theta_d"] for r in rows))}
 
 
+def primary_conditioning(r, every: int = 5) -> dict:
+    """sigma_min of the true arm's primary-task Jacobian J1 over the run (every k-th period)
+    and at the largest |tau|: how near the run comes to the primary task's own singularity."""
+    gm = r.scenario.model
+    ok = np.isfinite(r.tau).all(axis=1) & np.isfinite(r.q).all(axis=1)
+    k = int(np.argmax(np.where(ok[:, None], np.abs(r.tau), 0.0).max(axis=1)))
+    Q = np.vstack([r.q[ok][::every], r.q[k]])
+    J = np.asarray(gm.f("J").map(len(Q))(Q.T, gm.theta_k))           # (m, n * K), J(q_j) side by side
+    J = J.reshape(J.shape[0], len(Q), gm.n).transpose(1, 0, 2)[:, :M_PRIMARY]
+    s = np.linalg.svd(J, compute_uv=False).min(axis=1)
+    return {"min_sigma_J1": float(s[:-1].min()), "sigma_J1_at_max_tau": float(s[-1])}
+
+
 def relative_rms(summary: dict, nominal: dict) -> dict:
     """The draws' median primary RMS over the nominal run's, per coordinate and for the norm."""
     x, y = nominal["rms_primary"]
@@ -245,8 +260,9 @@ def path_figure(rows: list[dict], nominal: dict, path: Path):
             ax.axhline(nominal[ref]["ram"]["max_tau"], color="tab:gray", lw=0.8, ls=ls, label=f"nominal, {ref}")
         ax.axhline(100, color="k", lw=0.8, ls=":")
         ax.axhline(200, color="k", lw=0.8, ls="--")
+        ax.set_yscale("log")
         ax.set_ylabel("RAM: max |τ| over the run [N m]")
-        ax.grid(alpha=0.3)
+        ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
     fig.suptitle(f"path class, {len(rows)} draws: RAM's peak torque, realistic sensing")
     fig.tight_layout()
@@ -255,15 +271,15 @@ def path_figure(rows: list[dict], nominal: dict, path: Path):
 
 
 PATH_COLUMNS = ("draw", "dx mm", "dy mm", "scale", "speed", "dq1 deg", "dq2 deg", "dq3 deg", "s", "dist",
-                "RAM max|tau|", "t peak s", "RAM rms x mm", "RAM rms y mm", "C-H max|tau|", "C-H div")
+                "RAM max|tau|", "t peak s", "RAM rms x mm", "RAM rms y mm", "min s(J1)", "C-H max|tau|", "C-H div")
 
 
 def path_table(by: dict) -> str:
     lines = ["  ".join(f"{c:>12s}" for c in PATH_COLUMNS)]
     for r, c in zip(by["ram"], by["ch"]):
         vals = [r["index"], *(1e3 * np.asarray(r["shift"])), r["scale"], r["speed"], *np.degrees(r["dq"]), r["s"],
-                r["dist"], r["max_tau"], r["t_max_tau"], *(1e3 * np.asarray(r["rms_primary"])), c["max_tau"],
-                int(c["diverged"])]
+                r["dist"], r["max_tau"], r["t_max_tau"], *(1e3 * np.asarray(r["rms_primary"])), r["min_sigma_J1"],
+                c["max_tau"], int(c["diverged"])]
         lines.append("  ".join(f"{v:12d}" if isinstance(v, int) else f"{v:12.4g}" for v in vals))
     return "\n".join(lines) + "\n"
 
@@ -276,13 +292,17 @@ def run_path_class(base, n: int, t0: float):
     nominal = {}
     for ref, sens in (("sensing", realistic_sensing(m, gm.n)), ("ideal", Sensing())):
         sc = dataclasses.replace(base, sensing=sens)
-        nominal[ref] = {key: run_metrics(simulate_c(sc.with_overrides(scheme=key))) for key in ("ram", "ch")}
+        nominal[ref] = {}
+        for key in ("ram", "ch"):
+            r = simulate_c(sc.with_overrides(scheme=key))
+            nominal[ref][key] = {**run_metrics(r), **primary_conditioning(r)}
     by = {"ram": [], "ch": []}
     for i, d in enumerate(draws("path", n)):
         q0, traj, info = drawn_path(base, d)
         extra = dict(q0=q0, trajectory=traj, sensing=realistic_sensing(m, gm.n, d["noise_seed"]))
         for key in by:
-            row = run_metrics(simulate_c(scenario_for(base, d, key, None, None, **extra)))
+            r = simulate_c(scenario_for(base, d, key, None, None, **extra))
+            row = {**run_metrics(r), **primary_conditioning(r)}
             row.update(index=i, s=d["s"], tk=d["tk"].tolist(), dist=d["dist"], shift=d["shift"].tolist(),
                        scale=d["scale"], speed=d["speed"], dq=d["dq"].tolist(), noise_seed=d["noise_seed"], **info)
             by[key].append(row)
@@ -357,7 +377,8 @@ def main(argv=None) -> int:
                     f"{v['rms_primary'][1] * 1e3:.2f} mm" for s, v in runs.items()))
             worst = sorted(results["path"]["ram"], key=lambda r: -r["max_tau"])[:5]
             print("RAM's largest peaks: " + "; ".join(
-                f"draw {r['index']} {r['max_tau']:.0f} N m at {r['t_max_tau']:.2f} s (joint {r['joint_max_tau'] + 1})"
+                f"draw {r['index']} {r['max_tau']:.0f} N m at {r['t_max_tau']:.2f} s (joint {r['joint_max_tau'] + 1}, "
+                f"sigma_min(J1) {r['sigma_J1_at_max_tau']:.3f})"
                 for r in worst))
     print(f"\nwrote {args.out}/" + ", ".join(wrote))
     return 0
