@@ -378,16 +378,53 @@ def test_a_short_run_is_not_judged_inside_its_start_up_transient(scenario):
     assert all(x.loop != "path" for x in gaincheck.check(scenario))
 
 
-def test_theta_k_warning_names_the_lever_that_lifts_it(scenario):
-    """The paper scenario's theta_k loop is at margin 0.68 with P_k at its bound k0_k = 30: no
-    Rk lifts it to margin 2 (the tracking term 2 alpha Y1^T Km1 Y1 does not scale with Rk:
-    halving Rk leaves margin 0.64), so the warning names k0_k with the bound it states, and
-    k0_k just below that bound gives margin 2."""
-    f = next(x for x in gaincheck.check(scenario) if x.loop == "theta_k adaptation")
+def test_theta_k_worst_case_names_the_lever_that_lifts_it(scenario):
+    """With P_k at its bound k0_k = 30 in every direction (the designer's worst case) the
+    paper scenario's theta_k loop is at margin 0.68: no Rk lifts it to margin 2 (the tracking
+    term 2 alpha Y1^T Km1 Y1 does not scale with Rk: halving Rk leaves margin 0.64), so the
+    finding names k0_k with the bound it states, and k0_k just below that bound gives margin 2."""
+    P = gaincheck.path_samples(scenario)
+    alpha = float(scenario.gains["alpha"][0, 0])
+
+    def worst(sc):
+        return gaincheck._theta_k_finding(sc, P, sc.gains, alpha, predicted=False)
+    f = worst(scenario)
     assert f.severity == "warn" and f.gain == "k0_k" and f.value == 30.0 and 3.67 < f.bound < 30.0
+    assert 0.6 < f.margin < 0.75
     assert f"k0_k < {f.bound:.4g}" in f.message("paper")
     half = replace(scenario, gains={**scenario.gains, "Rk": scenario.gains["Rk"] / 2})
-    assert next(x for x in gaincheck.check(half) if x.loop == "theta_k adaptation").margin < 2
+    assert worst(half).margin < 2
     lifted = replace(scenario, gains={**scenario.gains, "k0_k": np.array([[0.99 * f.bound]])})
-    g = next(x for x in gaincheck.check(lifted) if x.loop == "theta_k adaptation")
+    g = worst(lifted)
     assert g.severity == "ok" and g.margin >= 2
+
+
+def test_predicted_theta_k_gain_is_the_runs(scenario):
+    """The check's P_k along the path (the BGF recursion run over the path's W_k from P_k(0))
+    against the P_k the closed-loop run (C backend) reaches: the spectral norm within 5 % at
+    every second of the run (measured 28.6 against 28.8 at 10 s), and with it the theta_k loop
+    passes at margin > 2 where the worst case (P_k at k0_k in every direction) gave 0.68."""
+    from ramgen.sim.cbackend import simulate_c
+    P = gaincheck.path_samples(scenario)
+    g = scenario.gains
+    pred = gaincheck.predicted_gain(P, np.asarray(scenario.estimates["P_k"], float), g["Rk"],
+                                    float(g["lambda_k"][0, 0]), float(g["k0_k"][0, 0]))
+    r = simulate_c(scenario)
+    p = len(scenario.model.theta_k)
+    for t in (1.0, 2.0, 5.0, 8.0, 9.9):
+        k = int(np.argmin(np.abs(P.t - t)))
+        i = int(np.argmin(np.abs(r.t - P.t[k])))
+        run = np.linalg.norm(r.state["P_k"][i].reshape(p, p), 2)
+        assert abs(np.linalg.norm(pred[k], 2) / run - 1) < 0.05, (t, np.linalg.norm(pred[k], 2), run)
+    f = next(x for x in gaincheck.check(scenario, P) if x.loop == "theta_k adaptation")
+    assert f.severity == "ok" and f.margin > 2 and "predicted" in f.note
+
+
+def test_paper_scenario_has_no_warning(scenario):
+    """The shipped scenario with its explicit gains: no loop below margin 2 (the coupling loop
+    at 2.02 with the arm's velocity through the joint loop, 1.95 with the path's q'; the run's
+    own states give 2.08)."""
+    findings = gaincheck.check(scenario)
+    assert not any(f.severity != "ok" for f in findings), [f.message("paper") for f in findings if f.severity != "ok"]
+    dk = next(x for x in findings if x.loop == "theta_dk adaptation")
+    assert 2.0 <= dk.margin < 2.2

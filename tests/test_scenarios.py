@@ -4,14 +4,17 @@ Each run is simulated once per session (about 12 s in all on two cores).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
+import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ramgen.report.metrics import compute_metrics, main_singular_window
-from ramgen.scenario.parse import load_scenario
+from ramgen.scenario.parse import ScenarioError, load_scenario, scenario_from_dict
 from ramgen.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -197,3 +200,28 @@ def test_metrics_report():
     est = m["estimates"]["theta_d4+theta_d6"]
     assert est["true"] == pytest.approx(0.462 + 0.4536, abs=1e-4)
     assert m["max_norm_P"]["P_d"] < 20.0
+
+
+def test_metric_windows_follow_the_run(tmp_path):
+    """Without [metrics] windows a run's windows are [0,T], [t1,T] (t1 = min(1 s, T/2)) and,
+    around the first lower level's longest singular window [s0,s1], [t1,s0], [s0,s1], [s1,T];
+    the paper scenario's own table keeps the paper's; a malformed window is one line naming it."""
+    from ramgen.report.metrics import main_singular_window, run_metrics, windows
+    from ramgen.sim.cbackend import simulate_c
+    sc = load_scenario(PAPER)
+    assert sc.windows == ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
+    free = dataclasses.replace(sc, windows=None, duration=8.0)
+    r = simulate_c(free)
+    s0, s1 = main_singular_window(r, float(free.gains["eps"][0, 0]))
+    wins = windows(r)
+    assert wins[:2] == ((0.0, 8.0), (1.0, 8.0))
+    assert wins[2:] == ((1.0, round(s0, 3)), (round(s0, 3), round(s1, 3)), (round(s1, 3), 8.0))
+    assert 4.0 < s0 < s1 < 7.0
+    m = run_metrics(r)
+    assert list(m["task_errors"]) == [f"[{a:g},{b:g}]" for a, b in wins]
+    data = tomllib.loads(PAPER.read_text())
+    for bad, field in (([[1.0]], "metrics.windows[0]"), ([[2.0, 1.0]], "metrics.windows[0]"),
+                       ([], "metrics.windows"), ([[0, 1], [-1, 2]], "metrics.windows[1]")):
+        data["metrics"] = {"windows": bad}
+        with pytest.raises(ScenarioError, match=re.escape(field)):
+            scenario_from_dict(data, "x.toml")

@@ -109,10 +109,10 @@ def test_one_row_task_robot_simulates_and_plots(reach, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["task_rows"] == ["r"] and m["units"]["task_errors"] == {"r": "m^2"}
     assert len(m["max_abs_tau"]) == 2 and not m["diverged"]
-    e = m["task_errors"]
-    assert e["[1,10]"]["label"] == "[1,2]" and e["[1,10]"]["end_s"] == 2.0
+    e = m["task_errors"]   # the windows follow the 2 s run: [0,2] and [1,2] (one task: no singular window)
+    assert list(e) == ["[0,2]", "[1,2]"] and e["[1,2]"]["end_s"] == 2.0
     # it tracks: measured RMS 7.7e-3 m^2 on [0, 2], 5.7e-5 m^2 on [1, 2]
-    assert e["[1,10]"]["rms"][0] < 0.1 * e["[0,10]"]["rms"][0]
+    assert e["[1,2]"]["rms"][0] < 0.1 * e["[0,2]"]["rms"][0]
     with open(out / "results.csv") as fh:
         assert next(csv.reader(fh)) == ["t", "q1", "q2", "r", "r_desired", "tau1", "tau2",
                                         "sigma_1", "damping_1", "mu_1"]

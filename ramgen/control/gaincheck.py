@@ -61,11 +61,18 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    u = Ybar theta~_dk, u_{k+1} = u_k - h c L_dk Ybar Ybar^T s_k, c = 1/(1 + nu |Ybar|_F^2)
    (the paper law: c = 1), s_{k+1} = (I - hA) s_k + h M^-1 u_k; G as in 1.  Without the
    normalization the loop gain grows like |Ybar|^2; with it, L_dk Ybar Ybar^T c <= L_dk / nu.
-5. **theta_k loop** (Rk, k0_k; refusal when unstable with P_k(0), a warning when only with
-   P_k at its bound k0_k, which the run may never reach).  Forward Euler of theta_k' = -P_k (2 alpha Y1^T Km1 Y1 +
+   Ybar is linear in qd, and qd is the arm's velocity: the path's q' through the joint loop
+   (``arm_velocity``), which lags the reference where the path turns fast (on the paper
+   scenario its largest |Ybar|^2 1.9e5 against 3.7e5 from the path's q'; the run's own 1.7e5:
+   margin 2.02 at the path's worst sample, 2.08 along the run's states).
+5. **theta_k loop** (Rk, k0_k; refusal).  Forward Euler of theta_k' = -P_k (2 alpha Y1^T Km1 Y1 +
    W_k^T Rk W_k) theta~_k (the tracking term with x~ ~ Y_k1 theta~_k, quasi-static): stable for
    h l_max(P_k (...)) < 2, Y_k1 the primary rows of Y_k(q, qd), W_k the filtered Y_k, and P_k
-   as in 3 (information form in the default law).
+   the gain the BGF recursion is predicted to reach at that sample, run from P_k(0) along the
+   whole path with the controller's W_k (``predicted_gain``; information form in the default
+   law, as in 3).  The paper scenario: predicted |P_k|_2 28.6 at 10 s, the run's own 28.8; it
+   grows in the directions the path does not excite, so the loop keeps margin 6.4, where P_k
+   at its bound k0_k in every direction (the worst case, which the designer keeps) gave 0.68.
 6. **Robust-bound adaptation** (L_r; warning).  Once D/zeta is past the joint loop's bound the
    tanh term chatters at the sampling rate with |s| = h D / (2 l_min(M)) (the relay's 2-cycle),
    and D' = L_r g |s| - N D grows exponentially when L_r h g / (2 l_min(M)) > N, g the share
@@ -145,6 +152,14 @@ class Path:
     Wd: list = field(default_factory=list)   # the filtered regressor of the theta_d prediction error
     Wk: list = field(default_factory=list)   # the filtered kinematic regressor
     m1: int = 0
+    # the whole path at its step dt (the samples are rows ``index`` of it): q, q' and the
+    # filtered kinematic regressor W_k at every step (for the loops that follow the path in
+    # time: the arm's velocity through the joint loop, the theta_k gain P_k)
+    dt: float = 0.0
+    index: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    QD: np.ndarray | None = None
+    Wk_all: np.ndarray | None = None
 
 
 def plant_theta_d(sc) -> np.ndarray:
@@ -194,7 +209,7 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     QD = np.gradient(Q, dt, axis=0)
     QDD = np.gradient(QD, dt, axis=0)
     idx = np.unique(np.linspace(0, steps, count).round().astype(int))
-    P = Path(t=tt[idx], q=Q[idx], qd=QD[idx], qdd=QDD[idx], m1=m1)
+    P = Path(t=tt[idx], q=Q[idx], qd=QD[idx], qdd=QDD[idx], m1=m1, dt=dt, index=idx, Q=Q, QD=QD)
     # the controller's filtered regressors along the whole path (its filters, exact over dt)
     N = steps + 1
     Ya, Yb, Yk = (_mapped(gm, f, Q, QD) for f in ("Ya", "Yb", "Yk"))
@@ -204,10 +219,12 @@ def path_samples(sc, count: int = SAMPLES) -> Path:
     f_k = Exact(np.exp(-lam_fk * dt)[:, None])
     W1, W2, Wk = Ya[0].copy(), np.zeros_like(Yb[0]), np.zeros_like(Yk[0])
     keep = set(idx.tolist())
+    P.Wk_all = np.empty((N,) + Wk.shape)
     for j in range(N):
         if j in keep:
             P.Wd.append(filtered_regressor(Ya[j], W1, W2, pick("lambda_f")))
             P.Wk.append(Wk.copy())
+        P.Wk_all[j] = Wk
         W1 = f_d(W1, Ya[j])
         W2 = f_d(W2, Yb[j])
         Wk = f_k(Wk, Yk[j])
@@ -347,14 +364,16 @@ def _iso(P0, k0, p):
     return max(float(np.linalg.norm(P0, 2)), k0 / math.sqrt(p))
 
 
-def effective_gain(P0: float, W, R, h: float, law: str) -> np.ndarray:
-    """The adaptation gain P the theta update uses: P0 I for the paper law (forward Euler of
-    the BGF); for the default law the information-form update P^-1 = P0^-1 I + h W^T R W of
-    one period (module docstring, item 3), which keeps h l_max(P W^T R W) < 1."""
+def effective_gain(P0, W, R, h: float, law: str) -> np.ndarray:
+    """The adaptation gain P the theta update uses, from P0 (a number: P0 I; or a matrix): P0
+    for the paper law (forward Euler of the BGF); for the default law the information-form
+    update P^-1 = P0^-1 + h W^T R W of one period (module docstring, item 3), which keeps
+    h l_max(P W^T R W) < 1."""
     p = W.shape[1]
+    P0 = P0 * np.eye(p) if np.ndim(P0) == 0 else np.asarray(P0, float)
     if law == "paper":
-        return P0 * np.eye(p)
-    return np.linalg.inv(np.eye(p) / P0 + h * (W.T @ R @ W))
+        return P0
+    return np.linalg.inv(np.linalg.inv(P0) + h * (W.T @ R @ W))
 
 
 def theta_d_map(P: Path, k: int, gains, D0, n, Pd, h, law="default"):
@@ -382,17 +401,54 @@ def theta_dk_map(P: Path, k: int, gains, D0, n, Ybar, h, law):
     return np.vstack([top, bot])
 
 
-def ybar_samples(gm, P: Path, gains) -> list:
-    """Ybar(q, qd, G) along the path, G = -alpha J1^+ [I 0] (module docstring, item 1)."""
+def arm_velocity(sc, P: Path, gains) -> np.ndarray:
+    """The arm's q' at the path samples: the kinematic path's q' (the reference the joint loop
+    follows) through the joint loop, v' = A_s (q'_path - v), A_s = M^-1 (Kp + sum_i J_i^T Km_i
+    J_i) (the loop of s, module docstring item 1, without its alpha and robust terms), backward
+    Euler at the path's step from v(0) = q'_path(0).  Where the path turns fast (a lower level's
+    singular window) the arm's velocity lags the reference and its peaks are lower: on the paper
+    scenario the largest |Ybar|^2 over the samples is 1.9e5 with it against 3.7e5 with the
+    kinematic q', and the run's own largest (10 ms grid) 1.7e5.  The samples' q' where the
+    whole path is not kept (a Path built by hand)."""
+    if P.Q is None:
+        return P.qd
+    gm, n = sc.model, sc.model.n
+    last = int(P.index[-1])
+    th_d = plant_theta_d(sc)
+    fM, fJ = gm.f("M"), gm.f("J")
+    Ms = np.asarray(fM.map(last + 1)(P.Q[:last + 1].T, np.tile(th_d[:, None], last + 1)))
+    Js = np.asarray(fJ.map(last + 1)(P.Q[:last + 1].T, np.tile(gm.theta_k[:, None], last + 1)))
+    Ms = Ms.reshape(n, last + 1, n).transpose(1, 0, 2)
+    Js = Js.reshape(gm.m, last + 1, n).transpose(1, 0, 2)
+    v, out, want = P.QD[0].copy(), [], set(P.index.tolist())
+    for j in range(last + 1):
+        if j in want:
+            out.append(v.copy())
+        J = Js[j]
+        B = _g(gains, "Kp") + J[:P.m1].T @ _g(gains, "Km1") @ J[:P.m1]
+        off, i = P.m1, 2
+        while J.shape[0] > off and f"Km{i}" in gains:
+            K = np.atleast_2d(_g(gains, f"Km{i}"))
+            B = B + J[off:off + K.shape[0]].T @ K @ J[off:off + K.shape[0]]
+            off, i = off + K.shape[0], i + 1
+        Ad = P.dt * np.linalg.solve(Ms[j], B)
+        v = np.linalg.solve(np.eye(n) + Ad, v + Ad @ P.QD[min(j + 1, len(P.QD) - 1)])
+    return np.array(out)
+
+
+def ybar_samples(gm, P: Path, gains, V=None) -> list:
+    """Ybar(q, qd, G) along the path, G = -alpha J1^+ [I 0] (module docstring, item 1), qd the
+    arm's velocity V at the samples (``arm_velocity``; the path's q' when not given)."""
     out = []
     if not gm.manifest["coupling"]:   # no coupling parameters (theta_k empty): Ybar is n x 0
         return [np.zeros((gm.n, 0)) for _ in P.t]
+    V = P.qd if V is None else V
     alpha = _scalar(gains, "alpha")
     for k in range(len(P.t)):
         J = P.J[k]
         G = np.zeros((gm.n, gm.m))
         G[:, :P.m1] = -alpha * np.linalg.pinv(J[:P.m1])
-        out.append(np.asarray(gm.f("Ybar")(P.q[k], P.qd[k], G)))
+        out.append(np.asarray(gm.f("Ybar")(P.q[k], V[k], G)))
     return out
 
 
@@ -509,8 +565,8 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
                                   lambda P0: theta_d_stable(P, g, D0, n, P0, hh, sc.options.law))
     out.append(_adaptation(found, hc_joint))
     # 4. theta_dk loop (none without coupling parameters)
-    Yb = ybar_samples(gm, P, g)
     if gm.manifest["coupling"]:
+        Yb = ybar_samples(gm, P, g, arm_velocity(sc, P, g))
         out.append(_theta_dk_finding(sc, P, g, Yb, D0, hc_joint))
     # 5. theta_k loop (none without kinematic parameters: a stack of known tasks)
     if len(gm.theta_k):
@@ -574,36 +630,82 @@ def _theta_dk_finding(sc, P, g, Yb, D0, hc_joint) -> Finding:
         return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], hh, sc.options.law)) for k in range(len(P.t)))
     hc = _hcrit_by_bisection(lambda hh: theta_dk_holds(g, hh), h)
     ldk = _scalar(g, "L_dk")
-    bound = math.nan if hc > WARN_MARGIN * h else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, h), ldk)
-    return _adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, _severity(hc, h), None,
-                               f" (nu = {_scalar(g, 'nu'):.3g})"), hc_joint)
+    severity = _severity(hc, h)
+    hh = h if severity == "refuse" else WARN_MARGIN * h   # a warning's bound: the one for margin 2
+    bound = math.nan if severity == "ok" else _scale_bound(g, "L_dk", lambda g2: theta_dk_holds(g2, hh), ldk)
+    return _adaptation(Finding("theta_dk adaptation", "L_dk", ldk, bound, hc, h, severity, None,
+                               f" (nu = {_scalar(g, 'nu'):.3g})"
+                               + (" (the bound for margin 2)" if severity == "warn" else "")), hc_joint)
 
 
-def _theta_k_finding(sc, P, g, alpha) -> Finding:
+def predicted_gain(P: Path, P0: np.ndarray, R, lam0: float, k0: float) -> list | None:
+    """The BGF gain P_k at the path samples, run along the whole path from P_k(0) = P0 in
+    information form at the path's step dt, P^-1 <- exp(-lambda dt) P^-1 + dt W_k^T R W_k,
+    lambda = lambda0 (1 - |P|_F / k0) (ramgen.control.adaptation: the controller's own
+    recursion at its period h; at dt = 2h the same ODE, exact to first order), W_k the
+    controller's filtered regressor along the path.  None where the whole path is not kept."""
+    if P.Wk_all is None:
+        return None
+    Pinv, Pk = np.linalg.inv(P0), np.array(P0, float)
+    want, out = set(P.index.tolist()), []
+    for j in range(int(P.index[-1]) + 1):
+        if j in want:
+            out.append(Pk)
+        W = P.Wk_all[j]
+        lam = lam0 * (1 - float(np.linalg.norm(Pk)) / k0)
+        Pinv = math.exp(-lam * P.dt) * Pinv + P.dt * (W.T @ R @ W)
+        Pk = np.linalg.inv(Pinv)
+        Pk = (Pk + Pk.T) / 2
+    return out
+
+
+def _theta_k_finding(sc, P, g, alpha, predicted: bool = True) -> Finding:
     """Loop 5 (module docstring).  The bound on Rk is searched (the loop's gain is not linear
     in Rk: the tracking term 2 alpha Y1^T Km1 Y1 stays); where no Rk holds, the lever is the
-    BGF bound k0_k (or P_k(0)), named with a value that holds (``_gain_bound_lever``)."""
+    BGF bound k0_k (or P_k(0)), named with a value that holds (``_gain_bound_lever``).
+    ``predicted``: P_k as the BGF recursion runs it along the path (``predicted_gain``; the
+    check), else P_k at its bound P0 = max(|P_k(0)|_2, k0_k/sqrt(p)) in every direction (the
+    designer: a worst case the run may never reach)."""
     gm, h = sc.model, sc.h
-    Pk = _iso(sc.estimates["P_k"], _scalar(g, "k0_k"), len(gm.theta_k))
+    p = len(gm.theta_k)
+    Pk0 = np.asarray(sc.estimates["P_k"], float)
+    Pk = _iso(Pk0, _scalar(g, "k0_k"), p)
 
-    def theta_k_hcrit(Pk, gg=g):
+    def gains_along(P0, gg):
+        """P_k at each sample: predicted from P_k(0) (brought within P0, the lever's trial
+        bound, when larger) with k0_k = P0 sqrt(p), or P0 I."""
+        if predicted:
+            c = min(1.0, P0 / float(np.linalg.norm(Pk0, 2)))
+            k0 = max(P0 * math.sqrt(p), 1.0001 * c * float(np.linalg.norm(Pk0)))
+            out = predicted_gain(P, c * Pk0, _g(gg, "Rk"), _scalar(gg, "lambda_k"), k0)
+            if out is not None:
+                return out
+        return [P0] * len(P.t)
+
+    def theta_k_hcrit(P0, gg=g):
         lk = 0.0
-        for k in range(len(P.t)):
+        for k, Pg in enumerate(gains_along(P0, gg)):
             Y, W = P.Yk[k], P.Wk[k]
             H = 2 * alpha * Y[:P.m1].T @ _g(gg, "Km1") @ Y[:P.m1] + W.T @ _g(gg, "Rk") @ W
-            Pe = effective_gain(Pk, W, _g(gg, "Rk"), h, sc.options.law)
+            Pe = effective_gain(Pg, W, _g(gg, "Rk"), h, sc.options.law)
             lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
         return 2 / lk if lk > 0 else math.inf
     hc = theta_k_hcrit(Pk)
     rk = float(np.linalg.norm(_g(g, "Rk"), 2))
-    # a refusal needs the loop unstable with the gain the run starts with; unstable only once
-    # P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
-    hc0 = theta_k_hcrit(float(np.linalg.norm(sc.estimates["P_k"], 2)))
-    severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
+    if predicted:
+        # the gain the run is predicted to use: unstable there is a refusal
+        severity = _severity(hc, h)
+        peak = max(float(np.linalg.norm(x, 2)) for x in gains_along(Pk, g))
+        note = f" (with P_k predicted along the path: |P_k|_2 <= {peak:.3g}; its BGF bound k0_k/sqrt(p) = {Pk:.3g})"
+    else:
+        # a refusal needs the loop unstable with the gain the run starts with; unstable only
+        # once P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
+        hc0 = theta_k_hcrit(float(np.linalg.norm(Pk0, 2)))
+        severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
+        note = f" (with |P_k| <= {Pk:.3g}, from k0_k)"
     hh = h if severity == "refuse" else WARN_MARGIN * h
     bound = math.nan if severity == "ok" else _scale_bound(g, "Rk", lambda g2: theta_k_hcrit(Pk, g2) > hh, rk)
-    found = Finding("theta_k adaptation", "Rk", rk, bound, hc, h, severity, None,
-                    f" (with |P_k| <= {Pk:.3g}, from k0_k)")
+    found = Finding("theta_k adaptation", "Rk", rk, bound, hc, h, severity, None, note)
     if severity != "ok" and (bound <= 0 or not math.isfinite(bound)):
         found = _gain_bound_lever(found, sc, g, "k0_k", "P_k", lambda P0: theta_k_hcrit(P0) > hh)
     return found
@@ -775,7 +877,8 @@ def _design_bgf_bounds(sc, P, g, missing, put):
             if p0 == "P_d":
                 P0 = _iso(est["P_d"], _scalar(gg, "k0_d"), p)
                 return theta_d_stable(P, gg, D0, n, P0, target * h, sc.options.law)
-            return _theta_k_finding(replace(sc, gains=gg, estimates=est), P, gg, alpha).margin >= target
+            return _theta_k_finding(replace(sc, gains=gg, estimates=est), P, gg, alpha,
+                                    predicted=False).margin >= target
         if holds(1.0):
             continue
         c = _hcrit_by_bisection(holds, 1.0)

@@ -7,7 +7,7 @@ from ramgen.model.loader import task_rows as model_task_rows
 from ramgen.report.health import health
 from ramgen.sim.simulate import Result
 
-WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))
+PAPER_WINDOWS = ((0.0, 10.0), (1.0, 10.0), (1.0, 4.5), (4.5, 6.0), (6.0, 10.0))   # the paper's Section 4
 
 
 def intervals(t: np.ndarray, flag: np.ndarray, h: float) -> list[list[float]]:
@@ -86,13 +86,43 @@ def identifiable_sums(gm) -> list[tuple[int, ...]]:
     return groups
 
 
+def windows(r: Result) -> tuple:
+    """The run's error windows: the scenario's [metrics] windows, or, following the run, the
+    whole run [0, T], the run after its start [t1, T] (t1 = min(1 s, T/2), as the verdict's
+    settling, ramgen.report.health) and, where the first lower level has a singular window
+    [s0, s1] (its longest, to the millisecond) inside (t1, T): [t1, s0], [s0, s1], [s1, T]."""
+    sc = r.scenario
+    if sc.windows is not None:
+        return sc.windows
+    T = sc.duration
+    t1 = min(1.0, T / 2)
+    out = [(0.0, T), (t1, T)]
+    if len(sc.model.tasks) > 1:
+        w = main_singular_window(r, float(sc.gains["eps"][0, 0]))
+        if w is not None:
+            s0, s1 = round(w[0], 3), round(min(w[1], T), 3)
+            if t1 < s0 < s1 < T:
+                out += [(t1, s0), (s0, s1), (s1, T)]
+    return tuple(out)
+
+
+def headline_window(task_errors: dict) -> str:
+    """The key of a run's headline window: its second (the run after its start) where the run
+    reached into it, else its first."""
+    keys = [k for k in task_errors if k != "run"]
+    if len(keys) > 1 and task_errors[keys[1]]["rms"][0] is not None:
+        return keys[1]
+    return keys[0]
+
+
 def run_metrics(r: Result) -> dict:
     """The tracking, torque and divergence metrics of a run and its verdict (``health``): what
     every run reports (metrics.json, and each row of a sweep, whose runs record no state rows:
     their verdict judges no joint limits)."""
     sc = r.scenario
-    errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in WINDOWS}
-    if sc.duration > WINDOWS[0][1]:   # a longer run also gets its whole length
+    wins = windows(r)
+    errors = {f"[{a:g},{b:g}]": window_stats(r, a, b) for a, b in wins}
+    if sc.duration > max(b for _, b in wins):   # a run longer than its windows also gets its whole length
         errors["run"] = window_stats(r, 0.0, sc.duration)
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
     if "max_abs_tau" in r.meta:   # every period, also where only every K-th one is stored
@@ -189,7 +219,9 @@ def table(metrics: list[dict]) -> str:
     names = metrics[0]["task_rows"]
     units = metrics[0]["units"]["task_errors"]
     shown = set()
-    for w in ("run", "[0,10]", "[1,10]", "[1,4.5]", "[4.5,6]", "[6,10]"):
+    order = ["run"] + [w for w in metrics[0]["task_errors"] if w != "run"]
+    order += [w for m in metrics[1:] for w in m["task_errors"] if w not in order]
+    for w in order:
         labels = {m["task_errors"][w]["label"] for m in metrics if w in m["task_errors"]}
         wl = w if labels == {w} or not labels else "/".join(sorted(labels))
         if all(m["task_errors"].get(w, {}).get("empty", True) for m in metrics) or wl in shown:

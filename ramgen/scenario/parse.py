@@ -73,6 +73,7 @@ class Scenario:
     derived: tuple = ()                      # gains the file omits, derived (ramgen.control.gaincheck.derive_gains);
                                              # "P_d" / "P_k": estimates.P_d / P_k(0) designed with them
     gain_check: str = "refuse"               # the sampled-loop check before a run: refuse | warn | off
+    windows: tuple | None = None             # [metrics] windows ((a, b), ...) [s]; None: follow the run
 
     @property
     def tau_limit_vector(self) -> np.ndarray:
@@ -249,6 +250,26 @@ GAIN_CHECK = ("refuse", "warn", "off")
 NOT_GAINS = tuple(s.name for s in GAIN_SPECS if s.role != "gain")   # set by the period, estimates and [limits]
 
 
+
+def parse_windows(src: str, met: dict) -> tuple | None:
+    """[metrics] windows: pairs [a, b] with 0 <= a < b (s), or None where not given."""
+    known_keys(src, "metrics", met, schema.fields("metrics"))
+    if "windows" not in met:
+        return None
+    raw = met["windows"]
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(src, "metrics.windows", "must be a non-empty list of [a, b] pairs")
+    out = []
+    for i, w in enumerate(raw):
+        where = f"metrics.windows[{i}]"
+        if not isinstance(w, list) or len(w) != 2:
+            raise ScenarioError(src, where, f"must be a pair [a, b], got {w!r}")
+        a, b = (number(src, where, v) for v in w)
+        if not 0 <= a < b:
+            raise ScenarioError(src, where, f"must have 0 <= a < b, got [{a!r}, {b!r}]")
+        out.append((a, b))
+    return tuple(out)
+
 def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None) -> Scenario:
     """A validated Scenario; ``model``, when it is the scenario's robot, is used instead of
     loading generated/<robot> again (sweeps build many scenarios of one robot)."""
@@ -409,12 +430,13 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     for key in data:
         if key not in schema.SECTIONS:
             raise ScenarioError(src, key, "unknown section")
+    windows = parse_windows(src, sub_table(src, data, "metrics", required=False))
     sc = Scenario(source=src, robot=robot, duration=duration, rate=rate, options=opts, q0=q0, qd0=qd0,
                   substep=substep, vision_every=ve, disturbance=disturbance, trajectory=trajectory,
                   gains=gains, estimates=estimates, tau_max=tau_max, model=gm, tau_limit=tau_limit,
                   resolution_given=res is not None, sensing=sensing,
                   tool=parse_tool(src, gm, plant.get("tool", {})), engine=engine, gain_table=gain_table,
-                  law_gains=law_gains, gain_check=gain_check, limits=limits)
+                  law_gains=law_gains, gain_check=gain_check, limits=limits, windows=windows)
     layout = gains_layout(gm, sc.options)
     missing = tuple(b.name for b in layout.blocks if b.name not in NOT_GAINS and b.name not in gains)
     missing += designed if missing else ()

@@ -92,6 +92,13 @@ SECTIONS: dict[str, tuple[str, tuple[Field, ...]]] = {
         Field("qd_max", "rad/s or m/s", "the URDF's velocity limits", "> 0; one number or one per joint",
               "a run faster than them fails"),
     )),
+    "metrics": ("the run's error statistics (ramgen.report.metrics; optional)", (
+        Field("windows", "s", "[0,T], [t1,T] and, around the run's longest singular window [s0,s1] of its first "
+              "lower level, [t1,s0], [s0,s1], [s1,T] (T the duration, t1 = min(1 s, T/2))",
+              "a list of [a, b] pairs, 0 <= a < b",
+              "the windows of the task-error RMS and max (metrics.json, the printed table, sweep rows); the "
+              "second one is a sweep's headline"),
+    )),
     "sweep": ("the sweep's distributions (ramgen sweep; ramgen simulate ignores it)", ()),
 }
 

@@ -505,9 +505,10 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
 # --- summary and figures -----------------------------------------------------------------------
 
 def window_of(rows) -> str:
-    """The headline window: [1,10] when the runs reach into it, else [0,10]."""
-    r = rows[0]["task_errors"]
-    return "[1,10]" if r.get("[1,10]", {}).get("rms", [None])[0] is not None else "[0,10]"
+    """The headline window (``ramgen.report.metrics.headline_window``: [1,10] of a 10 s run
+    when the runs reach into it, else [0,10])."""
+    from ramgen.report.metrics import headline_window
+    return headline_window(rows[0]["task_errors"])
 
 
 def _quant(v) -> dict:
