@@ -10,7 +10,7 @@
 #ifndef PAPER_ARM_GAINS_H
 #define PAPER_ARM_GAINS_H
 
-/* The gains and initial estimates of scenarios/paper.toml (sha256 f08545db8cb6866d7cdad5e65edeed557501d10423702a69fcfcca9e19d52db6),
+/* The gains and initial estimates of scenarios/paper.toml (sha256 931914d65f79bdca1b3ac03738e09e3e396373a969c97b1fff03a082fe0c112c),
  * for the C controllers of paper_arm, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
