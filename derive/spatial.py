@@ -93,7 +93,7 @@ class SpatialModel:
         r = self.robot
         return {"urdf": {"file": r.urdf, "sha256": r.urdf_hash, "base": r.frames[0].name, "tip": r.tip,
                          "joints": [j.name for j in r.joints], "locked": [list(x) for x in r.locked],
-                         "ranges": [{"lower": j.lower, "upper": j.upper, "velocity": j.velocity}
+                         "ranges": [{"lower": j.lower, "upper": j.upper, "velocity": j.velocity, "kind": j.kind}
                                           for j in r.joints],
                          "standard_parameters": [p.name for p in self.theta_std]}}
 

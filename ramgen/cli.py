@@ -119,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
                         "(given or well conditioned), desired rows starting at x(q(0)), every gain left to the "
                         "designer")
     p.add_argument("robot", help="a generated robot's name, or its robot file (TOML)")
-    p.add_argument("--q0", default=None, metavar="DEG,DEG,...", help="q(0) in degrees, "
+    p.add_argument("--q0", default=None, metavar="DEG,DEG,...", help="q(0) in degrees (metres for a prismatic joint), "
                    "comma-separated (default: the best-conditioned of seeded draws)")
     p.add_argument("--path", default="circle", help="circle | seam | hold (default: circle)")
     p.add_argument("--rate", type=_finite_positive("--rate"), default=1000.0, help="control rate [Hz] (default 1000)")
@@ -394,11 +394,14 @@ def cmd_scenario(args) -> int:
     q0 = None
     if args.q0 is not None:
         try:
-            q0 = [math.radians(float(v)) for v in args.q0.split(",")]
+            q0 = [float(v) for v in args.q0.split(",")]
         except ValueError:
             raise UsageError(f"ramgen scenario new: --q0: must be comma-separated numbers, got {args.q0!r}") from None
         if not all(math.isfinite(v) for v in q0):
             raise UsageError(f"ramgen scenario new: --q0: must be finite, got {args.q0!r}")
+        if len(q0) == gm.n:   # degrees; a prismatic joint's entry in metres
+            from ramgen.model.ranges import from_degrees
+            q0 = from_degrees(gm, q0).tolist()
     if args.out.exists() and args.out.is_dir():
         raise UsageError(f"ramgen scenario new: --out: {args.out} is a folder")
     text = new_scenario(gm, q0, args.path, args.rate, args.duration)

@@ -245,3 +245,13 @@ def test_rail_arm_generates_designs_and_tracks_at_1khz(tmp_path):
     e = (r["x"] - r["xd"])[late, :3]
     rms = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
     assert rms < 1e-3, rms
+    # the carriage's q(0) is metres: the file says so, and q_deg / --q0 take it in metres
+    text = sc.read_text()
+    qline = next(ln for ln in text.splitlines() if ln.startswith("q = ["))
+    assert qline.endswith("# rad; m for joint 1 (prismatic)"), qline
+    from ramgen.model.loader import load_model
+    from ramgen.model.ranges import from_degrees, prismatic
+    gm = load_model("rail_arm", gen)
+    assert prismatic(gm).tolist() == [True] + [False] * (gm.n - 1)
+    q = from_degrees(gm, [0.25] + [90.0] * (gm.n - 1))
+    assert q[0] == 0.25 and np.allclose(q[1:], np.pi / 2, rtol=1e-15)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ramgen.errors import DescriptionError
 from ramgen.model.loader import GeneratedModel, task_rows
-from ramgen.model.ranges import joint_ranges
+from ramgen.model.ranges import joint_ranges, prismatic
 
 PATHS = ("circle", "seam", "hold")
 SIZE = {"m": 0.05, "rad": 0.2}   # amplitude of a moving row by its unit
@@ -29,6 +29,12 @@ FREQUENCY_HZ = 0.1
 DRAWS = 400
 SEED = 20261224
 
+
+
+def _metres(gm) -> str:
+    """The q line's note of the prismatic joints, whose entries are metres."""
+    pj = [str(j + 1) for j in range(gm.n) if prismatic(gm)[j]]
+    return f"; m for joint{'s' if len(pj) > 1 else ''} {', '.join(pj)} (prismatic)" if pj else ""
 
 def _limits(gm: GeneratedModel) -> tuple[np.ndarray, np.ndarray]:
     """The box q(0) is drawn from: the inner 80 % of each URDF range; [-pi, pi] for a URDF
@@ -86,7 +92,7 @@ def scenario_text(gm: GeneratedModel, q0, path: str, scale: float, rate: float, 
              "[scenario]", f'robot = "{gm.name}"', f"duration = {duration!r}              # s",
              f"rate = {rate!r}                # control rate [Hz]", "",
              "[initial]",
-             "q = [" + ", ".join(f"{v:.6f}" for v in q0) + "]   # rad", "",
+             "q = [" + ", ".join(f"{v:.6f}" for v in q0) + "]   # rad" + _metres(gm), "",
              "# Desired rows: offset + sum of amplitude * sin(2 pi frequency_hz t + phase_deg), each",
              "# starting at x(q(0)):"]
     for r, (off, terms) in zip(rows, _rows(gm, x0, path, scale)):

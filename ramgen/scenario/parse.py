@@ -23,6 +23,7 @@ from ramgen.control.layouts import gains_layout
 from ramgen.model.loader import GeneratedModel, ModelNotFound, load_model
 from ramgen.model.physical import DELTA_RTOL, TOOL_FIELDS, derived, physical_values
 from ramgen.model.layout import NO_LIMIT
+from ramgen.model.ranges import from_degrees
 from ramgen.scenario.sensing import Sensing, parse_sensing
 
 DEFAULT_SUBSTEP = 1e-4   # plant.substep's default [s]: the paper's RK4 step
@@ -303,7 +304,7 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     if ("q" in ini) == ("q_deg" in ini):
         raise ScenarioError(src, "initial.q", "give exactly one of q (rad) or q_deg")
     q0 = (vector(src, "initial.q", ini["q"], n) if "q" in ini
-          else np.radians(vector(src, "initial.q_deg", ini["q_deg"], n)))
+          else from_degrees(gm, vector(src, "initial.q_deg", ini["q_deg"], n)))
     qd0 = vector(src, "initial.qd", ini.get("qd", [0.0] * n), n)
 
     plant = sub_table(src, data, "plant", required=False)

@@ -32,8 +32,8 @@ SECTIONS: dict[str, tuple[str, tuple[Field, ...]]] = {
               "the sampled-loop gain check before a run: refuse an unstable loop, only warn, or skip"),
     )),
     "initial": ("the initial state", (
-        Field("q", "rad", "required (or q_deg)", "n numbers; exactly one of q, q_deg", "q(0)"),
-        Field("q_deg", "deg", "required (or q)", "n numbers", "q(0) in degrees"),
+        Field("q", "rad (m for a prismatic joint)", "required (or q_deg)", "n numbers; exactly one of q, q_deg", "q(0)"),
+        Field("q_deg", "deg (m for a prismatic joint)", "required (or q)", "n numbers", "q(0) in degrees; a prismatic joint's entry in metres"),
         Field("qd", "rad/s", "0", "n numbers", "q_dot(0)"),
     )),
     "plant": ("the simulated robot", (
