@@ -104,3 +104,44 @@ def test_weld_holds_with_derived_default_gains():
     e = r.xd - r.x
     after = r.t > 1.0
     assert np.sqrt(np.mean(np.sum(e[after, :3] ** 2, axis=1))) <= 2e-3
+
+
+ENCODERS = dict(vision_noise=3e-4, vision_latency=1, encoder_counts=65536.0, velocity_cutoff_hz=200.0)
+
+
+def _sensed(weld, duration, **gains):
+    """The weld scenario with realistic sensing (0.3 mm camera noise, one period of latency,
+    2^16-count encoders, q' from a 200 Hz filtered difference), the seam's end held after 10 s."""
+    import dataclasses
+    from ramgen.scenario.sensing import Sensing
+    n, m = weld.model.n, weld.model.m
+    se = Sensing(vision_noise=(ENCODERS["vision_noise"],) * m, vision_latency=ENCODERS["vision_latency"],
+                 encoder_counts=(ENCODERS["encoder_counts"],) * n, velocity_cutoff_hz=ENCODERS["velocity_cutoff_hz"])
+    g = {**weld.gains, **{k: np.array([[v]]) for k, v in gains.items()}}
+    return simulate_c(dataclasses.replace(weld, sensing=se, duration=duration, gains=g))
+
+
+def _clipped(weld, r, t0, t1):
+    mk = (r.t >= t0) & (r.t < t1)
+    return float(np.mean(np.any(np.abs(r.tau[mk]) >= weld.tau_limit_vector * (1 - 1e-12), axis=1)))
+
+
+def test_weld_with_encoders_stays_free_of_the_wrist_oscillation(weld):
+    """With encoders the coupling estimate drifts with the velocity noise (its regressor and
+    s_q carry the same noise); within rho_dk = 0.4 of the product estimate that drift drove a
+    ~250 Hz wrist oscillation at the 12 N m limits from ~8 s on (measured: 65-68 % of every 2 s
+    clipped after 10 s).  The shipped rho_dk = 0.1: over 30 s (the end held from 10 s) no period
+    clipped, the tip RMS on [1, 10] s 0.81 mm (0.75 mm with ideal sensing), and joint 7's
+    torque stays small (measured max 1.3 N m over 60 s)."""
+    r = _sensed(weld, 30.0)
+    assert not r.diverged
+    assert _clipped(weld, r, 0.0, 30.0) <= 0.01
+    assert _clipped(weld, r, 20.0, 30.0) == 0.0
+    mk = (r.t >= 1.0) & (r.t <= 10.0)
+    tip = np.sqrt(np.mean(np.sum((r.xd - r.x)[mk, :3] ** 2, axis=1)))
+    assert tip <= 1.2e-3, tip
+    late = r.t >= 20.0
+    assert np.max(np.abs(r.tau[late, 6])) < 3.0
+    # the same run with rho_dk = 0.4 falls into the oscillation (the check that the test sees it)
+    bad = _sensed(weld, 14.0, rho_dk=0.4)
+    assert _clipped(weld, bad, 10.0, 14.0) > 0.3

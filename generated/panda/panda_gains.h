@@ -10,7 +10,7 @@
 #ifndef PANDA_GAINS_H
 #define PANDA_GAINS_H
 
-/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 0da9076090717c4aa039eac311ab45f3a6043020fc6b4ff74a646b952eb20877),
+/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 4a05c6b2c4f3083e6a56fa550b065831fb4078ecc4896777538c0e6417f6f14a),
  * for the C controllers of panda, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
@@ -58,7 +58,7 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   g->nu = 5e-05;
   static const double tau_limit[7] = {87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0};
   memcpy(g->tau_limit, tau_limit, sizeof tau_limit);
-  g->rho_dk = 0.4;
+  g->rho_dk = 0.1;
   g->T_D = 0.05;
   g->b_max = 25.0;
   g->v_max = 2.5;
