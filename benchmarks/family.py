@@ -24,7 +24,7 @@ and 5 (every mass and inertia, tool included), torque limits 3 x the stretched-a
 torque of each joint.
 
     .venv/bin/python benchmarks/family.py [--urdf-draws 60] [--planar 2-7] [--scales 0.2,5]
-        [--duration 5] [--workers 2] [--backend c] [--out results/family] [--only NAME,...]
+        [--duration 5] [--workers 2] [--backend c] [--out results/family] [--only NAME,...] [--resume]
 
 Prints one row per draw and writes results/family/family.json (``acceptance`` holds the
 counts of the criteria).  A draw holds when it did not diverge, crossed no joint limit, was
@@ -447,6 +447,7 @@ def main(argv=None) -> int:
     ap.add_argument("--prismatic", action="store_true", help="run the draws with prismatic joints on the task's path")
     ap.add_argument("--only", default="", help="comma-separated draw names")
     ap.add_argument("--out", default=str(ROOT / "results" / "family"))
+    ap.add_argument("--resume", action="store_true", help="keep the finished draws of --out's family.json, run the rest")
     args = ap.parse_args(argv)
     PRISMATIC_ON_TASK_PATH = args.prismatic
     lo, hi = (int(v) for v in args.planar.split("-"))
@@ -464,6 +465,10 @@ def main(argv=None) -> int:
     todo = [d for k, a in enumerate(arms) for d in ([a] + ([chains[k // step]] if k % step == step - 1 and k // step < len(chains) else []))]
     todo += [c for c in chains if c not in todo]
     rows = {d["name"]: d for d in draws}
+    if args.resume and (out / "family.json").exists():
+        done = {r["name"]: r for r in json.loads((out / "family.json").read_text())["draws"] if r.get("stage")}
+        rows.update({k: v for k, v in done.items() if k in rows})
+        todo = [d for d in todo if d["name"] not in done]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, min(args.workers, 2))) as pool:
         futs = {pool.submit(run_draw, d, str(out / "work"), args.duration, args.backend): d["name"] for d in todo}
