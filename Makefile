@@ -59,7 +59,7 @@ bench: $(VENV)/.bench
 	$(PY) benchmarks/mujoco_bench.py
 
 # make family: benchmarks/family.py, random URDF arms and planar chains through generate ->
-# scenario new -> check-gains -> simulate (an hour on two cores); results/family/family.json
+# scenario new -> check-gains -> simulate (hours on two cores); results/family/family.json
 .PHONY: family
 family: venv
 	$(PY) benchmarks/family.py --out results/family

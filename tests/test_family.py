@@ -5,7 +5,7 @@ check-gains -> simulate at 1 kHz.
 
 The draws themselves (valid inertias, efforts that hold the arm against gravity, robot files
 that ramgen reads, prismatic draws refused only for the reason they are pending) are checked
-without generating anything; the family run is the slow tier (an hour on two cores): every
+without generating anything; the family run is the slow tier (hours on two cores: generating a 7- or 8-joint arm with generic frames takes minutes): every
 draw's designed gains pass their check or the refusal names a rate that passes, and >= 95 % of
 the runs hold (no divergence, no limit crossed, < 1 % of the time clipped, primary RMS <= 2 mm
 after the first second), the rest listed with why.
