@@ -60,6 +60,10 @@ bench: $(VENV)/.bench
 
 # make family: benchmarks/family.py, random URDF arms and planar chains through generate ->
 # scenario new -> check-gains -> simulate (hours on two cores); results/family/family.json
-.PHONY: family
+.PHONY: family family-test
 family: venv
 	$(PY) benchmarks/family.py --out results/family
+
+# make family-test: the family run and its acceptance as a test (the `family` marker)
+family-test: venv
+	$(call PYTEST,-p no:xdist -m family tests/test_family.py $(PYTEST_ARGS))

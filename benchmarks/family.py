@@ -7,10 +7,9 @@ axis or a random unit vector, joint origins 0.05-0.4 m from the previous joint i
 direction with rpy angles that are exact multiples of pi/2 or generic ones, links of 0.2-10 kg
 with the inertia of a random box about a COM between the joint and the next one (positive
 definite, triangle inequality by construction), a rigid tool of 0.1-3 kg, gravity -9.81 z and
-the tool tip's position as the task.  Every third draw has one or two prismatic joints; a
-prismatic joint on the task's path is not supported yet, so those draws are written but
-marked "pending: prismatic-before-task" and not run unless ``--prismatic`` (or
-``PRISMATIC_ON_TASK_PATH``) says so.  A draw whose tool-position Jacobian is close to rank
+the tool tip's position as the task.  Every third draw has one or two prismatic joints on the
+task's path (``--no-prismatic`` marks those draws "pending: prismatic-before-task" and skips
+them).  A draw whose tool-position Jacobian is close to rank
 deficient at every sampled pose (e.g. all axes parallel) is redrawn (a sub-seed).
 
 URDF limits: ranges +-(2.4..3.0) rad (prismatic 0..0.3 m), velocity 3 rad/s (1 m/s), and
@@ -51,7 +50,7 @@ sys.path.insert(0, str(ROOT))
 from ramgen.scenario.chains import chain_name, chain_toml  # noqa: E402
 
 SEED = 20240601
-PRISMATIC_ON_TASK_PATH = False     # flip when a prismatic joint before the task frame is supported
+PRISMATIC_ON_TASK_PATH = True      # --no-prismatic: skip the draws with prismatic joints
 GRAVITY = np.array([0.0, 0.0, -9.81])
 RMS_LIMIT = 2e-3                   # m, primary RMS after the first second
 CLIP_LIMIT = 0.01
@@ -444,16 +443,16 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--backend", default="c", choices=["c", "casadi"])
-    ap.add_argument("--prismatic", action="store_true", help="run the draws with prismatic joints on the task's path")
+    ap.add_argument("--no-prismatic", action="store_true", help="skip the draws with prismatic joints on the task's path")
     ap.add_argument("--only", default="", help="comma-separated draw names")
     ap.add_argument("--out", default=str(ROOT / "results" / "family"))
     ap.add_argument("--resume", action="store_true", help="keep the finished draws of --out's family.json, run the rest")
     args = ap.parse_args(argv)
-    PRISMATIC_ON_TASK_PATH = args.prismatic
+    PRISMATIC_ON_TASK_PATH = not args.no_prismatic
     lo, hi = (int(v) for v in args.planar.split("-"))
     out = Path(args.out)
     draws = family(args.urdf_draws, range(lo, hi + 1), [float(s) for s in args.scales.split(",")], out)
-    if args.prismatic:
+    if not args.no_prismatic:
         for d in draws:
             d["pending"] = None
     if args.only:

@@ -4,8 +4,10 @@ and planar chains n = 2..7 at mass scales 0.2 and 5, each through generate -> sc
 check-gains -> simulate at 1 kHz.
 
 The draws themselves (valid inertias, efforts that hold the arm against gravity, robot files
-that ramgen reads, prismatic draws refused only for the reason they are pending) are checked
-without generating anything; the family run is the slow tier (hours on two cores: generating a 7- or 8-joint arm with generic frames takes minutes): every
+that ramgen reads, prismatic joints on the task's path included) are checked
+without generating anything; the family run has a marker of its own, `family`, run by
+`make family-test` and by neither make test nor make test-slow (hours on two cores: generating
+a 7- or 8-joint arm with generic frames takes minutes): every
 draw's designed gains pass their check or the refusal names a rate that passes, and >= 95 % of
 the runs hold (no divergence, no limit crossed, < 1 % of the time clipped, primary RMS <= 2 mm
 after the first second), the rest listed with why.
@@ -20,7 +22,6 @@ import numpy as np
 import pytest
 
 from ramgen.describe.load import load_robot
-from ramgen.errors import DescriptionError
 
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("family", ROOT / "benchmarks" / "family.py")
@@ -28,7 +29,7 @@ family = importlib.util.module_from_spec(_spec)
 sys.modules["family"] = family
 _spec.loader.exec_module(family)
 
-URDF_DRAWS = 60          # every third with prismatic joints: 40 revolute arms run today
+URDF_DRAWS = 60          # every third with prismatic joints on the task path
 
 
 def test_draws_are_seeded_and_cover_the_ranges():
@@ -72,21 +73,21 @@ def test_efforts_hold_the_arm_against_gravity_with_margin():
 
 
 def test_robot_files_read_and_pending_draws_say_why(tmp_path):
-    """Every revolute draw is a robot file ramgen reads; a prismatic draw is refused for its
-    prismatic joint on the task's path and nothing else (the flag that runs them waits on that)."""
+    """Every draw, prismatic joints on the task's path included, is a robot file ramgen reads,
+    with its joints."""
+    kinds = set()
     for i in range(0, URDF_DRAWS, 4):
         d = family.write_urdf_draw(i, tmp_path)
-        if d["pending"]:
-            with pytest.raises(DescriptionError, match="prismatic joint"):
-                load_robot(Path(d["robot"]))
-        else:
-            robot = load_robot(Path(d["robot"]))
-            assert len(robot.joints) == d["n"]
+        assert not d["pending"], d["pending"]
+        robot = load_robot(Path(d["robot"]))
+        assert len(robot.joints) == d["n"]
+        kinds |= {j.kind for j in robot.joints}
+    assert kinds == {"revolute", "prismatic"}
     d = family.write_planar_draw(3, 0.2, tmp_path)
     assert load_robot(Path(d["robot"])).name == "chain3_s20"
 
 
-@pytest.mark.slow
+@pytest.mark.family
 def test_family_holds(tmp_path):
     out = tmp_path / "family"
     rc = family.main(["--urdf-draws", str(URDF_DRAWS), "--out", str(out)])
