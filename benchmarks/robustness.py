@@ -12,13 +12,12 @@ The paper's scenario (paper_arm, 10 s, 1 kHz, C backend) is run for draws of
   model), so a draw's plant is the arm with the scaled tool mass whose combined COM keeps its
   nominal direction; the controller's model class is unchanged.
 * ``path`` class: the estimates and disturbance of the issue class, and a task the gains were
-  not tuned on: the figure-eight shifted by U(-3, 3) cm in each primary coordinate, scaled
-  about its centre by U(0.7, 1.2) and sped up by U(0.8, 1.5) (every frequency; still 10 s),
-  q(0) = q_ref + U(-4, 4) deg per joint, where q_ref starts the drawn path as the paper's
-  q(0) starts the paper's (solved from x(q_ref) = x_d(0) - e0, e0 = x_d(0) - x(q(0)) of
-  the paper scenario).  Every row's offset is then recomputed from the perturbed q(0), so
-  that x_d(0) - x(q(0)) = e0 on every draw (the start error of the paper's own run; the
-  q(0) perturbation moves the path with it by about J dq).  Realistic sensing on every draw
+  not tuned on: the paper's figure-eight (its offsets) shifted by U(-3, 3) cm in each primary
+  coordinate, scaled about its centre by U(0.7, 1.2) and sped up by U(0.8, 1.5) (every
+  frequency; still 10 s); the subtask row (the squared distance from joint 2 to the tip, which
+  the primary's position does not enter) keeps its offset.  q(0) = the paper's q(0) +
+  U(-4, 4) deg per joint, independently of the path: the start error x_d(0) - x(q(0)) is
+  what the drawn path and q(0) give.  Realistic sensing on every draw
   and on its nominal reference: 0.5 mm camera noise on every task row, one period of
   latency, 2^16-count encoders, q_dot from the backward difference through a 200 Hz
   low-pass (``[sensing]``), the noise seed drawn per draw.  The reference is the paper
@@ -98,36 +97,20 @@ def start_of(trajectory) -> np.ndarray:
     return np.array([off + sum(a * np.sin(ph) for a, _, ph in terms) for off, terms in trajectory])
 
 
-def solve_q(gm, target, q, tol: float = 1e-12) -> np.ndarray:
-    """q with x(q) = target (a square task: Newton from q, central-difference Jacobian)."""
-    q = np.asarray(q, float).copy()
-    for _ in range(50):
-        r = task_x(gm, q) - target
-        if np.abs(r).max() < tol:
-            return q
-        J = np.column_stack([(task_x(gm, q + 1e-6 * e) - task_x(gm, q - 1e-6 * e)) / 2e-6 for e in np.eye(len(q))])
-        q -= np.linalg.solve(J, r)
-    raise RuntimeError(f"no q reaches x = {target} (residual {np.abs(r).max():.3g})")
-
-
 def drawn_path(base, d: dict):
     """(q0, trajectory, info) of a path-class draw (module docstring): the paper's figure-eight
-    shifted, scaled about its centre and sped up; q0 = q_ref + dq; offsets from x(q0)."""
+    shifted, scaled about its centre and sped up; the subtask row unchanged; q0 = the paper's
+    q(0) + dq, independently of the path."""
     gm = base.model
-    e0 = start_of(base.trajectory) - task_x(gm, base.q0)   # the paper's start error
     rows = []
     for r, (off, terms) in enumerate(base.trajectory):
         if r < M_PRIMARY:   # the figure-eight's centre is its offset
-            rows.append((off + d["shift"][r], [(a * d["scale"], w * d["speed"], ph) for a, w, ph in terms]))
+            rows.append((float(off + d["shift"][r]), [(a * d["scale"], w * d["speed"], ph) for a, w, ph in terms]))
         else:
             rows.append((off, list(terms)))
-    q_ref = solve_q(gm, start_of(rows) - e0, base.q0)
-    q0 = q_ref + d["dq"]
-    x0 = task_x(gm, q0)
-    rows = [(float(x0[r] + e0[r] - sum(a * np.sin(ph) for a, _, ph in terms)), terms)
-            for r, (_, terms) in enumerate(rows)]
-    info = dict(q0=q0.tolist(), q_ref=q_ref.tolist(), offsets=[off for off, _ in rows],
-                start_error=(start_of(rows) - x0).tolist())
+    q0 = np.asarray(base.q0, float) + d["dq"]
+    info = dict(q0=q0.tolist(), offsets=[off for off, _ in rows],
+                start_error=(start_of(rows) - task_x(gm, q0)).tolist())
     return q0, rows, info
 
 

@@ -36,19 +36,27 @@ def test_path_draws_are_seeded_in_range_and_leave_the_other_classes_alone():
     assert R.draws("issue", 1)[0]["s"] == np.random.default_rng([R.SEED, 0]).uniform(0.2, 1.8)
 
 
-def test_path_starts_as_the_paper_does(base):
+def test_path_is_the_papers_figure_eight_shifted_and_q0_the_papers_perturbed(base):
     gm = base.model
-    e0 = R.start_of(base.trajectory) - R.task_x(gm, base.q0)
-    assert np.abs(e0).max() > 1e-3   # the paper's path does not start at x(q(0))
     for d in R.draws("path", 8):
         q0, traj, info = R.drawn_path(base, d)
-        assert np.allclose(R.start_of(traj) - R.task_x(gm, q0), e0, atol=1e-10)
-        assert np.allclose(q0 - np.array(info["q_ref"]), d["dq"])
-        for (off, terms), (off0, terms0) in zip(traj, base.trajectory):
+        # q(0) is the paper's plus the drawn dq, whatever the path
+        assert np.array_equal(q0, np.asarray(base.q0, float) + d["dq"])
+        assert len(traj) == len(base.trajectory)
+        for r, ((off, terms), (off0, terms0)) in enumerate(zip(traj, base.trajectory)):
+            # the primary rows' centre moves by the drawn shift (|shift| <= 3 cm), the subtask's not
+            assert off == pytest.approx(off0 + d["shift"][r] if r < 2 else off0, abs=1e-15)
             assert len(terms) == len(terms0)
             for (a, w, ph), (a0, w0, ph0) in zip(terms, terms0):
-                assert (a, w, ph) == pytest.approx((a0 * d["scale"], w0 * d["speed"], ph0))
-        # q_ref starts the drawn (shifted, scaled) path: x(q_ref) = its start - e0
-        c = [off0 + d["shift"][r] if r < 2 else off0 for r, (off0, _) in enumerate(base.trajectory)]
-        start = np.array([c[r] + sum(a * np.sin(ph) for a, _, ph in terms) for r, (_, terms) in enumerate(traj)])
-        assert np.allclose(R.task_x(gm, info["q_ref"]), start - e0, atol=1e-9)
+                if r < 2:
+                    assert (a, w, ph) == pytest.approx((a0 * d["scale"], w0 * d["speed"], ph0))
+                else:
+                    assert (a, w, ph) == (a0, w0, ph0)
+        # the start error is what the drawn path and q(0) give
+        assert np.allclose(info["start_error"], R.start_of(traj) - R.task_x(gm, q0), atol=1e-15)
+        assert info["offsets"] == [off for off, _ in traj]
+    # the undrawn path and dq reproduce the paper's scenario
+    d0 = dict(R.draws("path", 1)[0], shift=np.zeros(2), scale=1.0, speed=1.0, dq=np.zeros(3))
+    q0, traj, _ = R.drawn_path(base, d0)
+    assert np.array_equal(q0, np.asarray(base.q0, float))
+    assert [(off, list(t)) for off, t in traj] == [(off, list(t)) for off, t in base.trajectory]
