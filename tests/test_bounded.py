@@ -87,7 +87,10 @@ def test_gain_bounded_and_primary_exact_on_random_states(gm, scenario):
         sigmas.append(float(sigma))
         assert np.isfinite(qdr).all() and np.isfinite(vt).all()
         assert float(gain) <= b * (1 + 1e-12), (k, float(gain), float(sigma))
-        # J1 qdr = xdot_1r whatever v_f is (N1 v_f lies in the null space of J1)
+        # J1 qdr = xdot_1r whatever v_f is (N1 v_f lies in the null space of J1), while the
+        # primary itself is not damped (sigma_min(J1) >= 2/b_1)
+        if np.linalg.svd(J[:2], compute_uv=False).min() < 2 / float(scenario.gains["b_1"][0, 0]):
+            continue
         e = np.abs(J[:2] @ qdr - xr[:2]).max() / max(1.0, np.abs(xr[:2]).max())
         worst_primary = max(worst_primary, e)
     assert min(sigmas) < 1e-8 and sum(s < 0.04 for s in sigmas) > DRAWS // 4
@@ -95,9 +98,11 @@ def test_gain_bounded_and_primary_exact_on_random_states(gm, scenario):
 
 
 def test_exact_inverse_far_from_singularity(gm, scenario):
-    """With sigma >= 2/b_max and lambda_G negligible, v = N1 A^+ (xdot_2r - J2 J1^+ xdot_1r)."""
+    """With sigma >= 2/b_max, sigma_min(J1) >= 2/b_1 and lambda_G negligible,
+    v = N1 A^+ (xdot_2r - J2 J1^+ xdot_1r)."""
     F, GL = resolution_function(gm)
     sc = dataclasses.replace(scenario, gains=dict(scenario.gains, b_max=np.array([[100.0]]), e_max=np.array([[1e6]]),
+                                                 b_1=np.array([[1e3]]),
                                                  eps=np.array([[0.004]]), v_max=np.array([[1e6]])))
     gv = gains_vector(sc)
     rng = np.random.default_rng(12)

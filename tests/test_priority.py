@@ -26,7 +26,7 @@ from ramgen.control.laws import _split_tasks, levels
 from ramgen.control.resolution import LAMBDA_B_C
 from ramgen.control.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
 
-GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01}
+GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01, "b_1": 40.0}
 STACKS = [(2, 1), (2, 1, 1), (3, 2, 1), (1, 1, 1, 1), (2, 2), (3, 2), (2, 3, 1), (1, 6)]
 VARIANTS = [("ram", "gaussian"), ("ram", "bounded"), ("ram", "exact"), ("ram", "alternative"), ("ch", "gaussian")]
 
@@ -114,15 +114,25 @@ def _sat(v, vmax):
     return v if r <= knee else v * (knee + knee * math.tanh((r - knee) / knee)) / r
 
 
+def np_damped_pinv(A, b, c=LAMBDA_B_C):
+    """The bounded resolution's primary inverse: A^T (A A^T + lambda_P^2 I)^-1, lambda_P^2 =
+    (c/b^2) (1 - (sigma_min b/2)^2)^2 below sigma_min = 2/b, else 0 (numpy.linalg.pinv there)."""
+    S = A @ A.T
+    u2 = max(np.linalg.eigvalsh(S).min(), 0.0) * b * b / 4
+    if u2 >= 1:
+        return np.linalg.pinv(A)
+    return A.T @ np.linalg.inv(S + c / b ** 2 * (1 - u2) ** 2 * np.eye(len(S)))
+
+
 def np_resolve(J, xr, rows, g, scheme, resolution, v_f):
     """The recursion of SPATIAL.md written directly in NumPy (see the module docstring)."""
     n, k = J.shape[1], len(rows)
     off = np.concatenate([[0], np.cumsum(rows)])
     J1 = J[:rows[0]]
-    J1p = np.linalg.pinv(J1)
+    filtered = scheme == "ram" and resolution == "bounded"
+    J1p = np_damped_pinv(J1, g["b_1"]) if filtered else np.linalg.pinv(J1)
     q = J1p @ xr[:rows[0]]
     N = np.eye(n) - J1p @ J1
-    filtered = scheme == "ram" and resolution == "bounded"
     out = {key: [] for key in ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")}
     for i in range(1, k):
         Ji, xri = J[off[i]:off[i + 1]], xr[off[i]:off[i + 1]]
@@ -279,7 +289,10 @@ def test_lower_levels_never_disturb_higher_ones(rows):
             dq = moved - base.ravel()
             for j in range(i):       # levels 1..i see nothing of it
                 d = np.linalg.norm(J[off[j]:off[j + 1]] @ dq)
-                if j == 0 or sigma.ravel()[j - 1] >= GAINS["sigma_r"]:
+                if j == 0 and np.linalg.svd(J[:rows[0]], compute_uv=False).min() < 2 / GAINS["b_1"]:
+                    # the primary itself damped: |J1 N_{i-1}| <= lambda_P <= sqrt(c)/b_1
+                    assert d <= math.sqrt(LAMBDA_B_C) / GAINS["b_1"] * np.linalg.norm(vf2 - vf) * (1 + 1e-9)
+                elif j == 0 or sigma.ravel()[j - 1] >= GAINS["sigma_r"]:
                     assert d <= 1e-12 * np.linalg.norm(dq) * max(1.0, np.abs(J).max()), (t, i, j, d)
                 else:                # level j itself below sigma_r: released by at most sigma_r
                     assert d <= GAINS["sigma_r"] * np.linalg.norm(vf2 - vf) * (1 + 1e-9), (t, i, j, d)
@@ -356,3 +369,72 @@ def test_derivatives_through_the_eigen_routine(resolution):
                np.vstack([np.eye(n)[:2], 0.5 * np.eye(n)[2:5], np.ones((1, n))])):         # diagonal
         zv = np.concatenate([Jv.ravel(order="F"), rng.normal(size=m), rng.normal(size=2 * n)])
         assert all(np.isfinite(np.asarray(o)).all() for o in F(zv))
+
+
+# ------------------------------------------------------------------ the primary's damped inverse
+def _damped_functions(m, n, b=GAINS["b_1"]):
+    from ramgen.control.priority import damped_pinv_rows, pinv_rows
+    A = ca.SX.sym("A", m, n)
+    return ca.Function("d", [A], [damped_pinv_rows(A, b, LAMBDA_B_C), pinv_rows(A)])
+
+
+def _with_singular_values(rng, m, n, sig):
+    U, _ = np.linalg.qr(rng.normal(size=(m, m)))
+    V, _ = np.linalg.qr(rng.normal(size=(n, m)))
+    return U @ np.diag(sig) @ V.T
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 6])
+def test_primary_damped_inverse(m):
+    """damped_pinv_rows: bit for bit pinv_rows while sigma_min >= 2/b_1; against a NumPy
+    reference everywhere; every direction's gain <= b_1 below (exact rank loss included);
+    continuous with its slope at sigma_min = 2/b_1."""
+    n, b = 7, GAINS["b_1"]
+    F = _damped_functions(m, n)
+    rng = np.random.default_rng(20 + m)
+    thr = 2 / b
+    for t in range(200):
+        kind = t % 4
+        if kind == 0:                  # a random matrix, mostly far from singular
+            A = rng.normal(size=(m, n)) * rng.uniform(0.2, 2)
+        else:                          # sigma_min above, near or below the threshold, or 0
+            smin = (thr * rng.uniform(1, 3), thr * rng.uniform(0, 1), 0.0)[kind - 1]
+            sig = np.sort(np.concatenate([[smin], rng.uniform(smin, 2, m - 1)]))[::-1]
+            A = _with_singular_values(rng, m, n, sig)
+        d, p = (np.asarray(v) for v in F(A))
+        s = np.linalg.svd(A, compute_uv=False)
+        assert np.all(np.isfinite(d)), t
+        if s.min() ** 2 * b * b / 4 >= 1 + 1e-12:       # outside the damped region: the same numbers
+            assert np.array_equal(d, p), t
+        ref = np_damped_pinv(A, b)
+        assert np.abs(d - ref).max() <= 1e-10 * max(1.0, np.abs(ref).max()), (t, s.min())
+        assert np.linalg.norm(d, 2) <= b * (1 + 1e-12), (t, s.min())
+    # continuity (value and slope) across sigma_min = 2/b along a one-parameter family
+    sig0 = np.linspace(2, 1, m) if m > 1 else np.array([1.0])
+    U, _ = np.linalg.qr(rng.normal(size=(m, m)))
+    V, _ = np.linalg.qr(rng.normal(size=(n, m)))
+    from ramgen.control.priority import damped_pinv_rows
+    sv = ca.SX.sym("s")
+    sig = ca.vertcat(*[ca.DM(x) for x in sig0[:-1]], sv) if m > 1 else sv
+    A = ca.mtimes(ca.mtimes(ca.DM(U), ca.diag(sig)), ca.DM(V.T))
+    D = ca.vec(damped_pinv_rows(A, b, LAMBDA_B_C))
+    f = ca.Function("f", [sv], [D, ca.jacobian(D, sv)])
+    for h in (1e-6, 1e-8):
+        lo, hi = (np.asarray(v) for v in f(thr - h)), (np.asarray(v) for v in f(thr + h))
+        (vl, dl), (vh, dh) = lo, hi
+        assert np.abs(vl - vh).max() <= 2 * h * (np.abs(dl).max() + 1), h
+        assert np.abs(dl - dh).max() <= 1e-4 * np.abs(dh).max() + 1e3 * h, h
+
+
+def test_smallest_eigenvalue_and_its_derivative_at_a_double_eigenvalue():
+    from ramgen.control.priority import smallest_eigenvalue
+    rng = np.random.default_rng(31)
+    for m in (1, 2, 3, 4):
+        S = ca.SX.sym("S", m, m)
+        f = ca.Function("f", [S], [smallest_eigenvalue((S + S.T) / 2), ca.jacobian(smallest_eigenvalue((S + S.T) / 2), S)])
+        for t in range(40):
+            X = rng.normal(size=(m, m + 1)) if t % 2 else np.eye(m) * rng.uniform(0.1, 2)   # a double eigenvalue
+            G = X @ X.T
+            w, dw = (np.asarray(v) for v in f(G))
+            assert abs(w.item() - np.linalg.eigvalsh(G).min()) <= 1e-12 * max(1.0, np.abs(G).max()), (m, t)
+            assert np.all(np.isfinite(dw)), (m, t)

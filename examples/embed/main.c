@@ -96,6 +96,7 @@ static const paper_arm_ram_gains GAINS = {
     .T_D = 0.05,                                /* s_q filter driving the robust bound's adaptation [s] */
     .tau_limit = {1e300, 1e300, 1e300},         /* actuator limits [N m]: none */
     .b_max = 25.0,                              /* bound on the subtask's damped-inverse gain */
+    .b_1 = 40.0,                                /* bound on the primary task's damped-inverse gain */
     .v_max = 2.5,                               /* bound on the subtask's joint velocity [rad/s] */
     .T_v = 0.04,                                /* subtask contribution filter [s] */
     .e_max = 0.05,                              /* clamp of the primary task error in xdot_r [m] */

@@ -61,6 +61,7 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   g->rho_dk = 0.4;
   g->T_D = 0.05;
   g->b_max = 25.0;
+  g->b_1 = 40.0;
   g->v_max = 2.5;
   g->T_v = 0.05;
   g->e_max = 0.05;

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PANDA_RAM_STATE_SIZE doubles) and a work struct (PANDA_RAM_WORK_SIZE
- * doubles, 192168 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 192184 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 15360 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -76,10 +76,10 @@ extern "C" {
 #define PANDA_RAM_N 7
 #define PANDA_RAM_M 6
 #define PANDA_RAM_STATE_SIZE 3912
-#define PANDA_RAM_GAINS_SIZE 185
+#define PANDA_RAM_GAINS_SIZE 186
 #define PANDA_RAM_INPUTS_SIZE 39
 #define PANDA_RAM_DIAG_SIZE 38
-#define PANDA_RAM_WORK_SIZE 24021
+#define PANDA_RAM_WORK_SIZE 24023
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -133,6 +133,7 @@ typedef struct {
   double rho_dk; /* relative radius of theta_dk's consistency ball around theta_dk(theta_d, theta_k) (default law) */
   double T_D; /* time constant of the filter of s_q that drives the robust bound's adaptation [s] (default law) */
   double b_max; /* bound on every lower level's damped-inverse gain |(J_i N_{i-1})*| */
+  double b_1; /* bound on the primary task's damped-inverse gain |J_1*|: damping from sigma_min(J_1) < 2/b_1 on, none above (bounded resolution) */
   double v_max; /* bound on each lower level's joint-velocity contribution [rad/s] */
   double T_v; /* time constant of the lower levels' contribution filters [s] */
   double e_max; /* clamp of the primary task error in the reference velocity (task units) */
@@ -167,10 +168,10 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[15928]; /* the kernel's work vector */
+  double w[15929]; /* the kernel's work vector */
   double prev[3912]; /* the state on entry (restored on a non-finite result) */
   double state[3912]; /* panda_ram_step: the state as a flat vector */
-  double gains[185]; /* panda_ram_step: the gains as a flat vector */
+  double gains[186]; /* panda_ram_step: the gains as a flat vector */
   double inputs[39]; /* panda_ram_step: the inputs as a flat vector */
   double tau[7]; /* panda_ram_step: the command */
   double diag[38]; /* panda_ram_step: the diagnostics as a flat vector */

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PAPER_ARM_RAM_STATE_SIZE doubles) and a work struct (PAPER_ARM_RAM_WORK_SIZE
- * doubles, 4288 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 4296 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 7680 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -73,10 +73,10 @@ extern "C" {
 #define PAPER_ARM_RAM_N 3
 #define PAPER_ARM_RAM_M 3
 #define PAPER_ARM_RAM_STATE_SIZE 217
-#define PAPER_ARM_RAM_GAINS_SIZE 61
+#define PAPER_ARM_RAM_GAINS_SIZE 62
 #define PAPER_ARM_RAM_INPUTS_SIZE 19
 #define PAPER_ARM_RAM_DIAG_SIZE 18
-#define PAPER_ARM_RAM_WORK_SIZE 536
+#define PAPER_ARM_RAM_WORK_SIZE 537
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -128,6 +128,7 @@ typedef struct {
   double rho_dk; /* relative radius of theta_dk's consistency ball around theta_dk(theta_d, theta_k) (default law) */
   double T_D; /* time constant of the filter of s_q that drives the robust bound's adaptation [s] (default law) */
   double b_max; /* bound on every lower level's damped-inverse gain |(J_i N_{i-1})*| */
+  double b_1; /* bound on the primary task's damped-inverse gain |J_1*|: damping from sigma_min(J_1) < 2/b_1 on, none above (bounded resolution) */
   double v_max; /* bound on each lower level's joint-velocity contribution [rad/s] */
   double T_v; /* time constant of the lower levels' contribution filters [s] */
   double e_max; /* clamp of the primary task error in the reference velocity (task units) */
@@ -165,7 +166,7 @@ typedef struct {
   double w[1]; /* the kernel's work vector */
   double prev[217]; /* the state on entry (restored on a non-finite result) */
   double state[217]; /* paper_arm_ram_step: the state as a flat vector */
-  double gains[61]; /* paper_arm_ram_step: the gains as a flat vector */
+  double gains[62]; /* paper_arm_ram_step: the gains as a flat vector */
   double inputs[19]; /* paper_arm_ram_step: the inputs as a flat vector */
   double tau[3]; /* paper_arm_ram_step: the command */
   double diag[18]; /* paper_arm_ram_step: the diagnostics as a flat vector */

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR2_RAM_STATE_SIZE doubles) and a work struct (PLANAR2_RAM_WORK_SIZE
- * doubles, 1840 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 1848 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 4864 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -72,10 +72,10 @@ extern "C" {
 #define PLANAR2_RAM_N 2
 #define PLANAR2_RAM_M 2
 #define PLANAR2_RAM_STATE_SIZE 80
-#define PLANAR2_RAM_GAINS_SIZE 40
+#define PLANAR2_RAM_GAINS_SIZE 41
 #define PLANAR2_RAM_INPUTS_SIZE 13
 #define PLANAR2_RAM_DIAG_SIZE 14
-#define PLANAR2_RAM_WORK_SIZE 230
+#define PLANAR2_RAM_WORK_SIZE 231
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -124,6 +124,7 @@ typedef struct {
   double tau_limit[2]; /* actuator torque limits [N m] (larger than any torque: none) */
   double rho_dk; /* relative radius of theta_dk's consistency ball around theta_dk(theta_d, theta_k) (default law) */
   double T_D; /* time constant of the filter of s_q that drives the robust bound's adaptation [s] (default law) */
+  double b_1; /* bound on the primary task's damped-inverse gain |J_1*|: damping from sigma_min(J_1) < 2/b_1 on, none above (bounded resolution) */
   double e_max; /* clamp of the primary task error in the reference velocity (task units) */
 } planar2_ram_gains;
 
@@ -159,7 +160,7 @@ typedef struct {
   double w[1]; /* the kernel's work vector */
   double prev[80]; /* the state on entry (restored on a non-finite result) */
   double state[80]; /* planar2_ram_step: the state as a flat vector */
-  double gains[40]; /* planar2_ram_step: the gains as a flat vector */
+  double gains[41]; /* planar2_ram_step: the gains as a flat vector */
   double inputs[13]; /* planar2_ram_step: the inputs as a flat vector */
   double tau[2]; /* planar2_ram_step: the command */
   double diag[14]; /* planar2_ram_step: the diagnostics as a flat vector */

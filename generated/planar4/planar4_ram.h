@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR4_RAM_STATE_SIZE doubles) and a work struct (PLANAR4_RAM_WORK_SIZE
- * doubles, 8952 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 8960 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 13056 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -73,10 +73,10 @@ extern "C" {
 #define PLANAR4_RAM_N 4
 #define PLANAR4_RAM_M 3
 #define PLANAR4_RAM_STATE_SIZE 498
-#define PLANAR4_RAM_GAINS_SIZE 76
+#define PLANAR4_RAM_GAINS_SIZE 77
 #define PLANAR4_RAM_INPUTS_SIZE 21
 #define PLANAR4_RAM_DIAG_SIZE 21
-#define PLANAR4_RAM_WORK_SIZE 1119
+#define PLANAR4_RAM_WORK_SIZE 1120
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -128,6 +128,7 @@ typedef struct {
   double rho_dk; /* relative radius of theta_dk's consistency ball around theta_dk(theta_d, theta_k) (default law) */
   double T_D; /* time constant of the filter of s_q that drives the robust bound's adaptation [s] (default law) */
   double b_max; /* bound on every lower level's damped-inverse gain |(J_i N_{i-1})*| */
+  double b_1; /* bound on the primary task's damped-inverse gain |J_1*|: damping from sigma_min(J_1) < 2/b_1 on, none above (bounded resolution) */
   double v_max; /* bound on each lower level's joint-velocity contribution [rad/s] */
   double T_v; /* time constant of the lower levels' contribution filters [s] */
   double e_max; /* clamp of the primary task error in the reference velocity (task units) */
@@ -165,7 +166,7 @@ typedef struct {
   double w[1]; /* the kernel's work vector */
   double prev[498]; /* the state on entry (restored on a non-finite result) */
   double state[498]; /* planar4_ram_step: the state as a flat vector */
-  double gains[76]; /* planar4_ram_step: the gains as a flat vector */
+  double gains[77]; /* planar4_ram_step: the gains as a flat vector */
   double inputs[21]; /* planar4_ram_step: the inputs as a flat vector */
   double tau[4]; /* planar4_ram_step: the command */
   double diag[21]; /* planar4_ram_step: the diagnostics as a flat vector */

@@ -31,9 +31,9 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR5_RAM_STATE_SIZE doubles) and a work struct (PLANAR5_RAM_WORK_SIZE
- * doubles, 42120 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 42200 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
- * threads stepping at once need two).  Stack use of one step: at most 5376 bytes
+ * threads stepping at once need two).  Stack use of one step: at most 5632 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
  * step_flat + kernel stays below it from -O0 to -O3 and -Os).
  *
@@ -74,10 +74,10 @@ extern "C" {
 #define PLANAR5_RAM_N 5
 #define PLANAR5_RAM_M 4
 #define PLANAR5_RAM_STATE_SIZE 773
-#define PLANAR5_RAM_GAINS_SIZE 105
+#define PLANAR5_RAM_GAINS_SIZE 106
 #define PLANAR5_RAM_INPUTS_SIZE 27
 #define PLANAR5_RAM_DIAG_SIZE 30
-#define PLANAR5_RAM_WORK_SIZE 5265
+#define PLANAR5_RAM_WORK_SIZE 5275
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -131,6 +131,7 @@ typedef struct {
   double rho_dk; /* relative radius of theta_dk's consistency ball around theta_dk(theta_d, theta_k) (default law) */
   double T_D; /* time constant of the filter of s_q that drives the robust bound's adaptation [s] (default law) */
   double b_max; /* bound on every lower level's damped-inverse gain |(J_i N_{i-1})*| */
+  double b_1; /* bound on the primary task's damped-inverse gain |J_1*|: damping from sigma_min(J_1) < 2/b_1 on, none above (bounded resolution) */
   double v_max; /* bound on each lower level's joint-velocity contribution [rad/s] */
   double T_v; /* time constant of the lower levels' contribution filters [s] */
   double e_max; /* clamp of the primary task error in the reference velocity (task units) */
@@ -165,10 +166,10 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[3552]; /* the kernel's work vector */
+  double w[3561]; /* the kernel's work vector */
   double prev[773]; /* the state on entry (restored on a non-finite result) */
   double state[773]; /* planar5_ram_step: the state as a flat vector */
-  double gains[105]; /* planar5_ram_step: the gains as a flat vector */
+  double gains[106]; /* planar5_ram_step: the gains as a flat vector */
   double inputs[27]; /* planar5_ram_step: the inputs as a flat vector */
   double tau[5]; /* planar5_ram_step: the command */
   double diag[30]; /* planar5_ram_step: the diagnostics as a flat vector */

@@ -122,6 +122,10 @@ SPECS: tuple[GainSpec, ...] = (
     GainSpec("b_max", "1", "positive", "bound on every lower level's damped-inverse gain |(J_i N_{i-1})*|",
              when=LOWER, when_doc="bounded resolution with lower levels", default=25.0,
              source="ramgen"),
+    GainSpec("b_1", "1", "positive", "bound on the primary task's damped-inverse gain |J_1*|: damping from "
+             "sigma_min(J_1) < 2/b_1 on, none above (bounded resolution)",
+             when=lambda v: v.resolution == "bounded" and v.scheme == "ram", when_doc="RAM, bounded resolution",
+             default=40.0, source="ramgen"),
     GainSpec("v_max", "1", "positive", "bound on each lower level's joint-velocity contribution [rad/s]",
              when=LOWER, when_doc="bounded resolution with lower levels", default=2.5,
              source="ramgen"),

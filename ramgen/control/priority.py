@@ -85,6 +85,46 @@ def pinv_rows(A):
     return ca.mtimes(A.T, sym_inv(ca.mtimes(A, A.T)))
 
 
+def smallest_eigenvalue(S):
+    """Smallest eigenvalue of a small symmetric SX matrix S (>= 0 for a Gram matrix): S itself
+    for 1x1, the closed form for 2x2 (its square root kept off 0, so that its derivative is
+    finite at a double eigenvalue), else through :func:`sym_eig`."""
+    r = S.size1()
+    if r == 1:
+        return S
+    if r == 2:
+        half_d = (S[0, 0] - S[1, 1]) / 2
+        return (S[0, 0] + S[1, 1]) / 2 - ca.sqrt(ca.fmax(half_d * half_d + S[0, 1] * S[1, 0], _TINY))
+    w, _ = sym_eig(S)
+    return _fmin(w)
+
+
+def damped_pinv_rows(A, b, c):
+    """The primary task's inverse of the bounded resolution: ``A^T (A A^T + lambda_P^2 I)^-1``
+    with ``lambda_P^2 = damping_floor_sq(w_min, b, c)``, w_min the smallest eigenvalue of
+    A A^T (sigma_min^2).
+
+    lambda_P^2 is exactly 0 while sigma_min >= 2/b, and then this is :func:`pinv_rows` with
+    the same operations (its diagonal gets + 0), bit for bit.  Below, the damping grows as
+    (c/b^2) (1 - (sigma_min b/2)^2)^2, continuous with its slope at sigma_min = 2/b (the
+    reference acceleration, the AD of qdr, stays continuous).  Every direction's gain
+    sigma_j/(sigma_j^2 + lambda_P^2) is at most b: for sigma_j >= 2/b it is below
+    1/sigma_j <= b/2; for sigma_j < 2/b, lambda_P^2 >= damping_floor_sq(sigma_j^2) (the floor
+    falls with sigma, sigma_min <= sigma_j) and the floor's own bound holds (resolution.py:
+    c > 0.2904)."""
+    S = ca.mtimes(A, A.T)
+    lam2 = damping_floor_sq(smallest_eigenvalue(S), b, c)
+    return ca.mtimes(A.T, sym_inv(S + lam2 * ca.SX.eye(S.size1())))
+
+
+def primary_inverse(J1, g, cfg: "Config"):
+    """J1's inverse in the resolution: damped near the primary task's own singularity in the
+    bounded resolution of RAM (gain b_1, :func:`damped_pinv_rows`), else J1^+ (the paper's)."""
+    if cfg.filtered:
+        return damped_pinv_rows(J1, g["b_1"], cfg.floor_c)
+    return pinv_rows(J1)
+
+
 def sym_eig(S, sweeps: int | None = None):
     """Eigen-decomposition of a small symmetric SX matrix: (w, U) with S = U diag(w) U^T.
 
@@ -243,7 +283,7 @@ def resolve(J, xr, rows, g, cfg: Config, v_f=None):
     k = len(rows)
     off = [sum(rows[:i]) for i in range(k + 1)]
     J1 = J[:rows[0], :]
-    J1p = pinv_rows(J1)
+    J1p = primary_inverse(J1, g, cfg)
     qdr = ca.mtimes(J1p, xr[:rows[0]])
     zero, one = ca.SX(0), ca.SX(1)
     if k == 1:
