@@ -96,7 +96,7 @@ def test_family_holds(tmp_path):
     acc = res["acceptance"]
     failing = [f"{r['name']}: [{r.get('stage')}] {r.get('reason')}" for r in res["draws"]
                if not r.get("pending") and not r.get("holds")]
-    assert acc["urdf_run"] >= 40 and acc["planar_run"] == 12
+    assert acc["urdf_run"] == URDF_DRAWS and acc["planar_run"] == 12   # the prismatic draws ran too
     assert acc["gains_ok"], failing
     assert acc["holds_95pct"], failing
     assert rc == 0

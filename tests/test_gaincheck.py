@@ -402,7 +402,7 @@ def test_theta_k_worst_case_names_the_lever_that_lifts_it(scenario):
 def test_predicted_theta_k_gain_is_the_runs(scenario):
     """The check's P_k along the path (the BGF recursion run over the path's W_k from P_k(0))
     against the P_k the closed-loop run (C backend) reaches: the spectral norm within 5 % at
-    every second of the run (measured 28.6 against 28.8 at 10 s), and with it the theta_k loop
+    every second of the run (measured 28.8 against 28.8 at 10 s, 3.6 % apart at worst), and with it the theta_k loop
     passes at margin > 2 where the worst case (P_k at k0_k in every direction) gave 0.68."""
     from ramgen.sim.cbackend import simulate_c
     P = gaincheck.path_samples(scenario)
@@ -428,3 +428,16 @@ def test_paper_scenario_has_no_warning(scenario):
     assert not any(f.severity != "ok" for f in findings), [f.message("paper") for f in findings if f.severity != "ok"]
     dk = next(x for x in findings if x.loop == "theta_dk adaptation")
     assert 2.0 <= dk.margin < 2.2
+
+
+def test_a_path_without_its_whole_arrays_takes_the_isotropic_bound(scenario):
+    """A Path built from samples alone (no whole-path q, q', W_k) cannot run the BGF recursion:
+    the theta_k loop takes P0 I as before (a warning at margin 0.68 on the paper scenario, not
+    a refusal), the coupling loop the samples' q'."""
+    P = gaincheck.path_samples(scenario)
+    bare = replace(P, Q=None, QD=None, Wk_all=None, index=None)
+    findings = gaincheck.check(scenario, bare)
+    k = next(x for x in findings if x.loop == "theta_k adaptation")
+    assert k.severity == "warn" and 0.6 < k.margin < 0.75
+    dk = next(x for x in findings if x.loop == "theta_dk adaptation")
+    assert 1.9 < dk.margin < 2.0   # the path's own q' (1.95), not the arm's (2.02)

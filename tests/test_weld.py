@@ -130,9 +130,10 @@ def test_weld_with_encoders_stays_free_of_the_wrist_oscillation(weld):
     """With encoders the coupling estimate drifts with the velocity noise (its regressor and
     s_q carry the same noise); within rho_dk = 0.4 of the product estimate that drift drove a
     ~250 Hz wrist oscillation at the 12 N m limits from ~8 s on (measured: 65-68 % of every 2 s
-    clipped after 10 s).  The shipped rho_dk = 0.1: over 30 s (the end held from 10 s) no period
-    clipped, the tip RMS on [1, 10] s 0.81 mm (0.75 mm with ideal sensing), and joint 7's
-    torque stays small (measured max 1.3 N m over 60 s)."""
+    clipped after 10 s).  The shipped rho_dk = 0.1: over 30 s (the end held from 10 s) at most
+    1 % of the periods clipped and none after 20 s (measured: none at all), the tip RMS on
+    [1, 10] s at most 1.2 mm (measured 0.81 mm; 0.75 mm with ideal sensing), and joint 7's
+    torque small after 20 s (measured max 1.3 N m over 60 s)."""
     r = _sensed(weld, 30.0)
     assert not r.diverged
     assert _clipped(weld, r, 0.0, 30.0) <= 0.01

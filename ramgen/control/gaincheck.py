@@ -70,9 +70,11 @@ The loops (s = qdr - qd, theta~ = theta - theta^)
    h l_max(P_k (...)) < 2, Y_k1 the primary rows of Y_k(q, qd), W_k the filtered Y_k, and P_k
    the gain the BGF recursion is predicted to reach at that sample, run from P_k(0) along the
    whole path with the controller's W_k (``predicted_gain``; information form in the default
-   law, as in 3).  The paper scenario: predicted |P_k|_2 28.6 at 10 s, the run's own 28.8; it
-   grows in the directions the path does not excite, so the loop keeps margin 6.4, where P_k
-   at its bound k0_k in every direction (the worst case, which the designer keeps) gave 0.68.
+   law, as in 3; the paper law's forward-Euler BGF agrees to first order in h).  The paper
+   scenario: predicted |P_k|_2 28.8 at 10 s, the run's own 28.8 (3.6 % apart at worst over the
+   samples); it grows in the directions the path does not excite, so the loop keeps margin 6.4,
+   where P_k = k0_k/sqrt(p) in every direction (the isotropic bound) gave 0.68.  Neither bounds
+   the other (|P|_F < k0_k lets one direction reach k0_k): the designer asks its margin of both.
 6. **Robust-bound adaptation** (L_r; warning).  Once D/zeta is past the joint loop's bound the
    tanh term chatters at the sampling rate with |s| = h D / (2 l_min(M)) (the relay's 2-cycle),
    and D' = L_r g |s| - N D grows exponentially when L_r h g / (2 l_min(M)) > N, g the share
@@ -664,39 +666,42 @@ def _theta_k_finding(sc, P, g, alpha, predicted: bool = True) -> Finding:
     in Rk: the tracking term 2 alpha Y1^T Km1 Y1 stays); where no Rk holds, the lever is the
     BGF bound k0_k (or P_k(0)), named with a value that holds (``_gain_bound_lever``).
     ``predicted``: P_k as the BGF recursion runs it along the path (``predicted_gain``; the
-    check), else P_k at its bound P0 = max(|P_k(0)|_2, k0_k/sqrt(p)) in every direction (the
-    designer: a worst case the run may never reach)."""
+    check), else P0 I, P0 = max(|P_k(0)|_2, k0_k/sqrt(p)) (the isotropic bound; the designer
+    asks its margin of both); a Path without the whole path's arrays takes the latter."""
     gm, h = sc.model, sc.h
     p = len(gm.theta_k)
     Pk0 = np.asarray(sc.estimates["P_k"], float)
-    Pk = _iso(Pk0, _scalar(g, "k0_k"), p)
+    k0_k = _scalar(g, "k0_k")
+    Pk = _iso(Pk0, k0_k, p)
+    predicted = predicted and P.Wk_all is not None   # a Path without the whole path: the bound
 
-    def gains_along(P0, gg):
-        """P_k at each sample: predicted from P_k(0) (brought within P0, the lever's trial
-        bound, when larger) with k0_k = P0 sqrt(p), or P0 I."""
-        if predicted:
-            c = min(1.0, P0 / float(np.linalg.norm(Pk0, 2)))
+    def gains_along(P0, gg, k0=None):
+        """P_k at each sample: predicted from P_k(0) with the BGF bound k0 (the scenario's
+        k0_k; for a lever's trial bound P0, k0 = P0 sqrt(p) and P_k(0) brought within P0 when
+        larger), or P0 I."""
+        if not predicted:
+            return [P0] * len(P.t)
+        c = 1.0 if k0 is not None else min(1.0, P0 / float(np.linalg.norm(Pk0, 2)))
+        if k0 is None:
             k0 = max(P0 * math.sqrt(p), 1.0001 * c * float(np.linalg.norm(Pk0)))
-            out = predicted_gain(P, c * Pk0, _g(gg, "Rk"), _scalar(gg, "lambda_k"), k0)
-            if out is not None:
-                return out
-        return [P0] * len(P.t)
+        return predicted_gain(P, c * Pk0, _g(gg, "Rk"), _scalar(gg, "lambda_k"), k0)
 
-    def theta_k_hcrit(P0, gg=g):
+    def theta_k_hcrit(P0, gg=g, k0=None):
         lk = 0.0
-        for k, Pg in enumerate(gains_along(P0, gg)):
+        for k, Pg in enumerate(gains_along(P0, gg, k0)):
             Y, W = P.Yk[k], P.Wk[k]
             H = 2 * alpha * Y[:P.m1].T @ _g(gg, "Km1") @ Y[:P.m1] + W.T @ _g(gg, "Rk") @ W
             Pe = effective_gain(Pg, W, _g(gg, "Rk"), h, sc.options.law)
             lk = max(lk, float(np.max(np.linalg.eigvals(Pe @ H).real)))
         return 2 / lk if lk > 0 else math.inf
-    hc = theta_k_hcrit(Pk)
+    own = k0_k if predicted else None   # the scenario's own bound (a lever's trials set theirs)
+    hc = theta_k_hcrit(Pk, g, own)
     rk = float(np.linalg.norm(_g(g, "Rk"), 2))
     if predicted:
         # the gain the run is predicted to use: unstable there is a refusal
         severity = _severity(hc, h)
-        peak = max(float(np.linalg.norm(x, 2)) for x in gains_along(Pk, g))
-        note = f" (with P_k predicted along the path: |P_k|_2 <= {peak:.3g}; its BGF bound k0_k/sqrt(p) = {Pk:.3g})"
+        peak = max(float(np.linalg.norm(x, 2)) for x in gains_along(Pk, g, own))
+        note = f" (with P_k predicted along the path: |P_k|_2 <= {peak:.3g}, its BGF bound k0_k = {k0_k:.3g})"
     else:
         # a refusal needs the loop unstable with the gain the run starts with; unstable only
         # once P_k has grown to its BGF bound k0_k (which the run may never reach) is a warning
@@ -704,7 +709,7 @@ def _theta_k_finding(sc, P, g, alpha, predicted: bool = True) -> Finding:
         severity = _severity(hc, h) if hc0 < h else _severity(hc, h, refusing=False)
         note = f" (with |P_k| <= {Pk:.3g}, from k0_k)"
     hh = h if severity == "refuse" else WARN_MARGIN * h
-    bound = math.nan if severity == "ok" else _scale_bound(g, "Rk", lambda g2: theta_k_hcrit(Pk, g2) > hh, rk)
+    bound = math.nan if severity == "ok" else _scale_bound(g, "Rk", lambda g2: theta_k_hcrit(Pk, g2, own) > hh, rk)
     found = Finding("theta_k adaptation", "Rk", rk, bound, hc, h, severity, None, note)
     if severity != "ok" and (bound <= 0 or not math.isfinite(bound)):
         found = _gain_bound_lever(found, sc, g, "k0_k", "P_k", lambda P0: theta_k_hcrit(P0) > hh)
@@ -813,12 +818,13 @@ def derive_gains(sc, missing) -> dict:
     if "nu" in missing:
         put("nu", PAPER["nu"])
     if "nu" in missing and gm.manifest["coupling"]:
-        Yb = ybar_samples(gm, P, g)
+        # with the path's q' and with the arm's (the check's): neither bounds the other sample by sample
+        Ybs = (ybar_samples(gm, P, g), ybar_samples(gm, P, g, arm_velocity(sc, P, g)))
 
         def dk_holds(nu):
             gg = dict(g, nu=np.array([[nu]]))
             return all(_stable(theta_dk_map(P, k, gg, D0, n, Yb[k], DERIVE_MARGIN * h, sc.options.law))
-                       for k in range(len(P.t)))
+                       for Yb in Ybs for k in range(len(P.t)))
         nu = PAPER["nu"]
         while not dk_holds(nu) and nu < 1e6:
             nu *= 2
@@ -877,8 +883,11 @@ def _design_bgf_bounds(sc, P, g, missing, put):
             if p0 == "P_d":
                 P0 = _iso(est["P_d"], _scalar(gg, "k0_d"), p)
                 return theta_d_stable(P, gg, D0, n, P0, target * h, sc.options.law)
-            return _theta_k_finding(replace(sc, gains=gg, estimates=est), P, gg, alpha,
-                                    predicted=False).margin >= target
+            # the isotropic bound P0 I and the predicted P_k both (the check takes the latter;
+            # neither bounds the other: |P|_F < k0 lets one direction reach k0)
+            sc2 = replace(sc, gains=gg, estimates=est)
+            return (_theta_k_finding(sc2, P, gg, alpha, predicted=False).margin >= target
+                    and _theta_k_finding(sc2, P, gg, alpha).margin >= target)
         if holds(1.0):
             continue
         c = _hcrit_by_bisection(holds, 1.0)

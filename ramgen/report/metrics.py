@@ -107,7 +107,8 @@ def windows(r: Result) -> tuple:
 
 
 def headline_window(task_errors: dict) -> str:
-    """The key of a run's headline window: its second (the run after its start) where the run
+    """The key of a run's headline window: its second (the run after its start: [1,10] of a
+    10 s run with the paper's windows or its own, [min(1, T/2), T] with its own) where the run
     reached into it, else its first."""
     keys = [k for k in task_errors if k != "run"]
     if len(keys) > 1 and task_errors[keys[1]]["rms"][0] is not None:

@@ -247,7 +247,14 @@ def build(job: dict, params: dict, scheme: str):
             pass
     sc = scenario_from_dict(data, job["source"], model=gm)
     kw = {k: v for k, v in job["overrides"].items() if v is not None}
-    return sc.with_overrides(scheme=scheme, **kw)
+    sc = sc.with_overrides(scheme=scheme, **kw)
+    if sc.windows is None:
+        # one set of windows for every row (a run's own would follow its singular window or its
+        # swept duration): the base scenario's whole run and the run after min(1 s, T/2)
+        base = job["data"].get("scenario", {})
+        T = float(kw.get("duration", base.get("duration", sc.duration)))
+        sc = dataclasses.replace(sc, windows=((0.0, T), (min(1.0, T / 2), T)))
+    return sc
 
 
 def run_metrics(r) -> dict:
@@ -505,8 +512,9 @@ def run_sweep(p: Plan, out: Path, *, client=None, workers: int = 2, batch: int |
 # --- summary and figures -----------------------------------------------------------------------
 
 def window_of(rows) -> str:
-    """The headline window (``ramgen.report.metrics.headline_window``: [1,10] of a 10 s run
-    when the runs reach into it, else [0,10])."""
+    """The headline window of the rows (``ramgen.report.metrics.headline_window``: the second,
+    the run after its start, when the runs reach into it, else the first); every row of a sweep
+    has the same windows (``build``)."""
     from ramgen.report.metrics import headline_window
     return headline_window(rows[0]["task_errors"])
 
