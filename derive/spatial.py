@@ -51,6 +51,14 @@ DYN_SEED = 20261213
 KIN_SEED = 20261214
 COUPLING_SEED = 20261215
 COUPLING_SAMPLES = 3
+COUPLING_PRIME = 2 ** 61 - 1
+
+
+def _residue(x, q: int) -> int:
+    """x mod q for an exact rational (q prime), None where its denominator is divisible by q."""
+    x = Fraction(x)
+    d = x.denominator % q
+    return None if d == 0 else x.numerator * pow(d, -1, q) % q
 
 
 @dataclass(frozen=True)
@@ -327,19 +335,38 @@ def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_cols, kin_red, 
     n = robot.n
     in_M = [i for i in range(len(theta_d))
             if any(dM[i][r][c] for dM, _ in samples for r in range(n) for c in range(n))]
-    groups, order = {}, []
+
+    def key(i, j):
+        return tuple(dM[i][r][c] * Yk[row][j] for dM, Yk in samples for r in range(n) for c in range(n)
+                     for row in range(len(Yk)))
+
+    # the products' residues mod a prime sort the pairs into candidate groups (equal keys
+    # have equal residues); only candidates are compared exactly
+    q = COUPLING_PRIME
+    dMq = {i: [[[_residue(x, q) for x in row] for row in dM[i]] for dM, _ in samples] for i in in_M}
+    Ykq = [[[_residue(x, q) for x in row] for row in Yk] for _, Yk in samples]
+    modular = all(x is not None for dm in dMq.values() for m in dm for row in m for x in row) and \
+        all(x is not None for m in Ykq for row in m for x in row)
+    groups, order, exact = {}, [], {}
     for i in in_M:
         for j in range(len(theta_k)):
-            key = tuple(dM[i][r][c] * Yk[row][j] for dM, Yk in samples for r in range(n) for c in range(n)
-                        for row in range(len(Yk)))
-            if key in groups:
-                groups[key].append((i, j))
+            cand = key(i, j) if not modular else tuple(
+                dMq[i][s][r][c] * Ykq[s][row][j] % q for s in range(len(samples)) for r in range(n)
+                for c in range(n) for row in range(len(Ykq[s])))
+            for g in groups.setdefault(cand, []):
+                if g[0] not in exact:
+                    exact[g[0]] = key(*g[0])
+                if (i, j) not in exact:
+                    exact[(i, j)] = key(i, j)
+                if exact[g[0]] == exact[(i, j)]:
+                    g.append((i, j))
+                    break
             else:
-                groups[key] = [(i, j)]
-                order.append(key)
+                groups[cand].append([(i, j)])
+                order.append(groups[cand][-1])
     out = []
-    for key in order:
-        pairs = tuple(groups[key])
+    for group in order:
+        pairs = tuple(group)
         out.append(CouplingEntry(" + ".join(f"{theta_d[i].name}*{theta_k[j].name}" for i, j in pairs), pairs))
     return out
 
