@@ -55,6 +55,7 @@ $(VENV)/.bench: $(VENV)/.installed
 bench: $(VENV)/.bench
 	$(PY) benchmarks/bench.py
 	$(PY) benchmarks/robustness.py --n 200
+	$(PY) benchmarks/weld_robustness.py --n 100
 	$(PY) benchmarks/sweep_bench.py
 	$(PY) benchmarks/mujoco_bench.py
 
