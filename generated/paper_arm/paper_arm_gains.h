@@ -10,7 +10,7 @@
 #ifndef PAPER_ARM_GAINS_H
 #define PAPER_ARM_GAINS_H
 
-/* The gains and initial estimates of scenarios/paper.toml (sha256 931914d65f79bdca1b3ac03738e09e3e396373a969c97b1fff03a082fe0c112c),
+/* The gains and initial estimates of scenarios/paper.toml (sha256 2abbd7d4e699b07b5c641388038322cdd0cb3d2b24751ca608946de2dd5a64a8),
  * for the C controllers of paper_arm, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
