@@ -272,17 +272,23 @@ def _scalar(gains, key):
     return float(_g(gains, key)[0, 0])
 
 
-def joint_matrix(P: Path, k: int, gains: dict, D0, n: int) -> np.ndarray:
-    """A of the joint loop at path sample k (module docstring, item 1)."""
-    M, J, m1 = P.M[k], P.J[k], P.m1
+def _feedback(J, m1: int, gains: dict) -> np.ndarray:
+    """Kp + J1^T Km1 J1 + sum_i J_i^T Km_i J_i: the torque's slope in the velocity error through
+    the joint and task feedback, each lower level's rows with its own Km_i."""
     B = _g(gains, "Kp") + J[:m1].T @ _g(gains, "Km1") @ J[:m1]
     off, i = m1, 2
-    while J.shape[0] > off and f"Km{i}" in gains:   # each lower level's rows, its own Km_i
+    while J.shape[0] > off and f"Km{i}" in gains:
         K = np.atleast_2d(_g(gains, f"Km{i}"))
         Ji = J[off:off + K.shape[0]]
         B = B + Ji.T @ K @ Ji
         off, i = off + K.shape[0], i + 1
-    B = B + np.diag(np.asarray(D0, float)) / _scalar(gains, "zeta")
+    return B
+
+
+def joint_matrix(P: Path, k: int, gains: dict, D0, n: int) -> np.ndarray:
+    """A of the joint loop at path sample k (module docstring, item 1)."""
+    M, J, m1 = P.M[k], P.J[k], P.m1
+    B = _feedback(J, m1, gains) + np.diag(np.asarray(D0, float)) / _scalar(gains, "zeta")
     J1p = np.linalg.pinv(J[:m1])
     return np.linalg.solve(M, B) + _scalar(gains, "alpha") * (J1p @ J[:m1])
 
@@ -426,14 +432,7 @@ def arm_velocity(sc, P: Path, gains) -> np.ndarray:
     for j in range(last + 1):
         if j in want:
             out.append(v.copy())
-        J = Js[j]
-        B = _g(gains, "Kp") + J[:P.m1].T @ _g(gains, "Km1") @ J[:P.m1]
-        off, i = P.m1, 2
-        while J.shape[0] > off and f"Km{i}" in gains:
-            K = np.atleast_2d(_g(gains, f"Km{i}"))
-            B = B + J[off:off + K.shape[0]].T @ K @ J[off:off + K.shape[0]]
-            off, i = off + K.shape[0], i + 1
-        Ad = P.dt * np.linalg.solve(Ms[j], B)
+        Ad = P.dt * np.linalg.solve(Ms[j], _feedback(Js[j], P.m1, gains))
         v = np.linalg.solve(np.eye(n) + Ad, v + Ad @ P.QD[min(j + 1, len(P.QD) - 1)])
     return np.array(out)
 
