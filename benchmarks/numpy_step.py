@@ -435,8 +435,12 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         lim = np.asarray(g["tau_limit"], dtype=float)
         free_prev = 0.0 if np.any(np.abs(s["tau_prev"]) >= lim) else 1.0
 
+        e1 = xt[:M1].copy()     # the bounded resolution: the reference's clamp at e_max
+        if opts.resolution == "bounded":
+            e1 *= _sat_scale(float(e1 @ e1), g["e_max"])
+
         def rate(mu):
-            track = Yk1.T @ (Km1 @ xt[:M1]) + mu * (Yk2.T @ (Km2 @ xt[M1:]))
+            track = Yk1.T @ (Km1 @ e1) + mu * (Yk2.T @ (Km2 @ xt[M1:]))
             return s["P_k"] @ (-2 * alpha * free_prev * track - s["W_k"].T @ (Rk @ e_k))
 
     r = resolution(q, qd, th_k, rate, x, xd, xdd, xddd, g, opts, v_f=s.get("v_f"))

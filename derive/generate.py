@@ -80,6 +80,9 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
                  "frame_to": t.frame_to, "dim": tm.dim, "row": row}
         if getattr(task_kind(t.kind), "AXES", False):   # rows of a 3-vector in the base frame: x, y, z
             entry["axes"] = "".join("xyz"[r] for r in t.rows)
+        extra = getattr(task_kind(t.kind), "manifest_entry", None)   # a kind's own fields (joint: unit)
+        if extra is not None:
+            entry.update(extra(t, model.robot))
         tasks.append(entry)
         row += tm.dim
     ctx = {

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from ramgen.control.laws import _split_tasks, levels
+from ramgen.control.priority import LAMBDA_P_C
 from ramgen.control.resolution import LAMBDA_B_C
 from ramgen.control.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
 
@@ -114,7 +115,7 @@ def _sat(v, vmax):
     return v if r <= knee else v * (knee + knee * math.tanh((r - knee) / knee)) / r
 
 
-def np_damped_pinv(A, b, c=LAMBDA_B_C):
+def np_damped_pinv(A, b, c=LAMBDA_P_C):
     """The bounded resolution's primary inverse: A^T (A A^T + lambda_P^2 I)^-1, lambda_P^2 =
     (c/b^2) (1 - (sigma_min b/2)^2)^2 below sigma_min = 2/b, else 0 (numpy.linalg.pinv there)."""
     S = A @ A.T
@@ -180,7 +181,7 @@ def _casadi_resolve(rows, n, scheme, resolution):
     J, xr = ca.SX.sym("J", m, n), ca.SX.sym("xr", m)
     vf = ca.SX.sym("vf", n, max(k - 1, 1))
     g = {key: ca.SX.sym(key) for key in GAINS}
-    qdr, info = resolve(J, xr, list(rows), g, Config(scheme, resolution, LAMBDA_B_C), vf)
+    qdr, info = resolve(J, xr, list(rows), g, Config(scheme, resolution, LAMBDA_B_C, LAMBDA_P_C), vf)
     outs = [qdr] + [ca.vertcat(*info[key]) for key in ("sigma", "damping", "mu", "gain", "lower_norm")]
     outs.append(ca.horzcat(*info["v_target"]))
     f = ca.Function("res", [J, xr, vf] + [g[key] for key in GAINS], outs)
@@ -291,7 +292,7 @@ def test_lower_levels_never_disturb_higher_ones(rows):
                 d = np.linalg.norm(J[off[j]:off[j + 1]] @ dq)
                 if j == 0 and np.linalg.svd(J[:rows[0]], compute_uv=False).min() < 2 / GAINS["b_1"]:
                     # the primary itself damped: |J1 N_{i-1}| <= lambda_P <= sqrt(c)/b_1
-                    assert d <= math.sqrt(LAMBDA_B_C) / GAINS["b_1"] * np.linalg.norm(vf2 - vf) * (1 + 1e-9)
+                    assert d <= math.sqrt(LAMBDA_P_C) / GAINS["b_1"] * np.linalg.norm(vf2 - vf) * (1 + 1e-9)
                 elif j == 0 or sigma.ravel()[j - 1] >= GAINS["sigma_r"]:
                     assert d <= 1e-12 * np.linalg.norm(dq) * max(1.0, np.abs(J).max()), (t, i, j, d)
                 else:                # level j itself below sigma_r: released by at most sigma_r
@@ -350,7 +351,7 @@ def test_derivatives_through_the_eigen_routine(resolution):
     m = sum(rows)
     J, xr, vf = ca.SX.sym("J", m, n), ca.SX.sym("xr", m), ca.SX.sym("vf", n, 2)
     g = {key: ca.SX(v) for key, v in GAINS.items()}
-    qdr, _ = resolve(J, xr, list(rows), g, Config("ram", resolution, LAMBDA_B_C), vf)
+    qdr, _ = resolve(J, xr, list(rows), g, Config("ram", resolution, LAMBDA_B_C, LAMBDA_P_C), vf)
     z = ca.vertcat(ca.vec(J), xr, ca.vec(vf))
     F = ca.Function("f", [z], [qdr, ca.jacobian(qdr, z)])
     rng = np.random.default_rng(10)
@@ -375,7 +376,7 @@ def test_derivatives_through_the_eigen_routine(resolution):
 def _damped_functions(m, n, b=GAINS["b_1"]):
     from ramgen.control.priority import damped_pinv_rows, pinv_rows
     A = ca.SX.sym("A", m, n)
-    return ca.Function("d", [A], [damped_pinv_rows(A, b, LAMBDA_B_C), pinv_rows(A)])
+    return ca.Function("d", [A], [damped_pinv_rows(A, b, LAMBDA_P_C), pinv_rows(A)])
 
 
 def _with_singular_values(rng, m, n, sig):
@@ -417,7 +418,7 @@ def test_primary_damped_inverse(m):
     sv = ca.SX.sym("s")
     sig = ca.vertcat(*[ca.DM(x) for x in sig0[:-1]], sv) if m > 1 else sv
     A = ca.mtimes(ca.mtimes(ca.DM(U), ca.diag(sig)), ca.DM(V.T))
-    D = ca.vec(damped_pinv_rows(A, b, LAMBDA_B_C))
+    D = ca.vec(damped_pinv_rows(A, b, LAMBDA_P_C))
     f = ca.Function("f", [sv], [D, ca.jacobian(D, sv)])
     for h in (1e-6, 1e-8):
         lo, hi = (np.asarray(v) for v in f(thr - h)), (np.asarray(v) for v in f(thr + h))

@@ -255,3 +255,30 @@ def test_rail_arm_generates_designs_and_tracks_at_1khz(tmp_path):
     assert prismatic(gm).tolist() == [True] + [False] * (gm.n - 1)
     q = from_degrees(gm, [0.25] + [90.0] * (gm.n - 1))
     assert q[0] == 0.25 and np.allclose(q[1:], np.pi / 2, rtol=1e-15)
+
+
+def test_joint_task_on_a_prismatic_joint_is_in_metres(tmp_path):
+    """A ``joint`` task on the rail (a prismatic joint): its row in metres in the manifest, the
+    row names and the scenario that ``scenario new`` writes; on a revolute joint, radians."""
+    import json
+    from ramgen.model.loader import load_model, task_rows
+    robot = tmp_path / "rail_slide.toml"
+    text = RAIL.read_text().replace('name = "rail_arm"', 'name = "rail_slide"')
+    assert text.count('joint = "wrist_pitch"') == 1
+    robot.write_text(text.replace('joint = "wrist_pitch"', 'joint = "rail"'))
+    (tmp_path / "rail_arm.urdf").write_text((RAIL.parent / "rail_arm.urdf").read_text())
+    gen = tmp_path / "gen"
+    p = _ramgen("generate", "--out", gen, robot, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    tasks = json.loads((gen / "rail_slide" / "manifest.json").read_text())["tasks"]
+    assert tasks[1]["kind"] == "joint" and tasks[1]["unit"] == "m"
+    rows = task_rows(load_model("rail_slide", gen).tasks)
+    assert rows[-1].unit == "m" and "prismatic" in rows[-1].what, rows[-1]
+    sc = tmp_path / "s.toml"
+    p = _ramgen("scenario", "new", "rail_slide", "--generated", gen, "--path", "hold", "--out", sc, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "[m]" in next(ln for ln in sc.read_text().splitlines() if "# x2" in ln)
+    # a joint task on a revolute joint (planar5's x3) stays in radians, its manifest entry unchanged
+    planar = json.loads((ROOT / "generated" / "planar5" / "manifest.json").read_text())["tasks"][2]
+    assert planar["kind"] == "joint" and "unit" not in planar
+    assert task_rows([planar])[0].unit == "rad"

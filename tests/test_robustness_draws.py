@@ -60,3 +60,22 @@ def test_path_is_the_papers_figure_eight_shifted_and_q0_the_papers_perturbed(bas
     q0, traj, _ = R.drawn_path(base, d0)
     assert np.array_equal(q0, np.asarray(base.q0, float))
     assert [(off, list(t)) for off, t in traj] == [(off, list(t)) for off, t in base.trajectory]
+
+
+# The path class's draws with the largest peaks before the primary's damping constant and the
+# kinematic law's error clamp (docs/benchmarks.md): at the start (draws 8, 191: a start error
+# of 7-10 cm, 343 and 272 N m) and near the fold (99, 109, 179: sigma_min(J1) ~ 0.02 at the
+# peak, 436, 243, 223 N m).  Each now stays within the class's 200 N m bound.
+WORST_PATH_DRAWS = (8, 191, 99, 109, 179)
+
+
+@pytest.mark.parametrize("i", WORST_PATH_DRAWS)
+def test_path_class_worst_draws_stay_within_200_nm(base, i):
+    from ramgen.sim.cbackend import simulate_c
+    d = R.draws("path", max(WORST_PATH_DRAWS) + 1)[i]
+    q0, traj, _ = R.drawn_path(base, d)
+    sens = R.realistic_sensing(len(base.trajectory), base.model.n, d["noise_seed"])
+    r = simulate_c(R.scenario_for(base, d, "ram", None, None, q0=q0, trajectory=traj, sensing=sens))
+    m = R.run_metrics(r)
+    assert not m["diverged"] and m["max_tau"] <= 200.0, (i, m["max_tau"], m["t_max_tau"])
+    assert np.hypot(*m["rms_primary"]) < 5e-3, (i, m["rms_primary"])

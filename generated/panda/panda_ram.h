@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PANDA_RAM_STATE_SIZE doubles) and a work struct (PANDA_RAM_WORK_SIZE
- * doubles, 192184 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 192208 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 15360 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -79,7 +79,7 @@ extern "C" {
 #define PANDA_RAM_GAINS_SIZE 186
 #define PANDA_RAM_INPUTS_SIZE 39
 #define PANDA_RAM_DIAG_SIZE 38
-#define PANDA_RAM_WORK_SIZE 24023
+#define PANDA_RAM_WORK_SIZE 24026
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -168,7 +168,7 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[15929]; /* the kernel's work vector */
+  double w[15932]; /* the kernel's work vector */
   double prev[3912]; /* the state on entry (restored on a non-finite result) */
   double state[3912]; /* panda_ram_step: the state as a flat vector */
   double gains[186]; /* panda_ram_step: the gains as a flat vector */

@@ -99,6 +99,14 @@ def smallest_eigenvalue(S):
     return _fmin(w)
 
 
+# The primary inverse's damping-floor constant c of damped_pinv_rows (b_1's floor).  Any
+# c > 0.2904 keeps every direction's gain <= b_1; the floor is exactly 0 while
+# sigma_min(J1) >= 2/b_1, so c only shapes the damped region: with c = 3 (gain at most
+# b_1/(2 sqrt 3) as sigma_min -> 0) the path class's peaks near the fold were 110-183 N m
+# where c = 0.3 gave 144-436 (benchmarks/robustness.py, docs/benchmarks.md).
+LAMBDA_P_C = 3.0
+
+
 def damped_pinv_rows(A, b, c):
     """The primary task's inverse of the bounded resolution: ``A^T (A A^T + lambda_P^2 I)^-1``
     with ``lambda_P^2 = damping_floor_sq(w_min, b, c)``, w_min the smallest eigenvalue of
@@ -121,7 +129,7 @@ def primary_inverse(J1, g, cfg: "Config"):
     """J1's inverse in the resolution: damped near the primary task's own singularity in the
     bounded resolution of RAM (gain b_1, :func:`damped_pinv_rows`), else J1^+ (the paper's)."""
     if cfg.filtered:
-        return damped_pinv_rows(J1, g["b_1"], cfg.floor_c)
+        return damped_pinv_rows(J1, g["b_1"], cfg.primary_c)
     return pinv_rows(J1)
 
 
@@ -244,6 +252,7 @@ class Config:
     scheme: str = "ram"             # "ram" | "ch"
     resolution: str = "gaussian"    # "bounded" | "gaussian" | "exact" | "alternative"
     floor_c: float = 0.3            # damping-floor constant (resolution.LAMBDA_B_C)
+    primary_c: float = LAMBDA_P_C   # the primary inverse's floor constant
 
     @property
     def filtered(self) -> bool:

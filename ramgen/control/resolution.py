@@ -42,7 +42,7 @@ import casadi as ca
 
 from ramgen.model.loader import GeneratedModel
 from ramgen.control.laws import LawOptions, _split_tasks, levels, lower_filtered
-from ramgen.control.priority import Config, damping_floor_sq, resolve, saturation_scale
+from ramgen.control.priority import LAMBDA_P_C, Config, damping_floor_sq, resolve, saturation_scale
 
 LAMBDA_B_C = 0.3   # damping-floor constant of the bounded resolution (> 0.2904, see above)
 INFO = ("sigma", "damping", "mu", "gain", "lower_norm", "v_target")   # the resolution's diagnostics
@@ -55,7 +55,7 @@ class Resolution:
     def __init__(self, gm: GeneratedModel, opts: LawOptions, g: dict):
         self.gm, self.opts, self.g = gm, opts, g
         self.rows = _split_tasks(gm)
-        self.cfg = Config(opts.scheme, opts.resolution, LAMBDA_B_C)
+        self.cfg = Config(opts.scheme, opts.resolution, LAMBDA_B_C, LAMBDA_P_C)
 
     @property
     def filtered(self) -> bool:

@@ -87,6 +87,8 @@ def _rows(gm):
     out = []
     for r in task_rows(gm.tasks):
         unit, scale = registry.kind(r.kind).PLOT
+        if r.unit == "m" and unit == "rad":   # a joint task on a prismatic joint: metres as they are
+            unit, scale = "m", 1.0
         if r.unit == "1" and unit != "1":   # a dimensionless component read as an angle
             unit = f"{unit}: {scale:.4g} × the component, which metrics.json gives in 1"
         out.append((f"task {r.task} ({r.what})", f"x̃ ({r.name})", unit, r.column, scale))

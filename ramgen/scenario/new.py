@@ -1,9 +1,13 @@
 """``ramgen scenario new``: a complete, commented, runnable scenario for a generated robot.
 
-* q(0): given, or the best-conditioned of a fixed set of draws (seeded: the same file every
-  time): the largest smallest singular value of the primary task's Jacobian, each joint at
-  least 10 % of its range from its URDF limits (planar chains: angles in [-2, 2] rad, elbows
-  bent at least 0.3 rad);
+* q(0): given, or the best of a fixed set of draws (seeded: the same file every time): the
+  largest smallest singular value of the primary task's Jacobian, each joint at least 10 %
+  of its range from its URDF limits, the score scaled down by min(1, room / (1/4 of the
+  range)) for the joint nearest a limit (room its distance to that limit), so a joint is
+  not started next to a limit where the conditioning is best (planar chains: angles in
+  [-2, 2] rad, elbows bent at least 0.3 rad).  Measured: the family's rail arms
+  (benchmarks/family.py) were started 3 cm from the end of a 0.3 m slide and left it by
+  2-6 cm within 2 s;
 * the desired rows start at x(q(0)) (computed from the model, written with their digits)
   and move by ``path``: ``circle`` (the primary task's first two rows on a circle, the
   others held), ``seam`` (the first row back and forth), ``hold`` (every row held); sizes by
@@ -28,6 +32,7 @@ SIZE = {"m": 0.05, "rad": 0.2}   # amplitude of a moving row by its unit
 FREQUENCY_HZ = 0.1
 DRAWS = 400
 SEED = 20261224
+ROOM = 0.25   # of a joint's range: a q(0) closer to a limit scores less (limit_room)
 
 
 
@@ -47,8 +52,21 @@ def _limits(gm: GeneratedModel) -> tuple[np.ndarray, np.ndarray]:
     return lo + 0.1 * span, hi - 0.1 * span
 
 
+def limit_room(gm: GeneratedModel, q) -> float:
+    """min(1, room / (ROOM x range)) over the joints with a finite URDF range: 1 while every
+    such joint is at least ROOM of its range from both limits, falling linearly to 0 at a limit."""
+    lo, hi, _ = joint_ranges(gm)
+    finite = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    if not finite.any():
+        return 1.0
+    q = np.asarray(q, float)
+    room = np.minimum(q - lo, hi - q)[finite] / (hi - lo)[finite]
+    return float(np.clip(room.min() / ROOM, 0.0, 1.0))
+
+
 def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
-    """The draw with the largest smallest singular value of J_1 (module docstring)."""
+    """The draw with the largest smallest singular value of J_1 times its ``limit_room``
+    (module docstring)."""
     rng = np.random.default_rng(SEED)
     lo, hi = _limits(gm)
     m1 = int(gm.tasks[0]["dim"])
@@ -59,7 +77,7 @@ def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
         if planar and np.any(np.abs(q[1:]) < 0.3):
             continue
         J = np.asarray(gm.f("J")(q, gm.theta_k))
-        s = float(np.linalg.svd(J[:m1], compute_uv=False).min())
+        s = float(np.linalg.svd(J[:m1], compute_uv=False).min()) * limit_room(gm, q)
         if s > score:
             best, score = q, s
     return best

@@ -1,5 +1,6 @@
 """``joint``: one joint's value (``joint = "joint5"`` / a URDF joint name: a posture task),
-one row [rad].  Known exactly: x = q_j, J the unit row, Y_k = 0."""
+one row [rad; m for a prismatic joint, the manifest's ``unit``].  Known exactly: x = q_j,
+J the unit row, Y_k = 0."""
 from __future__ import annotations
 
 from ramgen.tasks.base import SpatialTask, Task, fail, named_rows, zero_rows
@@ -30,7 +31,15 @@ def parse_spatial(ctx, where, name, tk) -> SpatialTask:
     return SpatialTask(name, NAME, jn, (0,), jn)
 
 
+def manifest_entry(task, robot) -> dict:
+    """The manifest's extra field: ``unit`` "m" for a prismatic joint (else nothing: rad)."""
+    joint = next((j for j in getattr(robot, "joints", ()) if getattr(j, "name", None) == task.frame), None)
+    return {"unit": "m"} if getattr(joint, "kind", "") == "prismatic" else {}
+
+
 def rows(t):
+    if t.get("unit") == "m":
+        return named_rows(t, "m", f"position of {t['frame_from']} (prismatic)")
     return named_rows(t, "rad", f"angle of {t['frame_from']}")
 
 
