@@ -123,15 +123,23 @@ def tool_theta(gm, scale: float) -> np.ndarray:
     return derived(gm, vals)["theta_d"]
 
 
-def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None, **extra):
+def drawn_estimates(base, d: dict) -> tuple[dict, dict]:
+    """(estimates, disturbance) of a draw: theta_d(0) = s theta_d, theta_k(0) = the scenario's
+    times the drawn factors (one per entry), theta_dk(0) their product, the disturbance's
+    friction, bias and amplitude times d["dist"] (also benchmarks/weld_robustness.py's)."""
     gm = base.model
     est = dict(base.estimates)
     est["theta_d"] = d["s"] * gm.theta_d
-    est["theta_k"] = base.estimates["theta_k"] * d["tk"]
+    est["theta_k"] = np.asarray(base.estimates["theta_k"]) * d["tk"][:len(gm.theta_k)]
     est["theta_dk"] = np.asarray(gm.f("theta_dk")(est["theta_d"], est["theta_k"])).ravel()
     dist = dict(base.disturbance)
     for k in ("viscous", "coulomb", "bias", "amplitude"):
-        dist[k] = base.disturbance[k] * d["dist"]
+        dist[k] = np.asarray(base.disturbance[k]) * d["dist"]
+    return est, dist
+
+
+def scenario_for(base, d: dict, scheme: str, theta_plant, limits=None, **extra):
+    est, dist = drawn_estimates(base, d)
     sc = dataclasses.replace(base, estimates=est, disturbance=dist, plant_theta_d=theta_plant, tau_limit=limits,
                              **extra)
     return sc.with_overrides(scheme=scheme)

@@ -39,6 +39,10 @@ from ramgen.scenario.parse import load_scenario  # noqa: E402
 from ramgen.scenario.sensing import Sensing  # noqa: E402
 from ramgen.sim.cbackend import simulate_c  # noqa: E402
 
+if str(ROOT / "benchmarks") not in sys.path:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+from robustness import drawn_estimates  # noqa: E402
+
 SEED = 20261225
 TIP_ROWS = 3          # the torch tip's position rows (x1); rows 3, 4: the axis's x, y components
 
@@ -59,12 +63,7 @@ def sensing(m: int, n: int, seed: int) -> Sensing:
 
 def scenario_for(base, d: dict, scheme: str, sensed: bool):
     gm = base.model
-    est = dict(base.estimates)
-    est["theta_d"] = d["s"] * gm.theta_d
-    est["theta_k"] = np.asarray(base.estimates["theta_k"]) * d["tk"][:len(gm.theta_k)]
-    est["theta_dk"] = np.asarray(gm.f("theta_dk")(est["theta_d"], est["theta_k"])).ravel()
-    dist = {k: (np.asarray(v) * d["dist"] if k in ("viscous", "coulomb", "bias", "amplitude") else v)
-            for k, v in base.disturbance.items()}
+    est, dist = drawn_estimates(base, d)
     traj = []
     for r, row in enumerate(base.trajectory):
         if r < TIP_ROWS and row[0] == "points":
