@@ -408,7 +408,15 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
     u = _unpack(IL, np.asarray(inputs, dtype=float))
     g = _unpack(GL, np.asarray(gains, dtype=float))
     h, alpha = g["h"], g["alpha"]
-    q, qd, x, xd, xdd, xddd = u["q"], u["qd"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
+    q, x, xd, xdd, xddd = u["q"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
+    # the velocity estimator: f_v > 0 filters the backward difference of q (started at qd)
+    first = s["started"] < 0.5
+    qd = u["qd"]
+    if g["f_v"] > 0:
+        q_prev, v_prev = (q - g["h"] * u["qd"], u["qd"]) if first else (s["q_m"], s["v_q"])
+        a = math.exp(-2 * math.pi * g["f_v"] * g["h"])
+        qd = a * v_prev + (1 - a) * ((q - q_prev) / g["h"])
+    velocity = {"q_m": q, "v_q": qd}
     th_d, th_k = s["theta_d"], s["theta_k"]
     xt = xd - x
     Yk_ = Yk(q, qd)
@@ -459,7 +467,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         Ydr_ch = Ydr(q, qd, qdr, qddr, terms)
         tau = Ydr_ch @ th_d + Km_sx + Kp @ s_q
         state_new = _pack(SL, {"theta_d": th_d + h * (np.atleast_2d(g["Gamma_d"]) @ (Ydr_ch.T @ s_q)),
-                               "theta_k": th_k + h * th_k_rate})
+                               "theta_k": th_k + h * th_k_rate, **velocity, "started": 1.0})
         tau_cmd = tau
     else:
         Ydr_ = Ydr(q, qd, qdr, qddr0, terms)
@@ -514,7 +522,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
                          if opts.law == "default" else th_dk_new), "D": D_new, "P_d": P_d_new, "P_k": P_k_new,
             "y_d": y_d_new, "W1": W1_new, "W2": W2_new, "x_f": x_f_new, "W_k": W_k_new,
             "tau_prev": tau_cmd, "shape": shape, "regime": regime, "started": 1.0, "v_f": v_f_new,
-            "s_f": s_f_new})
+            "s_f": s_f_new, **velocity})
 
     diag = _pack(DL, {"sigma": r["sigma"], "damping": r["damping"], "mu": mu, "xtilde": xt, "s_q": s_q,
                       "tau": tau, "qdr": qdr, "gain": r["gain"], "lower_norm": r["lower_norm"],

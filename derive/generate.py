@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ramgen import __version__
+from ramgen.control.gains import spec as gain_spec
 from ramgen.control.laws import LawOptions, controller_support
 from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
 from ramgen.control.step import build_step
@@ -289,8 +290,9 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
         # aside): every entry of it must be written
         assert all(kernel.sparsity_out(i).is_dense() for i in range(kernel.n_out())), kernel.name()
         code = emit.casadi_c(f"{p}_gen", [kernel])
-        positive = [b.name for b in GL.blocks if b.size == 1 and b.name != "nu"]
-        nonneg = [b.name for b in GL.blocks if b.name == "nu"]
+        # scalar gains: > 0, or >= 0 where the gain table says nonneg (nu, f_v)
+        nonneg = [b.name for b in GL.blocks if b.size == 1 and gain_spec(b.name).constraint == "nonneg"]
+        positive = [b.name for b in GL.blocks if b.size == 1 and b.name not in nonneg]
         rates = [("lambda_d", "h"), ("lambda_k", "h")] if opts.scheme == "ram" else []
         ctx = dict(common, p=p, P=p.upper(), guard=f"{p.upper()}_H", robot=prefix, scheme=opts.scheme,
                    title=title, summary=summary, n=gm.n, m=gm.m,

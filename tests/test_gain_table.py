@@ -73,7 +73,7 @@ def test_paper_defaults_are_the_paper_scenarios_values():
 
 def test_designer_and_parser_read_the_table():
     assert PAPER == gains.defaults()
-    assert set(NOT_GAINS) == {"h", "Gamma_d", "Gamma_k", "tau_limit"}
+    assert set(NOT_GAINS) == {"h", "Gamma_d", "Gamma_k", "tau_limit", "f_v"}
     assert all(gains.spec(k).role != "gain" for k in NOT_GAINS)
 
 

@@ -57,13 +57,18 @@ def _draw(rng, gm, opts: LawOptions, k: int):
         # sigma close to the regime threshold (lambda_G ~ Delta): sigma/eps ~ sqrt(ln(lmax/Delta))
         q3z = math.atan2(-th_k[5], th_k[4])
         q[2] = q3z + rng.choice([-1, 1]) * rng.uniform(0.02, 0.6)
+    # and outside the damped region of the primary inverse (sigma_min(J1) >= 2/b_1, b_1 = 40,
+    # with 10 % room): the NumPy step inverts J1 exactly
+    while np.linalg.svd(ns.J(q, th_k)[:2], compute_uv=False).min() < 1.1 * 2 / 40.0:
+        q[1] = rng.choice([-1, 1]) * rng.uniform(0.4, 2.6)
     qd = rng.normal(0, 1.0, n)
     x = ns.x_tasks(q, gm.theta_k)
     xd = x + rng.normal(0, 0.03, m)
     xv, xa = rng.normal(0, 0.3, m), rng.normal(0, 0.5, m)
     t = rng.uniform(0, 10)
     inputs = input_layout(gm).pack({"t": t, "q": q, "qd": qd, "x": x, "xd": xd, "xd_dot": xv, "xd_ddot": xa})
-    vals = {"theta_d": th_d, "theta_k": th_k}
+    vals = {"theta_d": th_d, "theta_k": th_k, "started": float(k % 2 if k < DRAWS - 2 else 1),
+            "q_m": q - 1e-3 * (qd + rng.normal(0, 0.05, n)), "v_q": qd + rng.normal(0, 0.05, n)}
     if opts.scheme == "ram":
         Ya = ns.Ya(q, qd)
         vals.update(
@@ -74,7 +79,7 @@ def _draw(rng, gm, opts: LawOptions, k: int):
             W1=Ya + rng.normal(0, 0.3, (n, 7)), W2=rng.normal(0, 0.5, (n, 7)),
             x_f=x + rng.normal(0, 0.01, m), W_k=ns.Yk(q, qd) + rng.normal(0, 0.1, (m, 6)),
             tau_prev=rng.normal(0, 5, n), shape=rng.normal(0, 1, n),
-            regime=float(rng.integers(0, 2)), started=float(k % 2 if k < DRAWS - 2 else 1),
+            regime=float(rng.integers(0, 2)),
             v_f=rng.normal(0, 0.5, n), s_f=rng.normal(0, 0.1, n))
         if k % 4 == 3:  # the previous command at an actuator limit (theta_k's freeze); just past
             # it, so that a shaping switch (tau_pre = tau_prev) is not a rounding-level tie
@@ -101,6 +106,8 @@ def test_numpy_step_matches_casadi(gm, scenario, variant):
         g = gv.copy()
         if opts.scheme == "ram" and k % 2:
             g[GL.slice("tau_limit")] = TAU_LIMIT
+        if k % 3 == 0:   # the step's velocity estimator (its state started or not: k % 2)
+            g[GL.slice("f_v")] = 200.0
         ref_s, ref_t, ref_d = (np.asarray(o).ravel() for o in F(st, inp, g))
         clipped += int(ref_d[DL.slice("saturated")][0] > 0.5)
         assert np.isfinite(ref_t).all()

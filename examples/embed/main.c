@@ -16,7 +16,7 @@
  *
  * Only C99 and the generated headers are used; nothing allocates (the controller state is
  * one struct on the stack, about 1.7 kB, and its work memory another, PAPER_ARM_RAM_WORK_SIZE
- * doubles; beyond them one step uses at most 7680 bytes of stack, the figure
+ * doubles; beyond them one step uses at most 7936 bytes of stack, the figure
  * paper_arm_ram.h states).
  *
  * Usage: embed [--tau FILE] [--duration SECONDS]

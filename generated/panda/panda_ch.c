@@ -35,7 +35,7 @@
 
 static casadi_real ramgen_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x; }
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
-static const casadi_real ramgen_zeros[2312];
+static const casadi_real ramgen_zeros[2313];
 
 static void casadi_elementwise_0(casadi_real* RAMGEN_RESTRICT p0, casadi_real s0) {
   casadi_int i;
@@ -13744,18 +13744,18 @@ static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res,
   return 0;
 }
 
-/* panda_ch_step_kernel: state[63], inputs[39], gains[2312] -> state_next[63], tau[7], diag[38] */
+/* panda_ch_step_kernel: state[78], inputs[39], gains[2313] -> state_next[78], tau[7], diag[38] */
 int panda_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   const casadi_real **arg1 = arg + 3;
   casadi_real **res1 = res + 3;
   casadi_int i, j;
-  casadi_real *w4 = w + 0, *w5 = w + 43, *w8 = w + 344, *w10 = w + 351, *w11 = w + 371, *w13 = w + 377, *w14 = w + 383, *w18 = w + 397, *w19 = w + 417, *w20 = w + 477;
-  casadi_real *w22 = w + 537, *w23 = w + 544, *w24 = w + 551, *w25 = w + 671, *w26 = w + 731, *w28 = w + 791, *w29 = w + 797, *w30 = w + 800, *w31 = w + 807, *w32 = w + 849;
-  casadi_real *w33 = w + 851, *w34 = w + 853, *w35 = w + 855, *w36 = w + 857, *w37 = w + 859, *w38 = w + 901, *w39 = w + 921, *w40 = w + 928, *w41 = w + 935, *w42 = w + 1236;
-  casadi_real *w43 = w + 1537, *w44 = w + 1558, *w45 = w + 1579;
-  casadi_real w3, w16, w17;
-  const casadi_real *r0, *r1, *r2, *r6, *r7, *r8, *r9, *r10, *r11, *r12;
-  const casadi_real *r13, *r15, *r21, *r27, *r46;
+  casadi_real *w4 = w + 0, *w5 = w + 43, *w8 = w + 344, *w13 = w + 351, *w14 = w + 358, *w15 = w + 365, *w16 = w + 372, *w17 = w + 379, *w18 = w + 399, *w20 = w + 405;
+  casadi_real *w21 = w + 411, *w23 = w + 425, *w24 = w + 445, *w25 = w + 505, *w27 = w + 565, *w28 = w + 685, *w29 = w + 745, *w31 = w + 805, *w32 = w + 811, *w33 = w + 814;
+  casadi_real *w34 = w + 856, *w35 = w + 858, *w36 = w + 860, *w37 = w + 862, *w38 = w + 864, *w39 = w + 866, *w40 = w + 908, *w41 = w + 928, *w42 = w + 935, *w43 = w + 942;
+  casadi_real *w44 = w + 1243, *w45 = w + 1544, *w46 = w + 1565, *w47 = w + 1586;
+  casadi_real w3, w9, w10, w11, w12;
+  const casadi_real *r0, *r1, *r2, *r6, *r7, *r8, *r13, *r15, *r16, *r17;
+  const casadi_real *r18, *r19, *r20, *r22, *r26, *r30, *r48;
   r0 = arg[0] ? arg[0] + 0 : ramgen_zeros;
   r1 = r0 + 0;
   r2 = arg[2] ? arg[2] + 0 : ramgen_zeros;
@@ -13765,110 +13765,147 @@ int panda_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int*
   r6 = r2 + 63;
   r7 = arg[1] ? arg[1] + 0 : ramgen_zeros;
   r8 = r7 + 1;
-  r9 = r7 + 8;
-  r10 = r0 + 43;
-  r11 = r7 + 15;
-  r12 = r7 + 21;
-  r13 = r7 + 27;
-  for (i = 0; i < 14; ++i) w14[i] = 0.0;
-  r15 = r7 + 33;
-  w16 = -2.0;
-  w17 = r2[1];
-  w16 = (w16*w17);
-  for (i = 0; i < 20; ++i) w18[i] = 0.0;
-  for (i = 0; i < 60; ++i) w19[i] = 0.0;
-  for (i = 0; i < 60; ++i) w20[i] = 0.0;
-  r21 = r2 + 1912;
-  for (i = 0; i < 7; ++i) w22[i] = cos(r8[i]);
-  for (i = 0; i < 7; ++i) w23[i] = sin(r8[i]);
+  w9 = 0.0;
+  w10 = r2[2312];
+  w9 = (w9<w10);
+  w11 = -6.283185307179586;
+  w11 = (w11*w10);
+  w11 = (w11*w3);
+  w11 = exp(w11);
+  w10 = r0[77];
+  w12 = 0.5;
+  w10 = (w10<w12);
+  r13 = r7 + 8;
+  for (i = 0; i < 7; ++i) w14[i] = (w10?r13[i]:0);
+  w12 = (!w10);
+  r15 = r0 + 70;
+  for (i = 0; i < 7; ++i) w15[i] = (w12?r15[i]:0);
+  for (i = 0; i < 7; ++i) w14[i] = (w14[i]+w15[i]);
+  for (i = 0; i < 7; ++i) w14[i] = (w11*w14[i]);
+  w12 = 1.0;
+  w12 = (w12-w11);
+  for (i = 0; i < 7; ++i) w15[i] = (w3*r13[i]);
+  for (i = 0; i < 7; ++i) w15[i] = (r8[i]-w15[i]);
+  for (i = 0; i < 7; ++i) w15[i] = (w10?w15[i]:0);
+  w10 = (!w10);
+  r16 = r0 + 63;
+  for (i = 0; i < 7; ++i) w16[i] = (w10?r16[i]:0);
+  for (i = 0; i < 7; ++i) w15[i] = (w15[i]+w16[i]);
+  for (i = 0; i < 7; ++i) w15[i] = (r8[i]-w15[i]);
+  for (i = 0; i < 7; ++i) w15[i] = (w15[i]/w3);
+  for (i = 0; i < 7; ++i) w15[i] = (w12*w15[i]);
+  for (i = 0; i < 7; ++i) w14[i] = (w14[i]+w15[i]);
+  for (i = 0; i < 7; ++i) w14[i] = (w9?w14[i]:0);
+  w9 = (!w9);
+  for (i = 0; i < 7; ++i) w13[i] = (w9?r13[i]:0);
+  for (i = 0; i < 7; ++i) w14[i] = (w14[i]+w13[i]);
+  r17 = r0 + 43;
+  r18 = r7 + 15;
+  r19 = r7 + 21;
+  r20 = r7 + 27;
+  for (i = 0; i < 14; ++i) w21[i] = 0.0;
+  r22 = r7 + 33;
+  w9 = -2.0;
+  w12 = r2[1];
+  w9 = (w9*w12);
+  for (i = 0; i < 20; ++i) w23[i] = 0.0;
+  for (i = 0; i < 60; ++i) w24[i] = 0.0;
+  for (i = 0; i < 60; ++i) w25[i] = 0.0;
+  r26 = r2 + 1912;
+  for (i = 0; i < 7; ++i) w13[i] = cos(r8[i]);
+  for (i = 0; i < 7; ++i) w15[i] = sin(r8[i]);
   arg1[0] = r8;
-  arg1[1] = r9;
-  arg1[2] = w22;
-  arg1[3] = w23;
-  res1[0] = w24;
+  arg1[1] = w14;
+  arg1[2] = w13;
+  arg1[3] = w15;
+  res1[0] = w27;
   if (ramgen_f1(arg1, res1, iw, w, 0)) return 1;
-  for (j = 0; j < 20; ++j) for (i = 0; i < 3; ++i) w25[0 + j * 3 + i] = w24[0 + j * 6 + i * 1];
-  casadi_mtimes_dense_20x20x3_yt(r21, w25, w20);
-  r27 = r2 + 51;
-  casadi_mtimes_dense_20x3x3(w20, r27, w19);
-  for (i = 0; i < 6; ++i) w28[i] = (r12[i]-r11[i]);
-  for (i = 0; i < 3; ++i) w29[0 + i] = w28[0 + i * 1];
-  casadi_mtimes_dense_20x3x1(w19, w29, w18);
-  casadi_elementwise_0(w18, w16);
+  for (j = 0; j < 20; ++j) for (i = 0; i < 3; ++i) w28[0 + j * 3 + i] = w27[0 + j * 6 + i * 1];
+  casadi_mtimes_dense_20x20x3_yt(r26, w28, w25);
+  r30 = r2 + 51;
+  casadi_mtimes_dense_20x3x3(w25, r30, w24);
+  for (i = 0; i < 6; ++i) w31[i] = (r19[i]-r18[i]);
+  for (i = 0; i < 3; ++i) w32[0 + i] = w31[0 + i * 1];
+  casadi_mtimes_dense_20x3x1(w24, w32, w23);
+  casadi_elementwise_0(w23, w9);
   arg1[0] = r8;
-  arg1[1] = r10;
-  arg1[2] = r11;
-  arg1[3] = r12;
-  arg1[4] = r13;
-  arg1[5] = w14;
+  arg1[1] = r17;
+  arg1[2] = r18;
+  arg1[3] = r19;
+  arg1[4] = r20;
+  arg1[5] = w21;
   arg1[6] = r2;
-  arg1[7] = r9;
-  arg1[8] = r15;
-  arg1[9] = w18;
-  arg1[10] = w22;
-  arg1[11] = w23;
-  res1[0] = w30;
-  res1[1] = w31;
-  res1[2] = w32;
-  res1[3] = w33;
-  res1[4] = w34;
-  res1[5] = w35;
-  res1[6] = w36;
+  arg1[7] = w14;
+  arg1[8] = r22;
+  arg1[9] = w23;
+  arg1[10] = w13;
+  arg1[11] = w15;
+  res1[0] = w16;
+  res1[1] = w33;
+  res1[2] = w34;
+  res1[3] = w35;
+  res1[4] = w36;
+  res1[5] = w37;
+  res1[6] = w38;
   res1[7] = 0;
-  res1[8] = w37;
-  res1[9] = w38;
-  res1[10] = w39;
+  res1[8] = w39;
+  res1[9] = w40;
+  res1[10] = w41;
   if (ramgen_f2(arg1, res1, iw, w, 0)) return 1;
-  for (i = 0; i < 7; ++i) w40[i] = 0.0;
-  for (i = 0; i < 6; ++i) w11[i] = 0.0;
-  casadi_mtimes_dense_6x7x1(w37, r9, w11);
-  casadi_mtimes_dense_7x6x1(w31, w11, w40);
-  for (i = 0; i < 7; ++i) w39[i] = (w39[i]+w40[i]);
+  for (i = 0; i < 7; ++i) w42[i] = 0.0;
+  for (i = 0; i < 6; ++i) w18[i] = 0.0;
+  casadi_mtimes_dense_6x7x1(w39, w14, w18);
+  casadi_mtimes_dense_7x6x1(w33, w18, w42);
+  for (i = 0; i < 7; ++i) w41[i] = (w41[i]+w42[i]);
   arg1[0] = r8;
-  arg1[1] = r9;
-  arg1[2] = w30;
-  arg1[3] = w39;
-  arg1[4] = w22;
-  arg1[5] = w23;
-  res1[0] = w41;
+  arg1[1] = w14;
+  arg1[2] = w16;
+  arg1[3] = w41;
+  arg1[4] = w13;
+  arg1[5] = w15;
+  res1[0] = w43;
   if (ramgen_f3(arg1, res1, iw, w, 0)) return 1;
-  casadi_mtimes_dense_43x43x7_yt(r6, w41, w5);
-  for (i = 0; i < 7; ++i) w8[i] = (w30[i]-r9[i]);
-  casadi_mtimes_dense_43x7x1(w5, w8, w4);
+  casadi_mtimes_dense_43x43x7_yt(r6, w43, w5);
+  for (i = 0; i < 7; ++i) w41[i] = (w16[i]-w14[i]);
+  casadi_mtimes_dense_43x7x1(w5, w41, w4);
   if (res[0]) casadi_elementwise_1(w4, r1, w3, res[0] + 0); else casadi_elementwise_2(w4, r1, w3);
-  if (res[0]) casadi_elementwise_3(w38, r10, w10, w3, res[0] + 43); else casadi_elementwise_4(w38, r10, w10, w3);
-  for (i = 0; i < 7; ++i) w39[i] = 0.0;
-  casadi_mtimes_dense_7x43x1(w41, r1, w39);
-  for (i = 0; i < 7; ++i) w22[i] = 0.0;
-  for (i = 0; i < 21; ++i) w43[i] = 0.0;
-  for (j = 0; j < 7; ++j) for (i = 0; i < 3; ++i) w44[0 + j * 3 + i] = w37[0 + j * 6 + i * 1];
-  for (j = 0; j < 3; ++j) for (i = 0; i < 7; ++i) w45[0 + j * 7 + i] = w44[0 + j * 1 + i * 3];
-  casadi_mtimes_dense_7x3x3(w45, r27, w43);
-  for (i = 0; i < 6; ++i) w11[i] = (w17*w28[i]);
-  for (i = 0; i < 6; ++i) w13[i] = (r13[i]+w11[i]);
-  for (i = 0; i < 6; ++i) w11[i] = 0.0;
-  casadi_mtimes_dense_6x7x1(w37, r9, w11);
-  for (i = 0; i < 6; ++i) w13[i] = (w13[i]-w11[i]);
-  for (i = 0; i < 3; ++i) w29[0 + i] = w13[0 + i * 1];
-  casadi_mtimes_dense_7x3x1(w43, w29, w22);
-  for (i = 0; i < 7; ++i) w39[i] = (w39[i]+w22[i]);
-  for (i = 0; i < 7; ++i) w22[i] = 0.0;
-  r46 = r2 + 2;
-  casadi_mtimes_dense_7x7x1(r46, w8, w22);
-  for (i = 0; i < 7; ++i) w39[i] = (w39[i]+w22[i]);
-  if (res[1]) for (i = 0; i < 7; ++i) (res[1] + 0)[i] = (w39)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 0)[i] = (w32)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 2)[i] = (w33)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 4)[i] = (w34)[i];
-  if (res[2]) for (i = 0; i < 6; ++i) (res[2] + 6)[i] = (w28)[i];
-  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 12)[i] = (w8)[i];
-  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 19)[i] = (w39)[i];
-  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 26)[i] = (w30)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 33)[i] = (w35)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 35)[i] = (w36)[i];
-  w17 = 0.0;
-  if (res[2]) res[2][37] = w17;
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem; (void)i; (void)j; (void)w4; (void)w5; (void)w8; (void)w10; (void)w11; (void)w13; (void)w14; (void)w18; (void)w19; (void)w20; (void)w22; (void)w23; (void)w24; (void)w25; (void)w26; (void)w28; (void)w29; (void)w30; (void)w31; (void)w32; (void)w33; (void)w34; (void)w35; (void)w36; (void)w37; (void)w38; (void)w39; (void)w40; (void)w41; (void)w42; (void)w43; (void)w44; (void)w45; (void)r0; (void)r1; (void)r2; (void)r6; (void)r7; (void)r8; (void)r9; (void)r10; (void)r11; (void)r12; (void)r13; (void)r15; (void)r21; (void)r27; (void)r46; (void)w3; (void)w16; (void)w17;
+  if (res[0]) casadi_elementwise_3(w40, r17, w17, w3, res[0] + 43); else casadi_elementwise_4(w40, r17, w17, w3);
+  if (res[0]) for (i = 0; i < 7; ++i) (res[0] + 63)[i] = (r8)[i];
+  if (res[0]) for (i = 0; i < 7; ++i) (res[0] + 70)[i] = (w14)[i];
+  w3 = 1.0;
+  if (res[0]) res[0][77] = w3;
+  for (i = 0; i < 7; ++i) w8[i] = 0.0;
+  casadi_mtimes_dense_7x43x1(w43, r1, w8);
+  for (i = 0; i < 7; ++i) w13[i] = 0.0;
+  for (i = 0; i < 21; ++i) w45[i] = 0.0;
+  for (j = 0; j < 7; ++j) for (i = 0; i < 3; ++i) w46[0 + j * 3 + i] = w39[0 + j * 6 + i * 1];
+  for (j = 0; j < 3; ++j) for (i = 0; i < 7; ++i) w47[0 + j * 7 + i] = w46[0 + j * 1 + i * 3];
+  casadi_mtimes_dense_7x3x3(w47, r30, w45);
+  for (i = 0; i < 6; ++i) w18[i] = (w12*w31[i]);
+  for (i = 0; i < 6; ++i) w20[i] = (r20[i]+w18[i]);
+  for (i = 0; i < 6; ++i) w18[i] = 0.0;
+  casadi_mtimes_dense_6x7x1(w39, w14, w18);
+  for (i = 0; i < 6; ++i) w20[i] = (w20[i]-w18[i]);
+  for (i = 0; i < 3; ++i) w32[0 + i] = w20[0 + i * 1];
+  casadi_mtimes_dense_7x3x1(w45, w32, w13);
+  for (i = 0; i < 7; ++i) w8[i] = (w8[i]+w13[i]);
+  for (i = 0; i < 7; ++i) w13[i] = 0.0;
+  r48 = r2 + 2;
+  casadi_mtimes_dense_7x7x1(r48, w41, w13);
+  for (i = 0; i < 7; ++i) w8[i] = (w8[i]+w13[i]);
+  if (res[1]) for (i = 0; i < 7; ++i) (res[1] + 0)[i] = (w8)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 0)[i] = (w34)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 2)[i] = (w35)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 4)[i] = (w36)[i];
+  if (res[2]) for (i = 0; i < 6; ++i) (res[2] + 6)[i] = (w31)[i];
+  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 12)[i] = (w41)[i];
+  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 19)[i] = (w8)[i];
+  if (res[2]) for (i = 0; i < 7; ++i) (res[2] + 26)[i] = (w16)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 33)[i] = (w37)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 35)[i] = (w38)[i];
+  w12 = 0.0;
+  if (res[2]) res[2][37] = w12;
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem; (void)i; (void)j; (void)w4; (void)w5; (void)w8; (void)w13; (void)w14; (void)w15; (void)w16; (void)w17; (void)w18; (void)w20; (void)w21; (void)w23; (void)w24; (void)w25; (void)w27; (void)w28; (void)w29; (void)w31; (void)w32; (void)w33; (void)w34; (void)w35; (void)w36; (void)w37; (void)w38; (void)w39; (void)w40; (void)w41; (void)w42; (void)w43; (void)w44; (void)w45; (void)w46; (void)w47; (void)r0; (void)r1; (void)r2; (void)r6; (void)r7; (void)r8; (void)r13; (void)r15; (void)r16; (void)r17; (void)r18; (void)r19; (void)r20; (void)r22; (void)r26; (void)r30; (void)r48; (void)w3; (void)w9; (void)w10; (void)w11; (void)w12;
   return 0;
 }
 
@@ -13876,8 +13913,8 @@ int panda_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int*
 /* ---- Checked entry points ---- */
 
 /* The structs are plain arrays of doubles in layout order. */
-typedef char panda_ch_state_is_flat[(sizeof(panda_ch_state) == 63 * sizeof(double)) ? 1 : -1];
-typedef char panda_ch_gains_is_flat[(sizeof(panda_ch_gains) == 2312 * sizeof(double)) ? 1 : -1];
+typedef char panda_ch_state_is_flat[(sizeof(panda_ch_state) == 78 * sizeof(double)) ? 1 : -1];
+typedef char panda_ch_gains_is_flat[(sizeof(panda_ch_gains) == 2313 * sizeof(double)) ? 1 : -1];
 
 /* Finite test on the bit pattern (exponent all ones = NaN or Inf), so that it holds
  * under -ffast-math / -ffinite-math-only too: (u & EXP) + 2^52 carries into the sign bit
@@ -13943,8 +13980,8 @@ int panda_ch_step_flat(double *state, const double *inputs, const double *gains,
   prev = work->prev;
   for (k = 0; k < 7; ++k) tau[k] = 0.0;
   for (k = 0; k < 38; ++k) diag[k] = 0.0;
-  if (!panda_ch_finite(inputs, 39) || !panda_ch_finite(gains, 2312) ||
-      !panda_ch_finite_copy(state, prev, 63)) {
+  if (!panda_ch_finite(inputs, 39) || !panda_ch_finite(gains, 2313) ||
+      !panda_ch_finite_copy(state, prev, 78)) {
     return PANDA_CH_ERR_NONFINITE_INPUT;
   }
   if (!(gains[0] > 0.0) ||
@@ -13954,6 +13991,7 @@ int panda_ch_step_flat(double *state, const double *inputs, const double *gains,
       !(gains[62] > 0.0)) {
     return PANDA_CH_ERR_ARGUMENT;  /* a scalar gain that must be positive is not */
   }
+  if (!(gains[2312] >= 0.0)) return PANDA_CH_ERR_ARGUMENT;  /* nu, f_v >= 0 (0: the unnormalized law; the qd input) */
   for (k = 0; k < 15; ++k) arg[k] = 0;
   for (k = 0; k < 14; ++k) res[k] = 0;
   arg[0] = prev;
@@ -13962,9 +14000,9 @@ int panda_ch_step_flat(double *state, const double *inputs, const double *gains,
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (panda_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !panda_ch_finite(state, 63) ||
+  if (panda_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !panda_ch_finite(state, 78) ||
       !panda_ch_finite(tau, 7) || !panda_ch_finite(diag, 38)) {
-    memcpy(state, prev, sizeof(double) * 63);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 78);   /* the state as it was */
     for (k = 0; k < 7; ++k) tau[k] = 0.0;
     for (k = 0; k < 38; ++k) diag[k] = 0.0;
     return PANDA_CH_ERR_NONFINITE_RESULT;
@@ -13984,6 +14022,9 @@ int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inp
   diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 43);
   memcpy(zs + 43, s->theta_k, sizeof(double) * 20);
+  memcpy(zs + 63, s->q_m, sizeof(double) * 7);
+  memcpy(zs + 70, s->v_q, sizeof(double) * 7);
+  zs[77] = s->started;
 
   zg[0] = g->h;
   zg[1] = g->alpha;
@@ -13994,6 +14035,7 @@ int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inp
   zg[62] = g->sigma_r;
   memcpy(zg + 63, g->Gamma_d, sizeof(double) * 1849);
   memcpy(zg + 1912, g->Gamma_k, sizeof(double) * 400);
+  zg[2312] = g->f_v;
 
   zi[0] = in->t;
   memcpy(zi + 1, in->q, sizeof(double) * 7);
@@ -14018,6 +14060,9 @@ int panda_ch_step(panda_ch_state *s, const panda_ch_gains *g, const panda_ch_inp
   if (status == PANDA_CH_OK) {
   memcpy(s->theta_d, zs + 0, sizeof(double) * 43);
     memcpy(s->theta_k, zs + 43, sizeof(double) * 20);
+    memcpy(s->q_m, zs + 63, sizeof(double) * 7);
+    memcpy(s->v_q, zs + 70, sizeof(double) * 7);
+    s->started = zs[77];
 
   }
   return status;

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PANDA_CH_STATE_SIZE doubles) and a work struct (PANDA_CH_WORK_SIZE
- * doubles, 76928 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 77320 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 11776 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -50,12 +50,19 @@ extern "C" {
  *              x3: position of panda_link4, z (base frame) [m]
  *   xd, xd_dot, xd_ddot: desired task values, in the units of x, per s and per s^2.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PANDA_CH_OK, PANDA_CH_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PANDA_CH_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PANDA_CH_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PANDA_CH_OK 0
@@ -65,16 +72,19 @@ extern "C" {
 
 #define PANDA_CH_N 7
 #define PANDA_CH_M 6
-#define PANDA_CH_STATE_SIZE 63
-#define PANDA_CH_GAINS_SIZE 2312
+#define PANDA_CH_STATE_SIZE 78
+#define PANDA_CH_GAINS_SIZE 2313
 #define PANDA_CH_INPUTS_SIZE 39
 #define PANDA_CH_DIAG_SIZE 38
-#define PANDA_CH_WORK_SIZE 9616
+#define PANDA_CH_WORK_SIZE 9665
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
   double theta_d[43]; /* estimate of theta_d */
   double theta_k[20]; /* estimate of theta_k */
+  double q_m[7]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[7]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
+  double started; /* 0 before the first step, then 1 */
 } panda_ch_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -88,13 +98,14 @@ typedef struct {
   double sigma_r; /* rank threshold of the stacked null-space projectors (levels 3 and below; below eps) */
   double Gamma_d[1849]; /* constant gain for theta_d (P_d(0)) (43 x 43) */
   double Gamma_k[400]; /* constant gain for theta_k (P_k(0)) (20 x 20) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } panda_ch_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[7]; /* joint angles [rad] */
-  double qd[7]; /* joint velocities [rad/s] */
+  double qd[7]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[6]; /* measured tasks (vision) */
   double xd[6]; /* desired tasks */
   double xd_dot[6]; /* desired task velocities */
@@ -119,10 +130,10 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[7094]; /* the kernel's work vector */
-  double prev[63]; /* the state on entry (restored on a non-finite result) */
-  double state[63]; /* panda_ch_step: the state as a flat vector */
-  double gains[2312]; /* panda_ch_step: the gains as a flat vector */
+  double w[7112]; /* the kernel's work vector */
+  double prev[78]; /* the state on entry (restored on a non-finite result) */
+  double state[78]; /* panda_ch_step: the state as a flat vector */
+  double gains[2313]; /* panda_ch_step: the gains as a flat vector */
   double inputs[39]; /* panda_ch_step: the inputs as a flat vector */
   double tau[7]; /* panda_ch_step: the command */
   double diag[38]; /* panda_ch_step: the diagnostics as a flat vector */

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PANDA_RAM_PAPER_STATE_SIZE doubles) and a work struct (PANDA_RAM_PAPER_WORK_SIZE
- * doubles, 232752 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 233104 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 15360 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -60,12 +60,19 @@ extern "C" {
  * nu = 0 is allowed (the coupling law without normalization, the paper's form); nu < 0
  * is rejected with PANDA_RAM_PAPER_ERR_ARGUMENT.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PANDA_RAM_PAPER_OK, PANDA_RAM_PAPER_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PANDA_RAM_PAPER_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PANDA_RAM_PAPER_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PANDA_RAM_PAPER_OK 0
@@ -75,11 +82,11 @@ extern "C" {
 
 #define PANDA_RAM_PAPER_N 7
 #define PANDA_RAM_PAPER_M 6
-#define PANDA_RAM_PAPER_STATE_SIZE 3891
-#define PANDA_RAM_PAPER_GAINS_SIZE 179
+#define PANDA_RAM_PAPER_STATE_SIZE 3905
+#define PANDA_RAM_PAPER_GAINS_SIZE 180
 #define PANDA_RAM_PAPER_INPUTS_SIZE 39
 #define PANDA_RAM_PAPER_DIAG_SIZE 38
-#define PANDA_RAM_PAPER_WORK_SIZE 29094
+#define PANDA_RAM_PAPER_WORK_SIZE 29138
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -98,6 +105,8 @@ typedef struct {
   double shape[7]; /* transition-shaping offset [N m] */
   double regime[2]; /* per lower level: 1 while its largest lambda_G exceeds Delta, else 0 */
   double started; /* 0 before the first step, then 1 */
+  double q_m[7]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[7]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
 } panda_ram_paper_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -128,13 +137,14 @@ typedef struct {
   double T_shape; /* transition shaping time constant T [s] */
   double nu; /* coupling-law normalization nu (default law only) */
   double tau_limit[7]; /* actuator torque limits [N m] (larger than any torque: none) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } panda_ram_paper_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[7]; /* joint angles [rad] */
-  double qd[7]; /* joint velocities [rad/s] */
+  double qd[7]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[6]; /* measured tasks (vision) */
   double xd[6]; /* desired tasks */
   double xd_dot[6]; /* desired task velocities */
@@ -159,10 +169,10 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[21049]; /* the kernel's work vector */
-  double prev[3891]; /* the state on entry (restored on a non-finite result) */
-  double state[3891]; /* panda_ram_paper_step: the state as a flat vector */
-  double gains[179]; /* panda_ram_paper_step: the gains as a flat vector */
+  double w[21064]; /* the kernel's work vector */
+  double prev[3905]; /* the state on entry (restored on a non-finite result) */
+  double state[3905]; /* panda_ram_paper_step: the state as a flat vector */
+  double gains[180]; /* panda_ram_paper_step: the gains as a flat vector */
   double inputs[39]; /* panda_ram_paper_step: the inputs as a flat vector */
   double tau[7]; /* panda_ram_paper_step: the command */
   double diag[38]; /* panda_ram_paper_step: the diagnostics as a flat vector */

@@ -21,7 +21,7 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
                               const double *state0, const double *gains, const double *plant, const double *q0,
                               const double *qd0, const double *W, const double *noise, const double *resolution,
                               double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[7], qd[7], st[3912], xt[6], cam[6];
+  double q[7], qd[7], st[3926], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
   panda_ram_work work;   /* the step's work memory (PANDA_RAM_WORK_SIZE doubles) */
@@ -38,7 +38,7 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 3926 + (long)tail * 6 + (filtered ? 14 : 0);
+  nz = 3940 + (long)tail * 6 + (filtered ? 14 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -57,10 +57,10 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
       memcpy(z, q, sizeof q);
       memcpy(z + 7, qd, sizeof qd);
       memcpy(z + 14, st, sizeof st);
-      memcpy(z + 3926, line, sizeof(double) * (size_t)tail * 6);
+      memcpy(z + 3940, line, sizeof(double) * (size_t)tail * 6);
       if (filtered) {
-        memcpy(z + 3926 + tail * 6, qprev, sizeof qprev);
-        memcpy(z + 3926 + tail * 6 + 7, vm, sizeof vm);
+        memcpy(z + 3940 + tail * 6, qprev, sizeof qprev);
+        memcpy(z + 3940 + tail * 6 + 7, vm, sizeof vm);
       }
     }
     status = panda_x(q, plant + 43, xt);
@@ -120,7 +120,7 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
                                     const double *state0, const double *gains, const double *plant, const double *q0,
                                     const double *qd0, const double *W, const double *noise, const double *resolution,
                                     double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[7], qd[7], st[3891], xt[6], cam[6];
+  double q[7], qd[7], st[3905], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
   panda_ram_paper_work work;   /* the step's work memory (PANDA_RAM_PAPER_WORK_SIZE doubles) */
@@ -137,7 +137,7 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 3905 + (long)tail * 6 + (filtered ? 14 : 0);
+  nz = 3919 + (long)tail * 6 + (filtered ? 14 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -156,10 +156,10 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
       memcpy(z, q, sizeof q);
       memcpy(z + 7, qd, sizeof qd);
       memcpy(z + 14, st, sizeof st);
-      memcpy(z + 3905, line, sizeof(double) * (size_t)tail * 6);
+      memcpy(z + 3919, line, sizeof(double) * (size_t)tail * 6);
       if (filtered) {
-        memcpy(z + 3905 + tail * 6, qprev, sizeof qprev);
-        memcpy(z + 3905 + tail * 6 + 7, vm, sizeof vm);
+        memcpy(z + 3919 + tail * 6, qprev, sizeof qprev);
+        memcpy(z + 3919 + tail * 6 + 7, vm, sizeof vm);
       }
     }
     status = panda_x(q, plant + 43, xt);
@@ -219,7 +219,7 @@ long panda_ch_simulate_sensed(long periods, int substeps, int vision_every, int 
                              const double *state0, const double *gains, const double *plant, const double *q0,
                              const double *qd0, const double *W, const double *noise, const double *resolution,
                              double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[7], qd[7], st[63], xt[6], cam[6];
+  double q[7], qd[7], st[78], xt[6], cam[6];
   double line[64][6], qm[7], vm[7], qprev[7];
   double in[39], tau[7], diag[38];
   panda_ch_work work;   /* the step's work memory (PANDA_CH_WORK_SIZE doubles) */
@@ -236,7 +236,7 @@ long panda_ch_simulate_sensed(long periods, int substeps, int vision_every, int 
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 77 + (long)tail * 6 + (filtered ? 14 : 0);
+  nz = 92 + (long)tail * 6 + (filtered ? 14 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -255,10 +255,10 @@ long panda_ch_simulate_sensed(long periods, int substeps, int vision_every, int 
       memcpy(z, q, sizeof q);
       memcpy(z + 7, qd, sizeof qd);
       memcpy(z + 14, st, sizeof st);
-      memcpy(z + 77, line, sizeof(double) * (size_t)tail * 6);
+      memcpy(z + 92, line, sizeof(double) * (size_t)tail * 6);
       if (filtered) {
-        memcpy(z + 77 + tail * 6, qprev, sizeof qprev);
-        memcpy(z + 77 + tail * 6 + 7, vm, sizeof vm);
+        memcpy(z + 92 + tail * 6, qprev, sizeof qprev);
+        memcpy(z + 92 + tail * 6 + 7, vm, sizeof vm);
       }
     }
     status = panda_x(q, plant + 43, xt);

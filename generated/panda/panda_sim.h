@@ -34,7 +34,7 @@ extern "C" {
  * Rows of Z then carry that sensing state after the controller state; Z may be NULL
  * (only Y is written).  _simulate is _simulate_sensed with perfect sensing. */
 
-#define PANDA_RAM_SIM_NZ 3932
+#define PANDA_RAM_SIM_NZ 3946
 #define PANDA_RAM_SIM_NY 51
 long panda_ram_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                        const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -44,7 +44,7 @@ long panda_ram_simulate_sensed(long periods, int substeps, int vision_every, int
                               const double *qd0, const double *W, const double *noise, const double *resolution,
                               double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PANDA_RAM_PAPER_SIM_NZ 3911
+#define PANDA_RAM_PAPER_SIM_NZ 3925
 #define PANDA_RAM_PAPER_SIM_NY 51
 long panda_ram_paper_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                              const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -54,7 +54,7 @@ long panda_ram_paper_simulate_sensed(long periods, int substeps, int vision_ever
                                     const double *qd0, const double *W, const double *noise, const double *resolution,
                                     double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PANDA_CH_SIM_NZ 83
+#define PANDA_CH_SIM_NZ 98
 #define PANDA_CH_SIM_NY 51
 long panda_ch_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                       const double *gains, const double *plant, const double *q0, const double *qd0,

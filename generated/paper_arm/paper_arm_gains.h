@@ -62,6 +62,7 @@ static inline void paper_arm_ram_gains_default(paper_arm_ram_gains *g) {
   g->v_max = 2.5;
   g->T_v = 0.04;
   g->e_max = 0.05;
+  g->f_v = 0.0;
 }
 
 static inline int paper_arm_ram_init_default(paper_arm_ram_state *s) {
@@ -107,6 +108,7 @@ static inline void paper_arm_ram_paper_gains_default(paper_arm_ram_paper_gains *
   g->nu = 5e-05;
   static const double tau_limit[3] = {1e+300, 1e+300, 1e+300};
   memcpy(g->tau_limit, tau_limit, sizeof tau_limit);
+  g->f_v = 0.0;
 }
 
 static inline int paper_arm_ram_paper_init_default(paper_arm_ram_paper_state *s) {
@@ -135,6 +137,7 @@ static inline void paper_arm_ch_gains_default(paper_arm_ch_gains *g) {
   memcpy(g->Gamma_d, Gamma_d, sizeof Gamma_d);
   static const double Gamma_k[36] = {1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5};
   memcpy(g->Gamma_k, Gamma_k, sizeof Gamma_k);
+  g->f_v = 0.0;
 }
 
 static inline int paper_arm_ch_init_default(paper_arm_ch_state *s) {

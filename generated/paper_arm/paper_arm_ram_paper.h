@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PAPER_ARM_RAM_PAPER_STATE_SIZE doubles) and a work struct (PAPER_ARM_RAM_PAPER_WORK_SIZE
- * doubles, 4144 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 4248 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 7936 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -57,12 +57,19 @@ extern "C" {
  * nu = 0 is allowed (the coupling law without normalization, the paper's form); nu < 0
  * is rejected with PAPER_ARM_RAM_PAPER_ERR_ARGUMENT.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PAPER_ARM_RAM_PAPER_OK, PAPER_ARM_RAM_PAPER_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PAPER_ARM_RAM_PAPER_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PAPER_ARM_RAM_PAPER_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PAPER_ARM_RAM_PAPER_OK 0
@@ -72,11 +79,11 @@ extern "C" {
 
 #define PAPER_ARM_RAM_PAPER_N 3
 #define PAPER_ARM_RAM_PAPER_M 3
-#define PAPER_ARM_RAM_PAPER_STATE_SIZE 211
-#define PAPER_ARM_RAM_PAPER_GAINS_SIZE 55
+#define PAPER_ARM_RAM_PAPER_STATE_SIZE 217
+#define PAPER_ARM_RAM_PAPER_GAINS_SIZE 56
 #define PAPER_ARM_RAM_PAPER_INPUTS_SIZE 19
 #define PAPER_ARM_RAM_PAPER_DIAG_SIZE 18
-#define PAPER_ARM_RAM_PAPER_WORK_SIZE 518
+#define PAPER_ARM_RAM_PAPER_WORK_SIZE 531
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -95,6 +102,8 @@ typedef struct {
   double shape[3]; /* transition-shaping offset [N m] */
   double regime; /* per lower level: 1 while its largest lambda_G exceeds Delta, else 0 */
   double started; /* 0 before the first step, then 1 */
+  double q_m[3]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[3]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
 } paper_arm_ram_paper_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -123,13 +132,14 @@ typedef struct {
   double T_shape; /* transition shaping time constant T [s] */
   double nu; /* coupling-law normalization nu (default law only) */
   double tau_limit[3]; /* actuator torque limits [N m] (larger than any torque: none) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } paper_arm_ram_paper_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[3]; /* joint angles [rad] */
-  double qd[3]; /* joint velocities [rad/s] */
+  double qd[3]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[3]; /* measured tasks (vision) */
   double xd[3]; /* desired tasks */
   double xd_dot[3]; /* desired task velocities */
@@ -155,9 +165,9 @@ typedef struct {
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
   double w[1]; /* the kernel's work vector */
-  double prev[211]; /* the state on entry (restored on a non-finite result) */
-  double state[211]; /* paper_arm_ram_paper_step: the state as a flat vector */
-  double gains[55]; /* paper_arm_ram_paper_step: the gains as a flat vector */
+  double prev[217]; /* the state on entry (restored on a non-finite result) */
+  double state[217]; /* paper_arm_ram_paper_step: the state as a flat vector */
+  double gains[56]; /* paper_arm_ram_paper_step: the gains as a flat vector */
   double inputs[19]; /* paper_arm_ram_paper_step: the inputs as a flat vector */
   double tau[3]; /* paper_arm_ram_paper_step: the command */
   double diag[18]; /* paper_arm_ram_paper_step: the diagnostics as a flat vector */

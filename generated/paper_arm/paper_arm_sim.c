@@ -21,10 +21,109 @@ long paper_arm_ram_simulate_sensed(long periods, int substeps, int vision_every,
                                   const double *state0, const double *gains, const double *plant, const double *q0,
                                   const double *qd0, const double *W, const double *noise, const double *resolution,
                                   double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[3], qd[3], st[217], xt[3], cam[3];
+  double q[3], qd[3], st[223], xt[3], cam[3];
   double line[64][3], qm[3], vm[3], qprev[3];
   double in[19], tau[3], diag[18];
   paper_arm_ram_work work;   /* the step's work memory (PAPER_ARM_RAM_WORK_SIZE doubles) */
+  const double *xm;
+  long k, nz;
+  int i, j, status, tail, filtered;
+  if (!reason) return -1;
+  *reason = 3;
+  if (periods < 0 || substeps < 1 || vision_every < 1 || latency < 0 || latency > 64 ||
+      !state0 || !gains || !plant || !q0 || !qd0 || !W || !Y || (vel_a >= 0.0 && (!sense0 || !(h > 0.0))) ||
+      (latency > 0 && !sense0) || !(vel_a < 1.0)) {
+    return -1;
+  }
+  *reason = 0;
+  tail = latency > 0 ? latency : 1;
+  filtered = vel_a >= 0.0;
+  nz = 229 + (long)tail * 3 + (filtered ? 6 : 0);
+  memcpy(q, q0, sizeof q);
+  memcpy(qd, qd0, sizeof qd);
+  memcpy(st, state0, sizeof st);
+  for (i = 0; i < tail; ++i) {
+    for (j = 0; j < 3; ++j) line[i][j] = sense0 ? sense0[i * 3 + j] : 0.0;
+  }
+  if (filtered) {
+    memcpy(qprev, sense0 + tail * 3, sizeof qprev);
+    memcpy(vm, sense0 + tail * 3 + 3, sizeof vm);
+  }
+  for (k = 0; k < periods; ++k) {
+    const double *w = W + k * 10;
+    double *y = Y + k * 24;
+    if (Z) {
+      double *z = Z + k * nz;
+      memcpy(z, q, sizeof q);
+      memcpy(z + 3, qd, sizeof qd);
+      memcpy(z + 6, st, sizeof st);
+      memcpy(z + 229, line, sizeof(double) * (size_t)tail * 3);
+      if (filtered) {
+        memcpy(z + 229 + tail * 3, qprev, sizeof qprev);
+        memcpy(z + 229 + tail * 3 + 3, vm, sizeof vm);
+      }
+    }
+    status = paper_arm_x(q, plant + 7, xt);
+    if (status != 0) { *reason = 1; return k; }
+    if (k % vision_every == 0) {
+      for (j = 0; j < 3; ++j) cam[j] = noise ? xt[j] + noise[k * 3 + j] : xt[j];
+    } else {
+      memcpy(cam, line[tail - 1], sizeof cam);
+    }
+    xm = latency > 0 ? line[0] : cam;
+    for (j = 0; j < 3; ++j) {
+      qm[j] = resolution ? resolution[j] * floor(q[j] / resolution[j] + 0.5) : q[j];
+    }
+    if (filtered) {
+      for (j = 0; j < 3; ++j) vm[j] = vel_a * vm[j] + (1 - vel_a) * ((qm[j] - qprev[j]) / h);
+      memcpy(qprev, qm, sizeof qprev);
+    } else {
+      memcpy(vm, qd, sizeof vm);
+    }
+    in[0] = w[0];
+    memcpy(in + 1, qm, sizeof qm);
+    memcpy(in + 4, vm, sizeof vm);
+    memcpy(in + 7, xm, sizeof(double) * 3);
+    memcpy(in + 10, w + 1, sizeof(double) * 9);
+    for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
+    memcpy(line[tail - 1], cam, sizeof cam);
+    status = paper_arm_ram_step_flat(st, in, gains, tau, diag, &work);
+    memcpy(y, tau, sizeof tau);
+    memcpy(y + 3, diag, sizeof diag);
+    memcpy(y + 21, xt, sizeof xt);
+    if (status != 0) { *reason = 1; return k + 1; }
+    status = paper_arm_plant_step_flat(plant, substeps, w[0], tau, q, qd);
+    if (status != 0) { *reason = 1; return k + 1; }
+    for (j = 0; j < 3; ++j) {
+      /* the command, and the law's torque before shaping and actuator limits */
+      if (fabs(tau[j]) > tau_max || fabs(diag[9 + j]) > tau_max) {
+        *reason = 2;
+        return k + 1;
+      }
+    }
+  }
+  return periods;
+}
+
+long paper_arm_ram_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
+                           const double *gains, const double *plant, const double *q0, const double *qd0,
+                           const double *W, double *Z, double *Y, int *reason) {
+  if (!Z) {
+    if (reason) *reason = 3;
+    return -1;
+  }
+  return paper_arm_ram_simulate_sensed(periods, substeps, vision_every, 0, tau_max, state0, gains, plant, q0, qd0, W,
+                                        NULL, NULL, -1.0, 0.0, NULL, Z, Y, reason);
+}
+
+long paper_arm_ram_paper_simulate_sensed(long periods, int substeps, int vision_every, int latency, double tau_max,
+                                        const double *state0, const double *gains, const double *plant, const double *q0,
+                                        const double *qd0, const double *W, const double *noise, const double *resolution,
+                                        double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
+  double q[3], qd[3], st[217], xt[3], cam[3];
+  double line[64][3], qm[3], vm[3], qprev[3];
+  double in[19], tau[3], diag[18];
+  paper_arm_ram_paper_work work;   /* the step's work memory (PAPER_ARM_RAM_PAPER_WORK_SIZE doubles) */
   const double *xm;
   long k, nz;
   int i, j, status, tail, filtered;
@@ -87,105 +186,6 @@ long paper_arm_ram_simulate_sensed(long periods, int substeps, int vision_every,
     memcpy(in + 10, w + 1, sizeof(double) * 9);
     for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
     memcpy(line[tail - 1], cam, sizeof cam);
-    status = paper_arm_ram_step_flat(st, in, gains, tau, diag, &work);
-    memcpy(y, tau, sizeof tau);
-    memcpy(y + 3, diag, sizeof diag);
-    memcpy(y + 21, xt, sizeof xt);
-    if (status != 0) { *reason = 1; return k + 1; }
-    status = paper_arm_plant_step_flat(plant, substeps, w[0], tau, q, qd);
-    if (status != 0) { *reason = 1; return k + 1; }
-    for (j = 0; j < 3; ++j) {
-      /* the command, and the law's torque before shaping and actuator limits */
-      if (fabs(tau[j]) > tau_max || fabs(diag[9 + j]) > tau_max) {
-        *reason = 2;
-        return k + 1;
-      }
-    }
-  }
-  return periods;
-}
-
-long paper_arm_ram_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
-                           const double *gains, const double *plant, const double *q0, const double *qd0,
-                           const double *W, double *Z, double *Y, int *reason) {
-  if (!Z) {
-    if (reason) *reason = 3;
-    return -1;
-  }
-  return paper_arm_ram_simulate_sensed(periods, substeps, vision_every, 0, tau_max, state0, gains, plant, q0, qd0, W,
-                                        NULL, NULL, -1.0, 0.0, NULL, Z, Y, reason);
-}
-
-long paper_arm_ram_paper_simulate_sensed(long periods, int substeps, int vision_every, int latency, double tau_max,
-                                        const double *state0, const double *gains, const double *plant, const double *q0,
-                                        const double *qd0, const double *W, const double *noise, const double *resolution,
-                                        double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[3], qd[3], st[211], xt[3], cam[3];
-  double line[64][3], qm[3], vm[3], qprev[3];
-  double in[19], tau[3], diag[18];
-  paper_arm_ram_paper_work work;   /* the step's work memory (PAPER_ARM_RAM_PAPER_WORK_SIZE doubles) */
-  const double *xm;
-  long k, nz;
-  int i, j, status, tail, filtered;
-  if (!reason) return -1;
-  *reason = 3;
-  if (periods < 0 || substeps < 1 || vision_every < 1 || latency < 0 || latency > 64 ||
-      !state0 || !gains || !plant || !q0 || !qd0 || !W || !Y || (vel_a >= 0.0 && (!sense0 || !(h > 0.0))) ||
-      (latency > 0 && !sense0) || !(vel_a < 1.0)) {
-    return -1;
-  }
-  *reason = 0;
-  tail = latency > 0 ? latency : 1;
-  filtered = vel_a >= 0.0;
-  nz = 217 + (long)tail * 3 + (filtered ? 6 : 0);
-  memcpy(q, q0, sizeof q);
-  memcpy(qd, qd0, sizeof qd);
-  memcpy(st, state0, sizeof st);
-  for (i = 0; i < tail; ++i) {
-    for (j = 0; j < 3; ++j) line[i][j] = sense0 ? sense0[i * 3 + j] : 0.0;
-  }
-  if (filtered) {
-    memcpy(qprev, sense0 + tail * 3, sizeof qprev);
-    memcpy(vm, sense0 + tail * 3 + 3, sizeof vm);
-  }
-  for (k = 0; k < periods; ++k) {
-    const double *w = W + k * 10;
-    double *y = Y + k * 24;
-    if (Z) {
-      double *z = Z + k * nz;
-      memcpy(z, q, sizeof q);
-      memcpy(z + 3, qd, sizeof qd);
-      memcpy(z + 6, st, sizeof st);
-      memcpy(z + 217, line, sizeof(double) * (size_t)tail * 3);
-      if (filtered) {
-        memcpy(z + 217 + tail * 3, qprev, sizeof qprev);
-        memcpy(z + 217 + tail * 3 + 3, vm, sizeof vm);
-      }
-    }
-    status = paper_arm_x(q, plant + 7, xt);
-    if (status != 0) { *reason = 1; return k; }
-    if (k % vision_every == 0) {
-      for (j = 0; j < 3; ++j) cam[j] = noise ? xt[j] + noise[k * 3 + j] : xt[j];
-    } else {
-      memcpy(cam, line[tail - 1], sizeof cam);
-    }
-    xm = latency > 0 ? line[0] : cam;
-    for (j = 0; j < 3; ++j) {
-      qm[j] = resolution ? resolution[j] * floor(q[j] / resolution[j] + 0.5) : q[j];
-    }
-    if (filtered) {
-      for (j = 0; j < 3; ++j) vm[j] = vel_a * vm[j] + (1 - vel_a) * ((qm[j] - qprev[j]) / h);
-      memcpy(qprev, qm, sizeof qprev);
-    } else {
-      memcpy(vm, qd, sizeof vm);
-    }
-    in[0] = w[0];
-    memcpy(in + 1, qm, sizeof qm);
-    memcpy(in + 4, vm, sizeof vm);
-    memcpy(in + 7, xm, sizeof(double) * 3);
-    memcpy(in + 10, w + 1, sizeof(double) * 9);
-    for (i = 0; i + 1 < tail; ++i) memcpy(line[i], line[i + 1], sizeof cam);
-    memcpy(line[tail - 1], cam, sizeof cam);
     status = paper_arm_ram_paper_step_flat(st, in, gains, tau, diag, &work);
     memcpy(y, tau, sizeof tau);
     memcpy(y + 3, diag, sizeof diag);
@@ -219,7 +219,7 @@ long paper_arm_ch_simulate_sensed(long periods, int substeps, int vision_every, 
                                  const double *state0, const double *gains, const double *plant, const double *q0,
                                  const double *qd0, const double *W, const double *noise, const double *resolution,
                                  double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[3], qd[3], st[13], xt[3], cam[3];
+  double q[3], qd[3], st[20], xt[3], cam[3];
   double line[64][3], qm[3], vm[3], qprev[3];
   double in[19], tau[3], diag[18];
   paper_arm_ch_work work;   /* the step's work memory (PAPER_ARM_CH_WORK_SIZE doubles) */
@@ -236,7 +236,7 @@ long paper_arm_ch_simulate_sensed(long periods, int substeps, int vision_every, 
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 19 + (long)tail * 3 + (filtered ? 6 : 0);
+  nz = 26 + (long)tail * 3 + (filtered ? 6 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -255,10 +255,10 @@ long paper_arm_ch_simulate_sensed(long periods, int substeps, int vision_every, 
       memcpy(z, q, sizeof q);
       memcpy(z + 3, qd, sizeof qd);
       memcpy(z + 6, st, sizeof st);
-      memcpy(z + 19, line, sizeof(double) * (size_t)tail * 3);
+      memcpy(z + 26, line, sizeof(double) * (size_t)tail * 3);
       if (filtered) {
-        memcpy(z + 19 + tail * 3, qprev, sizeof qprev);
-        memcpy(z + 19 + tail * 3 + 3, vm, sizeof vm);
+        memcpy(z + 26 + tail * 3, qprev, sizeof qprev);
+        memcpy(z + 26 + tail * 3 + 3, vm, sizeof vm);
       }
     }
     status = paper_arm_x(q, plant + 7, xt);

@@ -34,7 +34,7 @@ extern "C" {
  * Rows of Z then carry that sensing state after the controller state; Z may be NULL
  * (only Y is written).  _simulate is _simulate_sensed with perfect sensing. */
 
-#define PAPER_ARM_RAM_SIM_NZ 226
+#define PAPER_ARM_RAM_SIM_NZ 232
 #define PAPER_ARM_RAM_SIM_NY 24
 long paper_arm_ram_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                            const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -44,7 +44,7 @@ long paper_arm_ram_simulate_sensed(long periods, int substeps, int vision_every,
                                   const double *qd0, const double *W, const double *noise, const double *resolution,
                                   double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PAPER_ARM_RAM_PAPER_SIM_NZ 220
+#define PAPER_ARM_RAM_PAPER_SIM_NZ 226
 #define PAPER_ARM_RAM_PAPER_SIM_NY 24
 long paper_arm_ram_paper_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                                  const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -54,7 +54,7 @@ long paper_arm_ram_paper_simulate_sensed(long periods, int substeps, int vision_
                                         const double *qd0, const double *W, const double *noise, const double *resolution,
                                         double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PAPER_ARM_CH_SIM_NZ 22
+#define PAPER_ARM_CH_SIM_NZ 29
 #define PAPER_ARM_CH_SIM_NY 24
 long paper_arm_ch_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                           const double *gains, const double *plant, const double *q0, const double *qd0,

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR2_CH_STATE_SIZE doubles) and a work struct (PLANAR2_CH_WORK_SIZE
- * doubles, 680 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 768 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 3840 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -46,12 +46,19 @@ extern "C" {
  *              x1_y: tip y [m]
  *   xd, xd_dot, xd_ddot: desired task values, in the units of x, per s and per s^2.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PLANAR2_CH_OK, PLANAR2_CH_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PLANAR2_CH_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PLANAR2_CH_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PLANAR2_CH_OK 0
@@ -61,16 +68,19 @@ extern "C" {
 
 #define PLANAR2_CH_N 2
 #define PLANAR2_CH_M 2
-#define PLANAR2_CH_STATE_SIZE 7
-#define PLANAR2_CH_GAINS_SIZE 41
+#define PLANAR2_CH_STATE_SIZE 12
+#define PLANAR2_CH_GAINS_SIZE 42
 #define PLANAR2_CH_INPUTS_SIZE 13
 #define PLANAR2_CH_DIAG_SIZE 14
-#define PLANAR2_CH_WORK_SIZE 85
+#define PLANAR2_CH_WORK_SIZE 96
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
   double theta_d[5]; /* estimate of theta_d */
   double theta_k[2]; /* estimate of theta_k */
+  double q_m[2]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[2]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
+  double started; /* 0 before the first step, then 1 */
 } planar2_ch_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -83,13 +93,14 @@ typedef struct {
   double eps; /* singular region size epsilon */
   double Gamma_d[25]; /* constant gain for theta_d (P_d(0)) (5 x 5) */
   double Gamma_k[4]; /* constant gain for theta_k (P_k(0)) (2 x 2) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } planar2_ch_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[2]; /* joint angles [rad] */
-  double qd[2]; /* joint velocities [rad/s] */
+  double qd[2]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[2]; /* measured tasks (vision) */
   double xd[2]; /* desired tasks */
   double xd_dot[2]; /* desired task velocities */
@@ -115,9 +126,9 @@ typedef struct {
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
   double w[1]; /* the kernel's work vector */
-  double prev[7]; /* the state on entry (restored on a non-finite result) */
-  double state[7]; /* planar2_ch_step: the state as a flat vector */
-  double gains[41]; /* planar2_ch_step: the gains as a flat vector */
+  double prev[12]; /* the state on entry (restored on a non-finite result) */
+  double state[12]; /* planar2_ch_step: the state as a flat vector */
+  double gains[42]; /* planar2_ch_step: the gains as a flat vector */
   double inputs[13]; /* planar2_ch_step: the inputs as a flat vector */
   double tau[2]; /* planar2_ch_step: the command */
   double diag[14]; /* planar2_ch_step: the diagnostics as a flat vector */

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR2_RAM_PAPER_STATE_SIZE doubles) and a work struct (PLANAR2_RAM_PAPER_WORK_SIZE
- * doubles, 1784 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 1856 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 4864 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -56,12 +56,19 @@ extern "C" {
  * nu = 0 is allowed (the coupling law without normalization, the paper's form); nu < 0
  * is rejected with PLANAR2_RAM_PAPER_ERR_ARGUMENT.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PLANAR2_RAM_PAPER_OK, PLANAR2_RAM_PAPER_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PLANAR2_RAM_PAPER_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PLANAR2_RAM_PAPER_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PLANAR2_RAM_PAPER_OK 0
@@ -71,11 +78,11 @@ extern "C" {
 
 #define PLANAR2_RAM_PAPER_N 2
 #define PLANAR2_RAM_PAPER_M 2
-#define PLANAR2_RAM_PAPER_STATE_SIZE 78
-#define PLANAR2_RAM_PAPER_GAINS_SIZE 37
+#define PLANAR2_RAM_PAPER_STATE_SIZE 82
+#define PLANAR2_RAM_PAPER_GAINS_SIZE 38
 #define PLANAR2_RAM_PAPER_INPUTS_SIZE 13
 #define PLANAR2_RAM_PAPER_DIAG_SIZE 14
-#define PLANAR2_RAM_PAPER_WORK_SIZE 223
+#define PLANAR2_RAM_PAPER_WORK_SIZE 232
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
@@ -94,6 +101,8 @@ typedef struct {
   double shape[2]; /* transition-shaping offset [N m] */
   double regime; /* per lower level: 1 while its largest lambda_G exceeds Delta, else 0 */
   double started; /* 0 before the first step, then 1 */
+  double q_m[2]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[2]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
 } planar2_ram_paper_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -121,13 +130,14 @@ typedef struct {
   double T_shape; /* transition shaping time constant T [s] */
   double nu; /* coupling-law normalization nu (default law only) */
   double tau_limit[2]; /* actuator torque limits [N m] (larger than any torque: none) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } planar2_ram_paper_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[2]; /* joint angles [rad] */
-  double qd[2]; /* joint velocities [rad/s] */
+  double qd[2]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[2]; /* measured tasks (vision) */
   double xd[2]; /* desired tasks */
   double xd_dot[2]; /* desired task velocities */
@@ -153,9 +163,9 @@ typedef struct {
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
   double w[1]; /* the kernel's work vector */
-  double prev[78]; /* the state on entry (restored on a non-finite result) */
-  double state[78]; /* planar2_ram_paper_step: the state as a flat vector */
-  double gains[37]; /* planar2_ram_paper_step: the gains as a flat vector */
+  double prev[82]; /* the state on entry (restored on a non-finite result) */
+  double state[82]; /* planar2_ram_paper_step: the state as a flat vector */
+  double gains[38]; /* planar2_ram_paper_step: the gains as a flat vector */
   double inputs[13]; /* planar2_ram_paper_step: the inputs as a flat vector */
   double tau[2]; /* planar2_ram_paper_step: the command */
   double diag[14]; /* planar2_ram_paper_step: the diagnostics as a flat vector */

@@ -21,7 +21,7 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
                                 const double *state0, const double *gains, const double *plant, const double *q0,
                                 const double *qd0, const double *W, const double *noise, const double *resolution,
                                 double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[2], qd[2], st[80], xt[2], cam[2];
+  double q[2], qd[2], st[84], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
   planar2_ram_work work;   /* the step's work memory (PLANAR2_RAM_WORK_SIZE doubles) */
@@ -38,7 +38,7 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 84 + (long)tail * 2 + (filtered ? 4 : 0);
+  nz = 88 + (long)tail * 2 + (filtered ? 4 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -57,10 +57,10 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
       memcpy(z, q, sizeof q);
       memcpy(z + 2, qd, sizeof qd);
       memcpy(z + 4, st, sizeof st);
-      memcpy(z + 84, line, sizeof(double) * (size_t)tail * 2);
+      memcpy(z + 88, line, sizeof(double) * (size_t)tail * 2);
       if (filtered) {
-        memcpy(z + 84 + tail * 2, qprev, sizeof qprev);
-        memcpy(z + 84 + tail * 2 + 2, vm, sizeof vm);
+        memcpy(z + 88 + tail * 2, qprev, sizeof qprev);
+        memcpy(z + 88 + tail * 2 + 2, vm, sizeof vm);
       }
     }
     status = planar2_x(q, plant + 5, xt);
@@ -120,7 +120,7 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
                                       const double *state0, const double *gains, const double *plant, const double *q0,
                                       const double *qd0, const double *W, const double *noise, const double *resolution,
                                       double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[2], qd[2], st[78], xt[2], cam[2];
+  double q[2], qd[2], st[82], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
   planar2_ram_paper_work work;   /* the step's work memory (PLANAR2_RAM_PAPER_WORK_SIZE doubles) */
@@ -137,7 +137,7 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 82 + (long)tail * 2 + (filtered ? 4 : 0);
+  nz = 86 + (long)tail * 2 + (filtered ? 4 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -156,10 +156,10 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
       memcpy(z, q, sizeof q);
       memcpy(z + 2, qd, sizeof qd);
       memcpy(z + 4, st, sizeof st);
-      memcpy(z + 82, line, sizeof(double) * (size_t)tail * 2);
+      memcpy(z + 86, line, sizeof(double) * (size_t)tail * 2);
       if (filtered) {
-        memcpy(z + 82 + tail * 2, qprev, sizeof qprev);
-        memcpy(z + 82 + tail * 2 + 2, vm, sizeof vm);
+        memcpy(z + 86 + tail * 2, qprev, sizeof qprev);
+        memcpy(z + 86 + tail * 2 + 2, vm, sizeof vm);
       }
     }
     status = planar2_x(q, plant + 5, xt);
@@ -219,7 +219,7 @@ long planar2_ch_simulate_sensed(long periods, int substeps, int vision_every, in
                                const double *state0, const double *gains, const double *plant, const double *q0,
                                const double *qd0, const double *W, const double *noise, const double *resolution,
                                double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[2], qd[2], st[7], xt[2], cam[2];
+  double q[2], qd[2], st[12], xt[2], cam[2];
   double line[64][2], qm[2], vm[2], qprev[2];
   double in[13], tau[2], diag[14];
   planar2_ch_work work;   /* the step's work memory (PLANAR2_CH_WORK_SIZE doubles) */
@@ -236,7 +236,7 @@ long planar2_ch_simulate_sensed(long periods, int substeps, int vision_every, in
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 11 + (long)tail * 2 + (filtered ? 4 : 0);
+  nz = 16 + (long)tail * 2 + (filtered ? 4 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -255,10 +255,10 @@ long planar2_ch_simulate_sensed(long periods, int substeps, int vision_every, in
       memcpy(z, q, sizeof q);
       memcpy(z + 2, qd, sizeof qd);
       memcpy(z + 4, st, sizeof st);
-      memcpy(z + 11, line, sizeof(double) * (size_t)tail * 2);
+      memcpy(z + 16, line, sizeof(double) * (size_t)tail * 2);
       if (filtered) {
-        memcpy(z + 11 + tail * 2, qprev, sizeof qprev);
-        memcpy(z + 11 + tail * 2 + 2, vm, sizeof vm);
+        memcpy(z + 16 + tail * 2, qprev, sizeof qprev);
+        memcpy(z + 16 + tail * 2 + 2, vm, sizeof vm);
       }
     }
     status = planar2_x(q, plant + 5, xt);

@@ -34,7 +34,7 @@ extern "C" {
  * Rows of Z then carry that sensing state after the controller state; Z may be NULL
  * (only Y is written).  _simulate is _simulate_sensed with perfect sensing. */
 
-#define PLANAR2_RAM_SIM_NZ 86
+#define PLANAR2_RAM_SIM_NZ 90
 #define PLANAR2_RAM_SIM_NY 18
 long planar2_ram_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                          const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -44,7 +44,7 @@ long planar2_ram_simulate_sensed(long periods, int substeps, int vision_every, i
                                 const double *qd0, const double *W, const double *noise, const double *resolution,
                                 double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PLANAR2_RAM_PAPER_SIM_NZ 84
+#define PLANAR2_RAM_PAPER_SIM_NZ 88
 #define PLANAR2_RAM_PAPER_SIM_NY 18
 long planar2_ram_paper_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                                const double *gains, const double *plant, const double *q0, const double *qd0,
@@ -54,7 +54,7 @@ long planar2_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
                                       const double *qd0, const double *W, const double *noise, const double *resolution,
                                       double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason);
 
-#define PLANAR2_CH_SIM_NZ 13
+#define PLANAR2_CH_SIM_NZ 18
 #define PLANAR2_CH_SIM_NY 18
 long planar2_ch_simulate(long periods, int substeps, int vision_every, double tau_max, const double *state0,
                         const double *gains, const double *plant, const double *q0, const double *qd0,

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR4_CH_STATE_SIZE doubles) and a work struct (PLANAR4_CH_WORK_SIZE
- * doubles, 2864 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 3016 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 5120 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -47,12 +47,19 @@ extern "C" {
  *              x2: squared distance joint3 -> tip [m^2]
  *   xd, xd_dot, xd_ddot: desired task values, in the units of x, per s and per s^2.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PLANAR4_CH_OK, PLANAR4_CH_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PLANAR4_CH_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PLANAR4_CH_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PLANAR4_CH_OK 0
@@ -62,16 +69,19 @@ extern "C" {
 
 #define PLANAR4_CH_N 4
 #define PLANAR4_CH_M 3
-#define PLANAR4_CH_STATE_SIZE 21
-#define PLANAR4_CH_GAINS_SIZE 269
+#define PLANAR4_CH_STATE_SIZE 30
+#define PLANAR4_CH_GAINS_SIZE 270
 #define PLANAR4_CH_INPUTS_SIZE 21
 #define PLANAR4_CH_DIAG_SIZE 21
-#define PLANAR4_CH_WORK_SIZE 358
+#define PLANAR4_CH_WORK_SIZE 377
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
   double theta_d[14]; /* estimate of theta_d */
   double theta_k[7]; /* estimate of theta_k */
+  double q_m[4]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[4]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
+  double started; /* 0 before the first step, then 1 */
 } planar4_ch_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -84,13 +94,14 @@ typedef struct {
   double eps; /* singular region size epsilon */
   double Gamma_d[196]; /* constant gain for theta_d (P_d(0)) (14 x 14) */
   double Gamma_k[49]; /* constant gain for theta_k (P_k(0)) (7 x 7) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } planar4_ch_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[4]; /* joint angles [rad] */
-  double qd[4]; /* joint velocities [rad/s] */
+  double qd[4]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[3]; /* measured tasks (vision) */
   double xd[3]; /* desired tasks */
   double xd_dot[3]; /* desired task velocities */
@@ -116,9 +127,9 @@ typedef struct {
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
   double w[1]; /* the kernel's work vector */
-  double prev[21]; /* the state on entry (restored on a non-finite result) */
-  double state[21]; /* planar4_ch_step: the state as a flat vector */
-  double gains[269]; /* planar4_ch_step: the gains as a flat vector */
+  double prev[30]; /* the state on entry (restored on a non-finite result) */
+  double state[30]; /* planar4_ch_step: the state as a flat vector */
+  double gains[270]; /* planar4_ch_step: the gains as a flat vector */
   double inputs[21]; /* planar4_ch_step: the inputs as a flat vector */
   double tau[4]; /* planar4_ch_step: the command */
   double diag[21]; /* planar4_ch_step: the diagnostics as a flat vector */

@@ -34,7 +34,7 @@
 #endif
 
 static casadi_real ramgen_sq(casadi_real x) { return x*x; }
-static const casadi_real ramgen_zeros[380];
+static const casadi_real ramgen_zeros[381];
 
 static void casadi_mtimes_dense_11x11x2_yt(const casadi_real* RAMGEN_RESTRICT x, const casadi_real* RAMGEN_RESTRICT y,
     casadi_real* RAMGEN_RESTRICT z) {
@@ -3056,18 +3056,18 @@ static RAMGEN_NOINLINE int ramgen_f3(const casadi_real** arg, casadi_real** res,
   return 0;
 }
 
-/* planar5_ch_step_kernel: state[26], inputs[27], gains[380] -> state_next[26], tau[5], diag[30] */
+/* planar5_ch_step_kernel: state[37], inputs[27], gains[381] -> state_next[37], tau[5], diag[30] */
 int planar5_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   const casadi_real **arg1 = arg + 3;
   casadi_real **res1 = res + 3;
   casadi_int i, j;
-  casadi_real *w4 = w + 0, *w5 = w + 15, *w8 = w + 90, *w10 = w + 95, *w11 = w + 106, *w13 = w + 110, *w14 = w + 114, *w18 = w + 124, *w19 = w + 135, *w20 = w + 157;
-  casadi_real *w22 = w + 179, *w23 = w + 184, *w24 = w + 189, *w25 = w + 233, *w26 = w + 255, *w27 = w + 277, *w28 = w + 281, *w29 = w + 285, *w30 = w + 287, *w31 = w + 292;
-  casadi_real *w32 = w + 312, *w33 = w + 314, *w34 = w + 316, *w35 = w + 318, *w36 = w + 320, *w37 = w + 340, *w38 = w + 351, *w39 = w + 356, *w40 = w + 361, *w41 = w + 436;
-  casadi_real *w42 = w + 511, *w43 = w + 521, *w44 = w + 531;
-  casadi_real w3, w16, w17;
-  const casadi_real *r0, *r1, *r2, *r6, *r7, *r8, *r9, *r10, *r11, *r12;
-  const casadi_real *r13, *r15, *r21, *r27, *r45;
+  casadi_real *w4 = w + 0, *w5 = w + 15, *w8 = w + 90, *w13 = w + 95, *w14 = w + 100, *w15 = w + 105, *w16 = w + 110, *w17 = w + 115, *w18 = w + 126, *w20 = w + 130;
+  casadi_real *w21 = w + 134, *w23 = w + 144, *w24 = w + 155, *w25 = w + 177, *w27 = w + 199, *w28 = w + 243, *w29 = w + 265, *w30 = w + 287, *w31 = w + 291, *w32 = w + 295;
+  casadi_real *w33 = w + 297, *w34 = w + 317, *w35 = w + 319, *w36 = w + 321, *w37 = w + 323, *w38 = w + 325, *w39 = w + 345, *w40 = w + 356, *w41 = w + 361, *w42 = w + 366;
+  casadi_real *w43 = w + 441, *w44 = w + 516, *w45 = w + 526, *w46 = w + 536;
+  casadi_real w3, w9, w10, w11, w12;
+  const casadi_real *r0, *r1, *r2, *r6, *r7, *r8, *r13, *r15, *r16, *r17;
+  const casadi_real *r18, *r19, *r20, *r22, *r26, *r30, *r47;
   r0 = arg[0] ? arg[0] + 0 : ramgen_zeros;
   r1 = r0 + 0;
   r2 = arg[2] ? arg[2] + 0 : ramgen_zeros;
@@ -3077,114 +3077,151 @@ int planar5_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_in
   r6 = r2 + 34;
   r7 = arg[1] ? arg[1] + 0 : ramgen_zeros;
   r8 = r7 + 1;
-  r9 = r7 + 6;
-  r10 = r0 + 15;
-  r11 = r7 + 11;
-  r12 = r7 + 15;
-  r13 = r7 + 19;
-  for (i = 0; i < 10; ++i) w14[i] = 0.0;
-  r15 = r7 + 23;
-  w16 = -2.0;
-  w17 = r2[1];
-  w16 = (w16*w17);
-  for (i = 0; i < 11; ++i) w18[i] = 0.0;
-  for (i = 0; i < 22; ++i) w19[i] = 0.0;
-  for (i = 0; i < 22; ++i) w20[i] = 0.0;
-  r21 = r2 + 259;
-  for (i = 0; i < 5; ++i) w22[i] = cos(r8[i]);
-  for (i = 0; i < 5; ++i) w23[i] = sin(r8[i]);
+  w9 = 0.0;
+  w10 = r2[380];
+  w9 = (w9<w10);
+  w11 = -6.283185307179586;
+  w11 = (w11*w10);
+  w11 = (w11*w3);
+  w11 = exp(w11);
+  w10 = r0[36];
+  w12 = 0.5;
+  w10 = (w10<w12);
+  r13 = r7 + 6;
+  for (i = 0; i < 5; ++i) w14[i] = (w10?r13[i]:0);
+  w12 = (!w10);
+  r15 = r0 + 31;
+  for (i = 0; i < 5; ++i) w15[i] = (w12?r15[i]:0);
+  for (i = 0; i < 5; ++i) w14[i] = (w14[i]+w15[i]);
+  for (i = 0; i < 5; ++i) w14[i] = (w11*w14[i]);
+  w12 = 1.0;
+  w12 = (w12-w11);
+  for (i = 0; i < 5; ++i) w15[i] = (w3*r13[i]);
+  for (i = 0; i < 5; ++i) w15[i] = (r8[i]-w15[i]);
+  for (i = 0; i < 5; ++i) w15[i] = (w10?w15[i]:0);
+  w10 = (!w10);
+  r16 = r0 + 26;
+  for (i = 0; i < 5; ++i) w16[i] = (w10?r16[i]:0);
+  for (i = 0; i < 5; ++i) w15[i] = (w15[i]+w16[i]);
+  for (i = 0; i < 5; ++i) w15[i] = (r8[i]-w15[i]);
+  for (i = 0; i < 5; ++i) w15[i] = (w15[i]/w3);
+  for (i = 0; i < 5; ++i) w15[i] = (w12*w15[i]);
+  for (i = 0; i < 5; ++i) w14[i] = (w14[i]+w15[i]);
+  for (i = 0; i < 5; ++i) w14[i] = (w9?w14[i]:0);
+  w9 = (!w9);
+  for (i = 0; i < 5; ++i) w13[i] = (w9?r13[i]:0);
+  for (i = 0; i < 5; ++i) w14[i] = (w14[i]+w13[i]);
+  r17 = r0 + 15;
+  r18 = r7 + 11;
+  r19 = r7 + 15;
+  r20 = r7 + 19;
+  for (i = 0; i < 10; ++i) w21[i] = 0.0;
+  r22 = r7 + 23;
+  w9 = -2.0;
+  w12 = r2[1];
+  w9 = (w9*w12);
+  for (i = 0; i < 11; ++i) w23[i] = 0.0;
+  for (i = 0; i < 22; ++i) w24[i] = 0.0;
+  for (i = 0; i < 22; ++i) w25[i] = 0.0;
+  r26 = r2 + 259;
+  for (i = 0; i < 5; ++i) w13[i] = cos(r8[i]);
+  for (i = 0; i < 5; ++i) w15[i] = sin(r8[i]);
   arg1[0] = r8;
-  arg1[1] = r9;
-  arg1[2] = w22;
-  arg1[3] = w23;
-  res1[0] = w24;
+  arg1[1] = w14;
+  arg1[2] = w13;
+  arg1[3] = w15;
+  res1[0] = w27;
   if (ramgen_f1(arg1, res1, iw, w, 0)) return 1;
-  for (j = 0; j < 11; ++j) for (i = 0; i < 2; ++i) w25[0 + j * 2 + i] = w24[0 + j * 4 + i * 1];
-  casadi_mtimes_dense_11x11x2_yt(r21, w25, w20);
-  r27 = r2 + 27;
-  casadi_mtimes_dense_11x2x2(w20, r27, w19);
-  for (i = 0; i < 4; ++i) w28[i] = (r12[i]-r11[i]);
-  for (i = 0; i < 2; ++i) w29[0 + i] = w28[0 + i * 1];
-  casadi_mtimes_dense_11x2x1(w19, w29, w18);
-  for (i = 0; i < 11; ++i) w18[i] = (w16*w18[i]);
+  for (j = 0; j < 11; ++j) for (i = 0; i < 2; ++i) w28[0 + j * 2 + i] = w27[0 + j * 4 + i * 1];
+  casadi_mtimes_dense_11x11x2_yt(r26, w28, w25);
+  r30 = r2 + 27;
+  casadi_mtimes_dense_11x2x2(w25, r30, w24);
+  for (i = 0; i < 4; ++i) w31[i] = (r19[i]-r18[i]);
+  for (i = 0; i < 2; ++i) w32[0 + i] = w31[0 + i * 1];
+  casadi_mtimes_dense_11x2x1(w24, w32, w23);
+  for (i = 0; i < 11; ++i) w23[i] = (w9*w23[i]);
   arg1[0] = r8;
-  arg1[1] = r10;
-  arg1[2] = r11;
-  arg1[3] = r12;
-  arg1[4] = r13;
-  arg1[5] = w14;
+  arg1[1] = r17;
+  arg1[2] = r18;
+  arg1[3] = r19;
+  arg1[4] = r20;
+  arg1[5] = w21;
   arg1[6] = r2;
-  arg1[7] = r9;
-  arg1[8] = r15;
-  arg1[9] = w18;
-  arg1[10] = w22;
-  arg1[11] = w23;
-  res1[0] = w30;
-  res1[1] = w31;
-  res1[2] = w29;
-  res1[3] = w32;
-  res1[4] = w33;
-  res1[5] = w34;
-  res1[6] = w35;
+  arg1[7] = w14;
+  arg1[8] = r22;
+  arg1[9] = w23;
+  arg1[10] = w13;
+  arg1[11] = w15;
+  res1[0] = w16;
+  res1[1] = w33;
+  res1[2] = w32;
+  res1[3] = w34;
+  res1[4] = w35;
+  res1[5] = w36;
+  res1[6] = w37;
   res1[7] = 0;
-  res1[8] = w36;
-  res1[9] = w37;
-  res1[10] = w38;
+  res1[8] = w38;
+  res1[9] = w39;
+  res1[10] = w40;
   if (ramgen_f2(arg1, res1, iw, w, 0)) return 1;
-  for (i = 0; i < 5; ++i) w39[i] = 0.0;
-  for (i = 0; i < 4; ++i) w11[i] = 0.0;
-  casadi_mtimes_dense_4x5x1(w36, r9, w11);
-  casadi_mtimes_dense_5x4x1(w31, w11, w39);
-  for (i = 0; i < 5; ++i) w38[i] = (w38[i]+w39[i]);
+  for (i = 0; i < 5; ++i) w41[i] = 0.0;
+  for (i = 0; i < 4; ++i) w18[i] = 0.0;
+  casadi_mtimes_dense_4x5x1(w38, w14, w18);
+  casadi_mtimes_dense_5x4x1(w33, w18, w41);
+  for (i = 0; i < 5; ++i) w40[i] = (w40[i]+w41[i]);
   arg1[0] = r8;
-  arg1[1] = r9;
-  arg1[2] = w30;
-  arg1[3] = w38;
-  arg1[4] = w22;
-  arg1[5] = w23;
-  res1[0] = w40;
+  arg1[1] = w14;
+  arg1[2] = w16;
+  arg1[3] = w40;
+  arg1[4] = w13;
+  arg1[5] = w15;
+  res1[0] = w42;
   if (ramgen_f3(arg1, res1, iw, w, 0)) return 1;
-  casadi_mtimes_dense_15x15x5_yt(r6, w40, w5);
-  for (i = 0; i < 5; ++i) w8[i] = (w30[i]-r9[i]);
-  casadi_mtimes_dense_15x5x1(w5, w8, w4);
+  casadi_mtimes_dense_15x15x5_yt(r6, w42, w5);
+  for (i = 0; i < 5; ++i) w40[i] = (w16[i]-w14[i]);
+  casadi_mtimes_dense_15x5x1(w5, w40, w4);
   for (i = 0; i < 15; ++i) w4[i] = (w3*w4[i]);
   for (i = 0; i < 15; ++i) w4[i] = (r1[i]+w4[i]);
   if (res[0]) for (i = 0; i < 15; ++i) (res[0] + 0)[i] = (w4)[i];
-  for (i = 0; i < 11; ++i) w37[i] = (w3*w37[i]);
-  for (i = 0; i < 11; ++i) w10[i] = (r10[i]+w37[i]);
-  if (res[0]) for (i = 0; i < 11; ++i) (res[0] + 15)[i] = (w10)[i];
-  for (i = 0; i < 5; ++i) w38[i] = 0.0;
-  casadi_mtimes_dense_5x15x1(w40, r1, w38);
-  for (i = 0; i < 5; ++i) w22[i] = 0.0;
-  for (i = 0; i < 10; ++i) w14[i] = 0.0;
-  for (j = 0; j < 5; ++j) for (i = 0; i < 2; ++i) w42[0 + j * 2 + i] = w36[0 + j * 4 + i * 1];
-  for (j = 0; j < 2; ++j) for (i = 0; i < 5; ++i) w43[0 + j * 5 + i] = w42[0 + j * 1 + i * 2];
-  casadi_mtimes_dense_5x2x2(w43, r27, w14);
-  for (i = 0; i < 4; ++i) w27[i] = (w17*w28[i]);
-  for (i = 0; i < 4; ++i) w13[i] = (r13[i]+w27[i]);
-  for (i = 0; i < 4; ++i) w27[i] = 0.0;
-  casadi_mtimes_dense_4x5x1(w36, r9, w27);
-  for (i = 0; i < 4; ++i) w13[i] = (w13[i]-w27[i]);
-  for (i = 0; i < 2; ++i) w44[0 + i] = w13[0 + i * 1];
-  casadi_mtimes_dense_5x2x1(w14, w44, w22);
-  for (i = 0; i < 5; ++i) w38[i] = (w38[i]+w22[i]);
-  for (i = 0; i < 5; ++i) w22[i] = 0.0;
-  r45 = r2 + 2;
-  casadi_mtimes_dense_5x5x1(r45, w8, w22);
-  for (i = 0; i < 5; ++i) w38[i] = (w38[i]+w22[i]);
-  if (res[1]) for (i = 0; i < 5; ++i) (res[1] + 0)[i] = (w38)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 0)[i] = (w29)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 2)[i] = (w32)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 4)[i] = (w33)[i];
-  if (res[2]) for (i = 0; i < 4; ++i) (res[2] + 6)[i] = (w28)[i];
-  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 10)[i] = (w8)[i];
-  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 15)[i] = (w38)[i];
-  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 20)[i] = (w30)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 25)[i] = (w34)[i];
-  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 27)[i] = (w35)[i];
-  w17 = 0.0;
-  if (res[2]) res[2][29] = w17;
-  (void)arg; (void)res; (void)iw; (void)w; (void)mem; (void)i; (void)j; (void)w4; (void)w5; (void)w8; (void)w10; (void)w11; (void)w13; (void)w14; (void)w18; (void)w19; (void)w20; (void)w22; (void)w23; (void)w24; (void)w25; (void)w26; (void)w27; (void)w28; (void)w29; (void)w30; (void)w31; (void)w32; (void)w33; (void)w34; (void)w35; (void)w36; (void)w37; (void)w38; (void)w39; (void)w40; (void)w41; (void)w42; (void)w43; (void)w44; (void)r0; (void)r1; (void)r2; (void)r6; (void)r7; (void)r8; (void)r9; (void)r10; (void)r11; (void)r12; (void)r13; (void)r15; (void)r21; (void)r27; (void)r45; (void)w3; (void)w16; (void)w17;
+  for (i = 0; i < 11; ++i) w39[i] = (w3*w39[i]);
+  for (i = 0; i < 11; ++i) w17[i] = (r17[i]+w39[i]);
+  if (res[0]) for (i = 0; i < 11; ++i) (res[0] + 15)[i] = (w17)[i];
+  if (res[0]) for (i = 0; i < 5; ++i) (res[0] + 26)[i] = (r8)[i];
+  if (res[0]) for (i = 0; i < 5; ++i) (res[0] + 31)[i] = (w14)[i];
+  w3 = 1.0;
+  if (res[0]) res[0][36] = w3;
+  for (i = 0; i < 5; ++i) w8[i] = 0.0;
+  casadi_mtimes_dense_5x15x1(w42, r1, w8);
+  for (i = 0; i < 5; ++i) w13[i] = 0.0;
+  for (i = 0; i < 10; ++i) w21[i] = 0.0;
+  for (j = 0; j < 5; ++j) for (i = 0; i < 2; ++i) w44[0 + j * 2 + i] = w38[0 + j * 4 + i * 1];
+  for (j = 0; j < 2; ++j) for (i = 0; i < 5; ++i) w45[0 + j * 5 + i] = w44[0 + j * 1 + i * 2];
+  casadi_mtimes_dense_5x2x2(w45, r30, w21);
+  for (i = 0; i < 4; ++i) w30[i] = (w12*w31[i]);
+  for (i = 0; i < 4; ++i) w20[i] = (r20[i]+w30[i]);
+  for (i = 0; i < 4; ++i) w30[i] = 0.0;
+  casadi_mtimes_dense_4x5x1(w38, w14, w30);
+  for (i = 0; i < 4; ++i) w20[i] = (w20[i]-w30[i]);
+  for (i = 0; i < 2; ++i) w46[0 + i] = w20[0 + i * 1];
+  casadi_mtimes_dense_5x2x1(w21, w46, w13);
+  for (i = 0; i < 5; ++i) w8[i] = (w8[i]+w13[i]);
+  for (i = 0; i < 5; ++i) w13[i] = 0.0;
+  r47 = r2 + 2;
+  casadi_mtimes_dense_5x5x1(r47, w40, w13);
+  for (i = 0; i < 5; ++i) w8[i] = (w8[i]+w13[i]);
+  if (res[1]) for (i = 0; i < 5; ++i) (res[1] + 0)[i] = (w8)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 0)[i] = (w32)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 2)[i] = (w34)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 4)[i] = (w35)[i];
+  if (res[2]) for (i = 0; i < 4; ++i) (res[2] + 6)[i] = (w31)[i];
+  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 10)[i] = (w40)[i];
+  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 15)[i] = (w8)[i];
+  if (res[2]) for (i = 0; i < 5; ++i) (res[2] + 20)[i] = (w16)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 25)[i] = (w36)[i];
+  if (res[2]) for (i = 0; i < 2; ++i) (res[2] + 27)[i] = (w37)[i];
+  w12 = 0.0;
+  if (res[2]) res[2][29] = w12;
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem; (void)i; (void)j; (void)w4; (void)w5; (void)w8; (void)w13; (void)w14; (void)w15; (void)w16; (void)w17; (void)w18; (void)w20; (void)w21; (void)w23; (void)w24; (void)w25; (void)w27; (void)w28; (void)w29; (void)w30; (void)w31; (void)w32; (void)w33; (void)w34; (void)w35; (void)w36; (void)w37; (void)w38; (void)w39; (void)w40; (void)w41; (void)w42; (void)w43; (void)w44; (void)w45; (void)w46; (void)r0; (void)r1; (void)r2; (void)r6; (void)r7; (void)r8; (void)r13; (void)r15; (void)r16; (void)r17; (void)r18; (void)r19; (void)r20; (void)r22; (void)r26; (void)r30; (void)r47; (void)w3; (void)w9; (void)w10; (void)w11; (void)w12;
   return 0;
 }
 
@@ -3192,8 +3229,8 @@ int planar5_ch_step_kernel(const casadi_real** arg, casadi_real** res, casadi_in
 /* ---- Checked entry points ---- */
 
 /* The structs are plain arrays of doubles in layout order. */
-typedef char planar5_ch_state_is_flat[(sizeof(planar5_ch_state) == 26 * sizeof(double)) ? 1 : -1];
-typedef char planar5_ch_gains_is_flat[(sizeof(planar5_ch_gains) == 380 * sizeof(double)) ? 1 : -1];
+typedef char planar5_ch_state_is_flat[(sizeof(planar5_ch_state) == 37 * sizeof(double)) ? 1 : -1];
+typedef char planar5_ch_gains_is_flat[(sizeof(planar5_ch_gains) == 381 * sizeof(double)) ? 1 : -1];
 
 /* Finite test on the bit pattern (exponent all ones = NaN or Inf), so that it holds
  * under -ffast-math / -ffinite-math-only too: (u & EXP) + 2^52 carries into the sign bit
@@ -3259,8 +3296,8 @@ int planar5_ch_step_flat(double *state, const double *inputs, const double *gain
   prev = work->prev;
   for (k = 0; k < 5; ++k) tau[k] = 0.0;
   for (k = 0; k < 30; ++k) diag[k] = 0.0;
-  if (!planar5_ch_finite(inputs, 27) || !planar5_ch_finite(gains, 380) ||
-      !planar5_ch_finite_copy(state, prev, 26)) {
+  if (!planar5_ch_finite(inputs, 27) || !planar5_ch_finite(gains, 381) ||
+      !planar5_ch_finite_copy(state, prev, 37)) {
     return PLANAR5_CH_ERR_NONFINITE_INPUT;
   }
   if (!(gains[0] > 0.0) ||
@@ -3270,6 +3307,7 @@ int planar5_ch_step_flat(double *state, const double *inputs, const double *gain
       !(gains[33] > 0.0)) {
     return PLANAR5_CH_ERR_ARGUMENT;  /* a scalar gain that must be positive is not */
   }
+  if (!(gains[380] >= 0.0)) return PLANAR5_CH_ERR_ARGUMENT;  /* nu, f_v >= 0 (0: the unnormalized law; the qd input) */
   for (k = 0; k < 15; ++k) arg[k] = 0;
   for (k = 0; k < 14; ++k) res[k] = 0;
   arg[0] = prev;
@@ -3278,9 +3316,9 @@ int planar5_ch_step_flat(double *state, const double *inputs, const double *gain
   res[0] = state;
   res[1] = tau;
   res[2] = diag;
-  if (planar5_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar5_ch_finite(state, 26) ||
+  if (planar5_ch_step_kernel(arg, res, iw, work->w, 0) != 0 || !planar5_ch_finite(state, 37) ||
       !planar5_ch_finite(tau, 5) || !planar5_ch_finite(diag, 30)) {
-    memcpy(state, prev, sizeof(double) * 26);   /* the state as it was */
+    memcpy(state, prev, sizeof(double) * 37);   /* the state as it was */
     for (k = 0; k < 5; ++k) tau[k] = 0.0;
     for (k = 0; k < 30; ++k) diag[k] = 0.0;
     return PLANAR5_CH_ERR_NONFINITE_RESULT;
@@ -3300,6 +3338,9 @@ int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar
   diag = work->diag;
   memcpy(zs + 0, s->theta_d, sizeof(double) * 15);
   memcpy(zs + 15, s->theta_k, sizeof(double) * 11);
+  memcpy(zs + 26, s->q_m, sizeof(double) * 5);
+  memcpy(zs + 31, s->v_q, sizeof(double) * 5);
+  zs[36] = s->started;
 
   zg[0] = g->h;
   zg[1] = g->alpha;
@@ -3310,6 +3351,7 @@ int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar
   zg[33] = g->sigma_r;
   memcpy(zg + 34, g->Gamma_d, sizeof(double) * 225);
   memcpy(zg + 259, g->Gamma_k, sizeof(double) * 121);
+  zg[380] = g->f_v;
 
   zi[0] = in->t;
   memcpy(zi + 1, in->q, sizeof(double) * 5);
@@ -3334,6 +3376,9 @@ int planar5_ch_step(planar5_ch_state *s, const planar5_ch_gains *g, const planar
   if (status == PLANAR5_CH_OK) {
   memcpy(s->theta_d, zs + 0, sizeof(double) * 15);
     memcpy(s->theta_k, zs + 15, sizeof(double) * 11);
+    memcpy(s->q_m, zs + 26, sizeof(double) * 5);
+    memcpy(s->v_q, zs + 31, sizeof(double) * 5);
+    s->started = zs[36];
 
   }
   return status;

@@ -31,7 +31,7 @@ extern "C" {
  * C99, math.h and string.h only.
  *
  * Memory: the state (PLANAR5_CH_STATE_SIZE doubles) and a work struct (PLANAR5_CH_WORK_SIZE
- * doubles, 16432 bytes) are the caller's; the work holds nothing from one call
+ * doubles, 16728 bytes) are the caller's; the work holds nothing from one call
  * to the next (one work may serve every controller that one thread steps in turn; two
  * threads stepping at once need two).  Stack use of one step: at most 5376 bytes
  * (the kernel's scalars, plus 1 kB for frames and spills; gcc's -fstack-usage of step +
@@ -48,12 +48,19 @@ extern "C" {
  *              x3: angle of joint5 [rad]
  *   xd, xd_dot, xd_ddot: desired task values, in the units of x, per s and per s^2.
  *
+ * Joint velocity: with g.f_v = 0 the step uses inputs.qd; with g.f_v > 0 [Hz] it estimates
+ * it from the q inputs, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1)) / h, a = exp(-2 pi f_v h)
+ * (a first-order low-pass of the backward difference, exactly discretized; state.q_m and
+ * state.v_q hold q_(k-1) and v_(k-1)), and reads inputs.qd at the first step only (v_0, with
+ * q_(-1) = q_0 - h qd).  For encoders: f_v a few times the loop's bandwidth, below the rate.
+ *
+
  * Status codes: PLANAR5_CH_OK, PLANAR5_CH_ERR_NONFINITE_INPUT (NaN/Inf in the inputs or gains:
  * nothing is computed, the state is left exactly as it was, the outputs are zeroed, so
  * tau = 0), PLANAR5_CH_ERR_NONFINITE_RESULT (the law produced a NaN/Inf, e.g. an exactly
  * singular primary Jacobian: same handling), PLANAR5_CH_ERR_ARGUMENT (a NULL pointer, a scalar
- * gain that must be positive and is not (all but nu, which must be >= 0), or lambda h >= 1 for a
- * BGF gain).
+ * gain that must be positive and is not (all but nu and f_v, which must be >= 0), or lambda h >= 1
+ * for a BGF gain).
  */
 
 #define PLANAR5_CH_OK 0
@@ -63,16 +70,19 @@ extern "C" {
 
 #define PLANAR5_CH_N 5
 #define PLANAR5_CH_M 4
-#define PLANAR5_CH_STATE_SIZE 26
-#define PLANAR5_CH_GAINS_SIZE 380
+#define PLANAR5_CH_STATE_SIZE 37
+#define PLANAR5_CH_GAINS_SIZE 381
 #define PLANAR5_CH_INPUTS_SIZE 27
 #define PLANAR5_CH_DIAG_SIZE 30
-#define PLANAR5_CH_WORK_SIZE 2054
+#define PLANAR5_CH_WORK_SIZE 2091
 
 /* Controller state (all fields double; matrices column-major) */
 typedef struct {
   double theta_d[15]; /* estimate of theta_d */
   double theta_k[11]; /* estimate of theta_k */
+  double q_m[5]; /* previous joint-angle input [rad] (the velocity estimator, f_v > 0) */
+  double v_q[5]; /* joint velocity the step used [rad/s] (the velocity estimator's state) */
+  double started; /* 0 before the first step, then 1 */
 } planar5_ch_state;
 
 /* Gains and the control period (all fields double; matrices column-major) */
@@ -86,13 +96,14 @@ typedef struct {
   double sigma_r; /* rank threshold of the stacked null-space projectors (levels 3 and below; below eps) */
   double Gamma_d[225]; /* constant gain for theta_d (P_d(0)) (15 x 15) */
   double Gamma_k[121]; /* constant gain for theta_k (P_k(0)) (11 x 11) */
+  double f_v; /* cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; > 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at the first step only) */
 } planar5_ch_gains;
 
 /* Inputs of one period (all fields double; matrices column-major) */
 typedef struct {
   double t; /* time [s] */
   double q[5]; /* joint angles [rad] */
-  double qd[5]; /* joint velocities [rad/s] */
+  double qd[5]; /* joint velocities [rad/s] (with gains.f_v > 0: read at the first step only) */
   double x[4]; /* measured tasks (vision) */
   double xd[4]; /* desired tasks */
   double xd_dot[4]; /* desired task velocities */
@@ -117,10 +128,10 @@ typedef struct {
 /* Work memory of one step (all fields double), the caller's: static, global or on a
  * thread's stack as the caller chooses.  Nothing in it carries from one call to the next. */
 typedef struct {
-  double w[1560]; /* the kernel's work vector */
-  double prev[26]; /* the state on entry (restored on a non-finite result) */
-  double state[26]; /* planar5_ch_step: the state as a flat vector */
-  double gains[380]; /* planar5_ch_step: the gains as a flat vector */
+  double w[1574]; /* the kernel's work vector */
+  double prev[37]; /* the state on entry (restored on a non-finite result) */
+  double state[37]; /* planar5_ch_step: the state as a flat vector */
+  double gains[381]; /* planar5_ch_step: the gains as a flat vector */
   double inputs[27]; /* planar5_ch_step: the inputs as a flat vector */
   double tau[5]; /* planar5_ch_step: the command */
   double diag[30]; /* planar5_ch_step: the diagnostics as a flat vector */

@@ -64,6 +64,7 @@ static inline void planar5_ram_gains_default(planar5_ram_gains *g) {
   g->v_max = 2.5;
   g->T_v = 0.05;
   g->e_max = 0.05;
+  g->f_v = 0.0;
 }
 
 static inline int planar5_ram_init_default(planar5_ram_state *s) {
@@ -111,6 +112,7 @@ static inline void planar5_ram_paper_gains_default(planar5_ram_paper_gains *g) {
   g->nu = 5e-05;
   static const double tau_limit[5] = {1e+300, 1e+300, 1e+300, 1e+300, 1e+300};
   memcpy(g->tau_limit, tau_limit, sizeof tau_limit);
+  g->f_v = 0.0;
 }
 
 static inline int planar5_ram_paper_init_default(planar5_ram_paper_state *s) {
@@ -140,6 +142,7 @@ static inline void planar5_ch_gains_default(planar5_ch_gains *g) {
   memcpy(g->Gamma_d, Gamma_d, sizeof Gamma_d);
   static const double Gamma_k[121] = {1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5};
   memcpy(g->Gamma_k, Gamma_k, sizeof Gamma_k);
+  g->f_v = 0.0;
 }
 
 static inline int planar5_ch_init_default(planar5_ch_state *s) {

@@ -21,7 +21,7 @@ long planar5_ram_simulate_sensed(long periods, int substeps, int vision_every, i
                                 const double *state0, const double *gains, const double *plant, const double *q0,
                                 const double *qd0, const double *W, const double *noise, const double *resolution,
                                 double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[5], qd[5], st[773], xt[4], cam[4];
+  double q[5], qd[5], st[783], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
   planar5_ram_work work;   /* the step's work memory (PLANAR5_RAM_WORK_SIZE doubles) */
@@ -38,7 +38,7 @@ long planar5_ram_simulate_sensed(long periods, int substeps, int vision_every, i
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 783 + (long)tail * 4 + (filtered ? 10 : 0);
+  nz = 793 + (long)tail * 4 + (filtered ? 10 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -57,10 +57,10 @@ long planar5_ram_simulate_sensed(long periods, int substeps, int vision_every, i
       memcpy(z, q, sizeof q);
       memcpy(z + 5, qd, sizeof qd);
       memcpy(z + 10, st, sizeof st);
-      memcpy(z + 783, line, sizeof(double) * (size_t)tail * 4);
+      memcpy(z + 793, line, sizeof(double) * (size_t)tail * 4);
       if (filtered) {
-        memcpy(z + 783 + tail * 4, qprev, sizeof qprev);
-        memcpy(z + 783 + tail * 4 + 5, vm, sizeof vm);
+        memcpy(z + 793 + tail * 4, qprev, sizeof qprev);
+        memcpy(z + 793 + tail * 4 + 5, vm, sizeof vm);
       }
     }
     status = planar5_x(q, plant + 15, xt);
@@ -120,7 +120,7 @@ long planar5_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
                                       const double *state0, const double *gains, const double *plant, const double *q0,
                                       const double *qd0, const double *W, const double *noise, const double *resolution,
                                       double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[5], qd[5], st[758], xt[4], cam[4];
+  double q[5], qd[5], st[768], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
   planar5_ram_paper_work work;   /* the step's work memory (PLANAR5_RAM_PAPER_WORK_SIZE doubles) */
@@ -137,7 +137,7 @@ long planar5_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 768 + (long)tail * 4 + (filtered ? 10 : 0);
+  nz = 778 + (long)tail * 4 + (filtered ? 10 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -156,10 +156,10 @@ long planar5_ram_paper_simulate_sensed(long periods, int substeps, int vision_ev
       memcpy(z, q, sizeof q);
       memcpy(z + 5, qd, sizeof qd);
       memcpy(z + 10, st, sizeof st);
-      memcpy(z + 768, line, sizeof(double) * (size_t)tail * 4);
+      memcpy(z + 778, line, sizeof(double) * (size_t)tail * 4);
       if (filtered) {
-        memcpy(z + 768 + tail * 4, qprev, sizeof qprev);
-        memcpy(z + 768 + tail * 4 + 5, vm, sizeof vm);
+        memcpy(z + 778 + tail * 4, qprev, sizeof qprev);
+        memcpy(z + 778 + tail * 4 + 5, vm, sizeof vm);
       }
     }
     status = planar5_x(q, plant + 15, xt);
@@ -219,7 +219,7 @@ long planar5_ch_simulate_sensed(long periods, int substeps, int vision_every, in
                                const double *state0, const double *gains, const double *plant, const double *q0,
                                const double *qd0, const double *W, const double *noise, const double *resolution,
                                double vel_a, double h, const double *sense0, double *Z, double *Y, int *reason) {
-  double q[5], qd[5], st[26], xt[4], cam[4];
+  double q[5], qd[5], st[37], xt[4], cam[4];
   double line[64][4], qm[5], vm[5], qprev[5];
   double in[27], tau[5], diag[30];
   planar5_ch_work work;   /* the step's work memory (PLANAR5_CH_WORK_SIZE doubles) */
@@ -236,7 +236,7 @@ long planar5_ch_simulate_sensed(long periods, int substeps, int vision_every, in
   *reason = 0;
   tail = latency > 0 ? latency : 1;
   filtered = vel_a >= 0.0;
-  nz = 36 + (long)tail * 4 + (filtered ? 10 : 0);
+  nz = 47 + (long)tail * 4 + (filtered ? 10 : 0);
   memcpy(q, q0, sizeof q);
   memcpy(qd, qd0, sizeof qd);
   memcpy(st, state0, sizeof st);
@@ -255,10 +255,10 @@ long planar5_ch_simulate_sensed(long periods, int substeps, int vision_every, in
       memcpy(z, q, sizeof q);
       memcpy(z + 5, qd, sizeof qd);
       memcpy(z + 10, st, sizeof st);
-      memcpy(z + 36, line, sizeof(double) * (size_t)tail * 4);
+      memcpy(z + 47, line, sizeof(double) * (size_t)tail * 4);
       if (filtered) {
-        memcpy(z + 36 + tail * 4, qprev, sizeof qprev);
-        memcpy(z + 36 + tail * 4 + 5, vm, sizeof vm);
+        memcpy(z + 47 + tail * 4, qprev, sizeof qprev);
+        memcpy(z + 47 + tail * 4 + 5, vm, sizeof vm);
       }
     }
     status = planar5_x(q, plant + 15, xt);

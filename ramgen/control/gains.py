@@ -8,7 +8,8 @@ A row names a gain and says everything the rest of ramgen needs of it:
   scalar s (s I), a diagonal list or a full symmetric positive definite matrix);
 * ``role``: ``gain`` (a scenario's ``[gains]`` entry), or a block set from elsewhere: ``period``
   (h, from the rate), ``estimate`` (C-H's constant gradient gains, P_d(0) and P_k(0) of
-  ``[estimates]``), ``limit`` (the torque limits of ``[limits]``);
+  ``[estimates]``), ``limit`` (the torque limits of ``[limits]``), ``sensing`` (the velocity
+  estimator's cutoff f_v, from ``[sensing]``);
 * ``when``: the controller variants that have it (scheme, law, resolution, number of levels);
 * ``default``: the value a derivation falls back on (the paper's Section 4 value where the
   paper has one, ``source = "paper"``; ramgen's own otherwise), and ``design``: how the gain
@@ -135,6 +136,10 @@ SPECS: tuple[GainSpec, ...] = (
     GainSpec("e_max", "1", "positive", "clamp of the primary task error in the reference velocity "
              "(task units)", when=lambda v: v.resolution == "bounded" and v.scheme == "ram",
              when_doc="RAM, bounded resolution", default=0.05, source="ramgen"),
+    GainSpec("f_v", "1", "nonneg", "cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; "
+             "> 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at "
+             "the first step only)", role="sensing", default=0.0, source="ramgen",
+             design="[sensing] velocity_cutoff_hz with velocity_filter = \"step\", else 0"),
 )
 BY_NAME = {s.name: s for s in SPECS}
 KM = BY_NAME["Km"]

@@ -24,8 +24,11 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     nl = max(levels(gm) - 1, 1)
     B = [Block("theta_d", pd, 1, "estimate of theta_d"),
          Block("theta_k", pk, 1, "estimate of theta_k")]
+    velocity = [Block("q_m", n, 1, "previous joint-angle input [rad] (the velocity estimator, f_v > 0)"),
+                Block("v_q", n, 1, "joint velocity the step used [rad/s] (the velocity estimator's state)")]
     if opts.scheme == "ch":
-        return Layout(f"{gm.name}_{opts.tag}_state", B)
+        return Layout(f"{gm.name}_{opts.tag}_state",
+                      B + velocity + [Block("started", 1, 1, "0 before the first step, then 1")])
     B += [Block("theta_dk", pdk, 1, "estimate of the coupling parameters theta_dk"),
           Block("D", n, 1, "estimated disturbance bounds D_i [N m]"),
           Block("P_d", pd, pd, "BGF gain for theta_d"),
@@ -45,7 +48,7 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
     if opts.law == "default":
         B.append(Block("s_f", n, 1, "filtered joint sliding vector driving the robust bound's "
                        "adaptation [rad/s] (default law)"))
-    return Layout(f"{gm.name}_{opts.tag}_state", B)
+    return Layout(f"{gm.name}_{opts.tag}_state", B + velocity)
 
 
 def input_layout(gm: GeneratedModel) -> Layout:
@@ -53,7 +56,7 @@ def input_layout(gm: GeneratedModel) -> Layout:
     return Layout(f"{gm.name}_inputs", [
         Block("t", 1, 1, "time [s]"),
         Block("q", n, 1, "joint angles [rad]"),
-        Block("qd", n, 1, "joint velocities [rad/s]"),
+        Block("qd", n, 1, "joint velocities [rad/s] (with gains.f_v > 0: read at the first step only)"),
         Block("x", m, 1, "measured tasks (vision)"),
         Block("xd", m, 1, "desired tasks"),
         Block("xd_dot", m, 1, "desired task velocities"),

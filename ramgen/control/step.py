@@ -89,6 +89,21 @@ def _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram: bool, clamped: bool = F
                          code.transposed_times(s["W_k"], g["Rk"], e_k), s["P_k"]), x_fn
 
 
+def velocity_estimate(s, g, q, qd_in):
+    """(the joint velocity the step uses, the estimator's next state).
+
+    f_v > 0: v_k = a v_{k-1} + (1 - a)(q_k - q_{k-1}) / h, a = exp(-2 pi f_v h) (the exact
+    discretization of a first-order low-pass of the backward difference; the formula of the
+    sensing model's filter, ramgen.scenario.sensing), started at v = qd_in with the previous
+    reading q - h qd_in, so the first step uses qd_in.  f_v = 0: qd_in, every step."""
+    first = s["started"] < 0.5
+    q_prev = ca.if_else(first, q - g["h"] * qd_in, s["q_m"])
+    v_prev = ca.if_else(first, qd_in, s["v_q"])
+    a = ca.exp(-2 * ca.pi * g["f_v"] * g["h"])
+    v = ca.if_else(g["f_v"] > 0, a * v_prev + (1 - a) * ((q - q_prev) / g["h"]), qd_in)
+    return v, {"q_m": q, "v_q": v}
+
+
 def _shaped(s, g, tau, damp, levels: int, X):
     """Transition shaping and the actuator limits (module docstring): the command, the
     shaping offset, the regime and whether the command is clipped."""
@@ -122,7 +137,8 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
     SL, GL, IL, DL = state_layout(gm, opts), gains_layout(gm, opts), input_layout(gm), diag_layout(gm)
     zs, zg, zi = X.sym("state", SL.size), X.sym("gains", GL.size), X.sym("inputs", IL.size)
     s, g, u = SL.unpack(zs), GL.unpack(zg), IL.unpack(zi)
-    q, qd, x, xd, xdd, xddd = u["q"], u["qd"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
+    q, x, xd, xdd, xddd = u["q"], u["x"], u["xd"], u["xd_dot"], u["xd_ddot"]
+    qd, velocity_state = velocity_estimate(s, g, q, u["qd"])
     code = _code(gm, opts, structured, q)
     call = code.call
     ref = Reference(gm, opts, *code.resolution_gains(GL, zg, g))
@@ -151,7 +167,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
         Ydr = call(gm.f("Ydr"), q, qd, qdr, qddr0 + ca.mtimes(G, ca.mtimes(J, qd)))
         tau = ca.mtimes(Ydr, th_d) + Km_sx + ca.mtimes(g["Kp"], s_q)
         state_new = SL.pack_sx({"theta_d": th_d + h * ca.mtimes([g["Gamma_d"], Ydr.T, s_q]),
-                                "theta_k": th_k + h * th_k_rate})
+                                "theta_k": th_k + h * th_k_rate, **velocity_state, "started": X(1)})
         tau_cmd, saturated = tau, X(0)
     else:
         law = ADAPTATIONS[opts.law](code, h)
@@ -167,7 +183,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
                         v_f=v_f, v_target=info["v_target"], v_f_rate=v_f_rate, filtered=ref.filtered,
                         theta_k_rate=th_k_rate)
         state_new = SL.pack_sx({**law.advance(gm, s, g, period), "tau_prev": tau_cmd, "shape": shape,
-                                "regime": regime, "started": X(1)})
+                                "regime": regime, "started": X(1), **velocity_state})
 
     diag = DL.pack_sx({"sigma": info["sigma"], "damping": info["damping"], "mu": mu, "xtilde": xt, "s_q": s_q,
                        "tau": tau, "qdr": qdr, "gain": info["gain"], "lower_norm": info["lower_norm"],

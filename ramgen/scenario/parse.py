@@ -218,6 +218,9 @@ def _gains(src, where, table, known) -> dict:
     """The gains of one table ([gains] or [gains.<law>]), each checked against its block."""
     gains = {}
     for key, v in table.items():
+        if key in known and key in NOT_GAINS and gain_spec(key).role == "sensing":
+            raise ScenarioError(src, f"{where}.{key}", "set by [sensing]: velocity_cutoff_hz with "
+                                "velocity_filter = \"step\"")
         if key not in known or key in NOT_GAINS:
             raise ScenarioError(src, f"{where}.{key}", "unknown gain")
         b, s = known[key], gain_spec(key)

@@ -14,6 +14,11 @@ sensing, the exact arithmetic of a scenario without the section):
                      difference of the measured positions through a first-order low-pass,
                      exactly discretized: v_k = a v_{k-1} + (1 - a)(q_m,k - q_m,k-1) / h,
                      a = exp(-2 pi f_c h); without it the controller sees the true velocity
+``velocity_filter``  where that filter runs: ``sensor`` (default: the sensing model, the
+                     controller's qd input is the filtered velocity) or ``step`` (the
+                     controller step's own estimator, gain f_v = velocity_cutoff_hz: the
+                     same filter of the q inputs, state in the step's state; the qd input
+                     is read at the first step only, and the sensing passes the true one)
 ``seed``             seed of the noise sequence (default 0)
 
 Per period k the camera image is c_k = x(q_k) + n_k when k is a camera period, else
@@ -45,6 +50,7 @@ class Sensing:
     encoder_counts: tuple = ()         # per joint counts per revolution; () = ideal
     velocity_cutoff_hz: float | None = None
     seed: int = 0
+    velocity_in_step: bool = False     # velocity_filter = "step": the controller filters
 
     @property
     def noisy(self) -> bool:
@@ -56,7 +62,13 @@ class Sensing:
 
     @property
     def filtered(self) -> bool:
-        return self.velocity_cutoff_hz is not None
+        """The sensing model filters the velocity (velocity_filter = "sensor")."""
+        return self.velocity_cutoff_hz is not None and not self.velocity_in_step
+
+    @property
+    def step_cutoff_hz(self) -> float:
+        """The step's velocity-estimator gain f_v: the cutoff where the step filters, else 0."""
+        return float(self.velocity_cutoff_hz) if self.velocity_in_step and self.velocity_cutoff_hz else 0.0
 
     @property
     def ideal(self) -> bool:
@@ -138,4 +150,9 @@ def parse_sensing(src: str, table: dict, n: int, m: int) -> tuple[Sensing, int |
     if "velocity_cutoff_hz" in table:
         fc = number(src, "sensing.velocity_cutoff_hz", table["velocity_cutoff_hz"], positive=True)
     seed = _int(src, "sensing.seed", table.get("seed", 0), 0)
-    return Sensing(noise, lat, counts, fc, seed), every
+    where = table.get("velocity_filter", "sensor")
+    if where not in ("sensor", "step"):
+        raise ScenarioError(src, "sensing.velocity_filter", f"must be \"sensor\" or \"step\", got {where!r}")
+    if where == "step" and fc is None:
+        raise ScenarioError(src, "sensing.velocity_filter", "\"step\" needs sensing.velocity_cutoff_hz (the filter's cutoff)")
+    return Sensing(noise, lat, counts, fc, seed, velocity_in_step=where == "step"), every

@@ -33,7 +33,8 @@ def initial_state(sc: Scenario) -> np.ndarray:
     gm, opts = sc.model, sc.options
     SL = state_layout(gm, opts)
     e = sc.estimates
-    vals = {"theta_d": e["theta_d"], "theta_k": e["theta_k"]}
+    vals = {"theta_d": e["theta_d"], "theta_k": e["theta_k"], "q_m": np.zeros(gm.n), "v_q": np.zeros(gm.n),
+            "started": 0.0}
     if opts.scheme == "ram":
         n, m = gm.n, gm.m
         pd, pk = len(gm.theta_d), len(gm.theta_k)
@@ -58,6 +59,7 @@ def gains_vector(sc: Scenario) -> np.ndarray:
     vals = dict(sc.gains)
     vals["h"] = sc.h
     vals["tau_limit"] = sc.tau_limit_vector
+    vals["f_v"] = sc.sensing.step_cutoff_hz
     if sc.options.scheme == "ch":
         vals["Gamma_d"] = sc.estimates["P_d"]
         vals["Gamma_k"] = sc.estimates["P_k"]
