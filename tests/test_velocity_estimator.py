@@ -169,3 +169,12 @@ def test_f_v_in_gains_names_the_sensing_fields(tmp_path):
     with pytest.raises(ScenarioError) as e:
         load_scenario(f)
     assert "gains.f_v" in str(e.value) and "velocity_filter" in str(e.value)
+
+
+def test_step_filter_is_the_sensing_filter_on_the_panda():
+    """The same on the Panda's structured step (the spatial robot's code path), C backend."""
+    weld = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
+    a, b = (simulate_c(_sensed(weld, where)) for where in (False, True))
+    assert not a.diverged
+    for name in ("tau", "q", "qd", "x"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
