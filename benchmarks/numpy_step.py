@@ -256,12 +256,17 @@ def consistent_coupling(th_dk, th_d, th_k, rho):
     return P + dev * (r / nd if nd > r else 1.0)
 
 
-def reference_rate(xt, xd_dot, g, opts: LawOptions):
-    """xdot_r, the primary error clamped at e_max with the bounded resolution."""
+def fed_back_error(xt, g, opts: LawOptions):
+    """x~ with the primary rows clamped at e_max (the bounded resolution of RAM), else x~."""
     e = np.array(xt, dtype=float)
     if opts.resolution == "bounded" and opts.scheme == "ram":
         e[:M1] *= _sat_scale(float(e[:M1] @ e[:M1]), g["e_max"])
-    return xd_dot + g["alpha"] * e
+    return e
+
+
+def reference_rate(xt, xd_dot, g, opts: LawOptions):
+    """xdot_r, the primary error clamped at e_max with the bounded resolution."""
+    return xd_dot + g["alpha"] * fed_back_error(xt, g, opts)
 
 
 def resolution(q, qd, theta_k, theta_k_rate, x, xd, xd_dot, xd_ddot, g, opts: LawOptions, v_f=None):
@@ -443,9 +448,7 @@ def step(state, inputs, gains, variant=("ram", "default", "gaussian")):
         lim = np.asarray(g["tau_limit"], dtype=float)
         free_prev = 0.0 if np.any(np.abs(s["tau_prev"]) >= lim) else 1.0
 
-        e1 = xt[:M1].copy()     # the bounded resolution: the reference's clamp at e_max
-        if opts.resolution == "bounded":
-            e1 *= _sat_scale(float(e1 @ e1), g["e_max"])
+        e1 = fed_back_error(xt, g, opts)[:M1]     # the reference's clamp at e_max
 
         def rate(mu):
             track = Yk1.T @ (Km1 @ e1) + mu * (Yk2.T @ (Km2 @ xt[M1:]))

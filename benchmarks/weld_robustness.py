@@ -39,8 +39,8 @@ from ramgen.scenario.parse import load_scenario  # noqa: E402
 from ramgen.scenario.sensing import Sensing  # noqa: E402
 from ramgen.sim.cbackend import simulate_c  # noqa: E402
 
-if str(ROOT / "benchmarks") not in sys.path:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
 from robustness import drawn_estimates  # noqa: E402
 
 SEED = 20261225

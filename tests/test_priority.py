@@ -23,9 +23,8 @@ import numpy as np
 import pytest
 
 from ramgen.control.laws import _split_tasks, levels
-from ramgen.control.priority import LAMBDA_P_C
 from ramgen.control.resolution import LAMBDA_B_C
-from ramgen.control.priority import JACOBI_SWEEPS, MAX_LEVEL_ROWS, Config, resolve, sym_eig
+from ramgen.control.priority import JACOBI_SWEEPS, LAMBDA_P_C, MAX_LEVEL_ROWS, Config, resolve, sym_eig
 
 GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01, "b_1": 40.0}
 STACKS = [(2, 1), (2, 1, 1), (3, 2, 1), (1, 1, 1, 1), (2, 2), (3, 2), (2, 3, 1), (1, 6)]

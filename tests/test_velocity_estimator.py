@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
-from ramgen.model.loader import load_model
 from ramgen.scenario.fields import ScenarioError
 from ramgen.scenario.parse import load_scenario
 from ramgen.scenario.sensing import Sensing
@@ -157,7 +156,6 @@ def test_scenario_step_filter_sets_f_v(tmp_path):
     sc = load_scenario(f)
     assert sc.sensing.velocity_in_step and not sc.sensing.filtered
     assert gains_layout(sc.model, sc.options).unpack(gains_vector(sc))["f_v"][0] == 150.0
-    assert load_model("paper_arm").manifest["c_controllers"]["ram_default"]["work_size"] > 0
 
 
 def test_f_v_in_gains_names_the_sensing_fields(tmp_path):

@@ -26,9 +26,9 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
          Block("theta_k", pk, 1, "estimate of theta_k")]
     velocity = [Block("q_m", n, 1, "previous joint-angle input [rad] (the velocity estimator, f_v > 0)"),
                 Block("v_q", n, 1, "joint velocity the step used [rad/s] (the velocity estimator's state)")]
+    started = Block("started", 1, 1, "0 before the first step, then 1")
     if opts.scheme == "ch":
-        return Layout(f"{gm.name}_{opts.tag}_state",
-                      B + velocity + [Block("started", 1, 1, "0 before the first step, then 1")])
+        return Layout(f"{gm.name}_{opts.tag}_state", B + velocity + [started])
     B += [Block("theta_dk", pdk, 1, "estimate of the coupling parameters theta_dk"),
           Block("D", n, 1, "estimated disturbance bounds D_i [N m]"),
           Block("P_d", pd, pd, "BGF gain for theta_d"),
@@ -41,7 +41,7 @@ def state_layout(gm: GeneratedModel, opts: LawOptions) -> Layout:
           Block("tau_prev", n, 1, "previous commanded torque [N m]"),
           Block("shape", n, 1, "transition-shaping offset [N m]"),
           Block("regime", nl, 1, "per lower level: 1 while its largest lambda_G exceeds Delta, else 0"),
-          Block("started", 1, 1, "0 before the first step, then 1")]
+          started]
     if lower_filtered(gm, opts):
         B.append(Block("v_f", n, nl, "filtered joint-velocity contribution of each lower level "
                        "(column i-1: level i) [rad/s]"))

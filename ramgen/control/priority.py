@@ -102,8 +102,8 @@ def smallest_eigenvalue(S):
 # The primary inverse's damping-floor constant c of damped_pinv_rows (b_1's floor).  Any
 # c > 0.2904 keeps every direction's gain <= b_1; the floor is exactly 0 while
 # sigma_min(J1) >= 2/b_1, so c only shapes the damped region: with c = 3 (gain at most
-# b_1/(2 sqrt 3) as sigma_min -> 0) the path class's peaks near the fold were 110-183 N m
-# where c = 0.3 gave 144-436 (benchmarks/robustness.py, docs/benchmarks.md).
+# b_1/(2 sqrt 3) as sigma_min -> 0) the path class's seven draws nearest the fold peak at
+# 60-110 N m where c = 0.3 gave 115-436 (benchmarks/robustness.py, docs/benchmarks.md).
 LAMBDA_P_C = 3.0
 
 

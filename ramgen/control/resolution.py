@@ -74,15 +74,20 @@ class Resolution:
         return qdr, out
 
 
-def reference_rate(xt, xd_dot, g, m1, opts):
-    """xdot_r = xdot_d + alpha x~ (eq. 24); with the bounded resolution the primary task's
-    error term is clamped smoothly at e_max (saturation_scale on |x~_1|): the reference never
-    asks to close more than alpha e_max of task speed, however far the arm has fallen behind
-    (at an actuator limit, say).  Below e_max/2 it is the paper's term exactly."""
+def fed_back_error(xt, g, m1, opts):
+    """The task error the law feeds back: x~, with the bounded resolution of RAM its primary
+    rows clamped smoothly at e_max (saturation_scale on |x~_1|; below e_max/2 exactly x~).
+    Read by the reference velocity and by the kinematic law's task-error term."""
     if opts.resolution != "bounded" or opts.scheme != "ram":
-        return xd_dot + g["alpha"] * xt
-    e1 = xt[:m1] * saturation_scale(ca.sumsqr(xt[:m1]), g["e_max"])
-    return xd_dot + g["alpha"] * ca.vertcat(e1, xt[m1:])
+        return xt
+    return ca.vertcat(xt[:m1] * saturation_scale(ca.sumsqr(xt[:m1]), g["e_max"]), xt[m1:])
+
+
+def reference_rate(xt, xd_dot, g, m1, opts):
+    """xdot_r = xdot_d + alpha x~ (eq. 24), x~ as ``fed_back_error`` gives it: with the bounded
+    resolution the reference never asks to close more than alpha e_max of task speed, however
+    far the arm has fallen behind (at an actuator limit, say)."""
+    return xd_dot + g["alpha"] * fed_back_error(xt, g, m1, opts)
 
 
 def damping_floor(sigma, b_max):

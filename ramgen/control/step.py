@@ -35,8 +35,7 @@ from ramgen.control.adaptation import ADAPTATIONS, Period
 from ramgen.control.code import Folded, KinematicRate, Structured, Unrolled, structured_code
 from ramgen.control.laws import LAWS, RESOLUTIONS, SCHEMES, LawOptions, _split_tasks, known_rows
 from ramgen.control.layouts import diag_layout, gains_layout, input_layout, state_layout
-from ramgen.control.priority import saturation_scale
-from ramgen.control.resolution import Reference, reference_rate, weighted_by_mu
+from ramgen.control.resolution import Reference, fed_back_error, reference_rate, weighted_by_mu
 
 
 def _any(flags):
@@ -55,7 +54,7 @@ def _code(gm: GeneratedModel, opts: LawOptions, structured: bool, q):
     return (Folded if opts.law == "default" else Structured)(gm, q)
 
 
-def _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram: bool, clamped: bool = False):
+def _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram: bool):
     """theta_k's rate before its code orders it (``KinematicRate``) and, RAM, the task filter
     state as read (x_f; x before the first step).
 
@@ -63,8 +62,8 @@ def _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram: bool, clamped: bool = F
     track = t_1 + sum_i mu_i t_i, t_i = Y_k,i^T K_m,i x~_i.  C-H: its own gradient law with
     Gamma_k, the primary task's term only.  ``off``: the levels' first rows (and the end).
 
-    ``clamped`` (the bounded resolution): t_1 takes the primary error as the reference
-    velocity does, clamped smoothly at e_max (the paper's term below e_max/2).  The term
+    ``xt``: the error the reference velocity feeds back (``fed_back_error``: with the bounded
+    resolution the primary rows clamped at e_max, the paper's term below e_max/2).  The term
     cancels the cross term x~_1^T K_m1 Y_k,1 theta~_k that the reference's error feedback
     leaves in V', so it follows the error that feedback uses; unclamped, a start error of
     7-13 cm drove theta^_k within 0.1 s far from the truth (a link's length estimate 0.16 ->
@@ -81,8 +80,6 @@ def _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram: bool, clamped: bool = F
     # anti-windup: theta_k's rate enters qddr0 and so the torque itself, so its freeze
     # follows the previous period's command (clipped commands sit exactly at the limit)
     free_prev = 1 - _any(ca.fabs(s["tau_prev"]) >= g["tau_limit"])
-    if clamped:
-        xt = ca.vertcat(xt[:off[1]] * saturation_scale(ca.sumsqr(xt[:off[1]]), g["e_max"]), xt[off[1]:])
     terms = [code.transposed_times(Yk[off[i]:off[i + 1], :], g[f"Km{i + 1}"], xt[off[i]:off[i + 1]])
              for i in range(len(off) - 1)]
     return KinematicRate(terms, lambda t: -2 * alpha * free_prev * t,
@@ -148,7 +145,7 @@ def build_step(gm: GeneratedModel, opts: LawOptions, structured: bool | None = N
 
     # the resolution: qdr, G, J, theta_k's rate and the exact derivative qddr0 (the x-term left out)
     Yk = call(gm.f("Yk"), q, qd)
-    rate, x_fn = _kinematic_rate(gm, code, s, g, Yk, x, xt, off, ram, clamped=ram and opts.resolution == "bounded")
+    rate, x_fn = _kinematic_rate(gm, code, s, g, Yk, x, fed_back_error(xt, g, m1, opts), off, ram)
     qdr, G, info, J, th_k_rate, qddr0, v_f_rate = code.resolve(
         ref, zg, (q, th_k, x, xd, xdd, ca.vec(v_f)), qd, xddd, rate, v_f, g["T_v"] if ref.filtered else None)
     mu = info["mu"]

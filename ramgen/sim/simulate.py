@@ -40,8 +40,7 @@ def initial_state(sc: Scenario) -> np.ndarray:
         pd, pk = len(gm.theta_d), len(gm.theta_k)
         vals.update(theta_dk=e["theta_dk"], D=e["D"], P_d=e["P_d"], P_k=e["P_k"],
                     y_d=np.zeros(n), W1=np.zeros((n, pd)), W2=np.zeros((n, pd)), x_f=np.zeros(m),
-                    W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), started=0.0,
-                    s_f=np.zeros(n))
+                    W_k=np.zeros((m, pk)), tau_prev=np.zeros(n), shape=np.zeros(n), s_f=np.zeros(n))
         for name in ("regime", "v_f"):   # per lower level
             if name in SL:
                 vals[name] = np.zeros((SL.by_name[name].rows, SL.by_name[name].cols))
