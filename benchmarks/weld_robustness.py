@@ -14,7 +14,8 @@ Each draw (``numpy.random.default_rng(SEED)``: the same draws on every machine):
 RAM (the scenario's gains) and C-H run each draw at 1 kHz, 10 s, on the C backend.  Per run: the
 verdict of ramgen.report.health (clipped fraction, joint position and velocity limits from the
 URDF), the torch tip RMS and the axis error (degrees) after 1 s, max |tau|.  ``--check`` also
-runs the sampled-loop gain check on each RAM draw (about 20 s a draw).  Output under ``--out``
+runs the sampled-loop gain check on each RAM draw, and on each draw with sensing the sensed loop
+(``ramgen.sim.loopmap``, along that draw's run; about 50 s a draw in all).  Output under ``--out``
 (default results/weld_robustness/): weld_robustness.json (every run), weld_robustness.txt (the
 per-draw table) and weld_robustness.png (clipped fraction and tip RMS per draw).
 """
@@ -126,22 +127,32 @@ def figure(by: dict, path: Path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100, help="draws (default 100)")
-    ap.add_argument("--check", action="store_true", help="also run the gain check on each RAM draw")
+    ap.add_argument("--check", action="store_true", help="also run the gain check on each RAM draw, the "
+                    "sensed loop (ramgen.sim.loopmap) on each draw with sensing")
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "panda_weld.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "weld_robustness")
     args = ap.parse_args(argv)
     base = load_scenario(args.scenario)
     by = {"ram_sensing": [], "ram_ideal": [], "ch_sensing": []}
     t0 = time.perf_counter()
+    jac = None
     for i, d in enumerate(draws(args.n)):
         for key in by:
             scheme, sens = key.split("_")
             sc = scenario_for(base, d, scheme, sens == "sensing")
-            row = run_row(simulate_c(sc))
-            if args.check and key == "ram_sensing":
+            r = simulate_c(sc)
+            row = run_row(r)
+            if args.check and key.startswith("ram"):
                 from ramgen.control.gaincheck import check, problems
-                refused, warned = problems(check(sc))
+                found = check(sc)
+                if key == "ram_sensing":
+                    from ramgen.sim.loopmap import jacobian_function, sensed_loop
+                    jac = jac or jacobian_function(sc)   # the same dynamics on every draw
+                    found.append(sensed_loop(sc, run=r, jac=jac).finding(sc))
+                    row["sensed_radius"] = found[-1].value
+                refused, warned = problems(found)
                 row["check"] = "refuse" if refused else "warn" if warned else "ok"
+                row["check_findings"] = [f"{f.loop}: {f.severity}" for f in refused + warned]
             row.update(index=i, s=d["s"], dist=d["dist"], shift_mm=(1e3 * d["shift"]).tolist(), faster=d["faster"])
             by[key].append(row)
         print(f"\rweld: {i + 1}/{args.n} draws ({time.perf_counter() - t0:.0f} s)", end="", file=sys.stderr, flush=True)
@@ -162,8 +173,11 @@ def main(argv=None) -> int:
     for k, v in summ.items():
         print(f"  {k:12s} " + ", ".join(f"{kk} {vv:.3g}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in v.items()))
     if args.check:
-        verdicts = [r["check"] for r in by["ram_sensing"]]
-        print("  gain check on the RAM draws: " + ", ".join(f"{v} {verdicts.count(v)}" for v in ("ok", "warn", "refuse")))
+        for key in ("ram_sensing", "ram_ideal"):
+            verdicts = [r["check"] for r in by[key]]
+            print(f"  gain check, {key}: " + ", ".join(f"{v} {verdicts.count(v)}" for v in ("ok", "warn", "refuse")))
+        rad = [r["sensed_radius"] for r in by["ram_sensing"]]
+        print(f"  sensed loop's largest fast modulus: median {np.median(rad):.3f}, max {np.max(rad):.3f}")
     print(f"wrote {args.out}/ (weld_robustness.json, weld_robustness.txt, weld_robustness.png)")
     return 0
 

@@ -111,6 +111,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--law", default=None, help="paper | default (default: the scenario's)")
     p.add_argument("--generated", type=Path, default=None, metavar="DIR", help="folder of generated models")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the findings as JSON")
+    p.add_argument("--no-sensed", action="store_true",
+                   help="skip the sensed loop (with [sensing]: the scenario is run and its closed loop, "
+                   "sensing dynamics included, linearized along the run)")
     p = sub.add_parser("scenario", help="write scenarios: `ramgen scenario new ROBOT --out FILE`",
                        description="write scenarios for a generated robot")
     ssub = p.add_subparsers(dest="scenario_command", parser_class=_Parser)
@@ -243,6 +246,9 @@ def cmd_check_gains(args) -> int:
     if sc.options.scheme != "ram":
         raise UsageError(f"{args.scenario}: scenario.scheme: the gain check covers the RAM controller")
     findings = check(sc)
+    if not sc.sensing.ideal and not args.no_sensed:   # the loop with the sensing's dynamics, along a run
+        from ramgen.sim.loopmap import sensed_loop
+        findings.append(sensed_loop(sc).finding(sc))
     from ramgen.scenario.parse import derived_value
     if sc.derived:
         print("derived: " + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in sc.derived))

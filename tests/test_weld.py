@@ -109,7 +109,7 @@ def test_weld_holds_with_derived_default_gains():
 ENCODERS = dict(vision_noise=3e-4, vision_latency=1, encoder_counts=65536.0, velocity_cutoff_hz=200.0)
 
 
-def _sensed(weld, duration, **gains):
+def _sensed_scenario(weld, duration, **gains):
     """The weld scenario with realistic sensing (0.3 mm camera noise, one period of latency,
     2^16-count encoders, q' from a 200 Hz filtered difference), the seam's end held after 10 s."""
     import dataclasses
@@ -118,7 +118,18 @@ def _sensed(weld, duration, **gains):
     se = Sensing(vision_noise=(ENCODERS["vision_noise"],) * m, vision_latency=ENCODERS["vision_latency"],
                  encoder_counts=(ENCODERS["encoder_counts"],) * n, velocity_cutoff_hz=ENCODERS["velocity_cutoff_hz"])
     g = {**weld.gains, **{k: np.array([[v]]) for k, v in gains.items()}}
-    return simulate_c(dataclasses.replace(weld, sensing=se, duration=duration, gains=g))
+    return dataclasses.replace(weld, sensing=se, duration=duration, gains=g)
+
+
+def _sensed(weld, duration, **gains):
+    return simulate_c(_sensed_scenario(weld, duration, **gains))
+
+
+def _wrist_hf(r, t0, t1):
+    """RMS of joint 7's velocity above ~50 Hz (its change over 3 periods) on [t0, t1)."""
+    mk = (r.t >= t0) & (r.t < t1)
+    v = r.qd[mk, 6]
+    return float(np.sqrt(np.mean((v[3:] - v[:-3]) ** 2)))
 
 
 def _clipped(weld, r, t0, t1):
@@ -143,6 +154,43 @@ def test_weld_with_encoders_stays_free_of_the_wrist_oscillation(weld):
     assert tip <= 1.2e-3, tip
     late = r.t >= 20.0
     assert np.max(np.abs(r.tau[late, 6])) < 3.0
+    # no growth of the wrist's high-frequency velocity content with the end held
+    assert _wrist_hf(r, 20.0, 30.0) <= 1.5 * _wrist_hf(r, 1.0, 10.0)
     # the same run with rho_dk = 0.4 falls into the oscillation (the check that the test sees it)
     bad = _sensed(weld, 14.0, rho_dk=0.4)
     assert _clipped(weld, bad, 10.0, 14.0) > 0.3
+
+
+def test_the_sensed_loop_check_sees_the_wrist_mode(weld):
+    """The closed loop with the sensing's dynamics, linearized along the run with its noise
+    (ramgen.sim.loopmap): with rho_dk = 0.4 the ~250 Hz wrist mode grows (measured: largest
+    fast modulus 1.06 in [3, 6) s, 1.22 in [6, 8) s at 0.05 s spacing): refused; the shipped
+    rho_dk = 0.1 holds (measured 0.97 at most over 10 s).  The ideal-sensing check sees neither."""
+    from ramgen.control import gaincheck
+    from ramgen.sim.loopmap import jacobian_function, sensed_loop
+    good, bad = _sensed_scenario(weld, 8.0), _sensed_scenario(weld, 8.0, rho_dk=0.4)
+    assert not gaincheck.problems(gaincheck.check(bad))[0]     # blind to it
+    jac = jacobian_function(good)                              # the same dynamics, other gains
+    fb = sensed_loop(bad, every=0.1, jac=jac).finding(bad)
+    fg = sensed_loop(good, every=0.1, jac=jac).finding(good)
+    assert fb.severity == "refuse" and fb.value > 1.05, fb.value
+    assert fg.severity != "refuse" and fg.value < 0.99, fg.value
+    assert 150 <= float(fb.note) <= 350                         # the wrist mode's frequency [Hz]
+    assert "grows: unstable" in fb.message("weld")
+
+
+def test_v_max_is_designed_within_the_joint_velocity_limits(weld):
+    """The lower levels' contributions (each bounded by v_max) against the slowest joint's
+    velocity limit (the Panda's 2.175 rad/s): the designer takes half of it, the check warns
+    when the two lower levels together may ask more (measured on 100 shifted, faster seams:
+    v_max = 2.5 crossed a velocity limit in 12, 1.0 in none)."""
+    import dataclasses
+    from ramgen.control import gaincheck
+    assert gaincheck.slowest_joint(weld) == pytest.approx(2.175)
+    d = gaincheck.derive_gains(weld, ["v_max"])
+    assert d["v_max"].item() == pytest.approx(0.5 * 2.175)
+    for v, sev in ((2.5, "warn"), (1.0, "ok")):
+        sc = dataclasses.replace(weld, gains={**weld.gains, "v_max": np.array([[v]])})
+        f = gaincheck.check(sc, loops=("joint velocity",))[0]
+        assert f.severity == sev and f.bound == pytest.approx(2.175 / 2)
+    assert "v_max <= 1.087" in f.message("weld").replace(f"{f.bound:.4g}", "1.087")

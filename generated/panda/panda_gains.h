@@ -10,7 +10,7 @@
 #ifndef PANDA_GAINS_H
 #define PANDA_GAINS_H
 
-/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 4a05c6b2c4f3083e6a56fa550b065831fb4078ecc4896777538c0e6417f6f14a),
+/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 6343ec2932307c04de3459768eecb2fee49e8ee736358f0d0aec83d7fc82551e),
  * for the C controllers of panda, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
@@ -60,9 +60,9 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   memcpy(g->tau_limit, tau_limit, sizeof tau_limit);
   g->rho_dk = 0.1;
   g->T_D = 0.05;
-  g->b_max = 25.0;
+  g->b_max = 15.0;
   g->b_1 = 40.0;
-  g->v_max = 2.5;
+  g->v_max = 1.0;
   g->T_v = 0.05;
   g->e_max = 0.05;
   g->f_v = 0.0;

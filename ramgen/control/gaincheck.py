@@ -131,11 +131,14 @@ from ramgen.control import gains as gain_specs
 from ramgen.control.adaptation import Exact, filtered_regressor, held
 from ramgen.control.priority import saturation_scale
 from ramgen.control.resolution import LAMBDA_B_C
+from ramgen.model.ranges import joint_ranges
 
 SAMPLES = 60
 PATH_SPAN = 30.0    # s of the desired motion the check follows (the whole run when shorter)
 WARN_MARGIN = 2.0
 REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
+VELOCITY_SHARE = 0.5   # the designed v_max: this share of the slowest joint's velocity limit
+NOISE_SHARE = 0.1      # 3 sigma of a joint's predicted torque noise within this share of its limit
 DERIVE_MARGIN = 4.0
 PAPER = gain_specs.defaults()   # every gain's default (ramgen.control.gains)
 
@@ -162,6 +165,13 @@ class Path:
     Q: np.ndarray | None = None
     QD: np.ndarray | None = None
     Wk_all: np.ndarray | None = None
+
+
+def slowest_joint(sc) -> float:
+    """The smallest joint velocity limit [rad/s or m/s]: [limits] qd_max, else the URDF's (inf: none)."""
+    given = sc.limits.get("qd_max")
+    vel = np.asarray(given, float) if given is not None else joint_ranges(sc.model)[2]
+    return float(np.min(vel)) if len(vel) else math.inf
 
 
 def plant_theta_d(sc) -> np.ndarray:
@@ -304,6 +314,51 @@ def joint_hcrit(P: Path, gains: dict, D0, n: int) -> tuple[float, int]:
         if hc < best:
             best, where = hc, k
     return best, where
+
+
+def velocity_noise(se, h: float, n: int) -> np.ndarray:
+    """Standard deviation per joint of the controller's velocity from rounded encoders: the
+    rounding e (uniform, variance d^2/12, d = 2 pi / counts) through the backward difference and
+    the first-order filter y_k = a y_{k-1} + (1 - a)(e_k - e_{k-1})/h, whose impulse response
+    has squared sum 2/(1 + a): var y = (1 - a)^2 2/(1 + a) d^2/(12 h^2) (exact on average over the
+    fraction f of a count the joint moves a period; at a steady f the differenced rounding's
+    variance is f (1 - f) d^2 <= d^2/4 against d^2/6, so at most 1.22x in std).  Zero where the
+    controller sees the true velocity (no velocity_cutoff_hz) or the encoders are ideal."""
+    if not se.quantized or se.velocity_cutoff_hz is None:
+        return np.zeros(n)
+    a = se.filter_coefficient(h)
+    return se.resolution() / math.sqrt(12) / h * (1 - a) * math.sqrt(2 / (1 + a))
+
+
+def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, int]:
+    """(encoder part, camera part) of each joint's torque-noise standard deviation [N m] at the
+    path sample where the larger share of a limit is reached, and that sample.  The velocity
+    noise enters through the torque's slope in q' (M A of the joint loop: K_p, the task
+    feedback, D(0)/zeta, the coupling term); the camera noise n_x of the primary rows through
+    the reference velocity (q'_r = J1^+ (xd' + alpha (xd - x_m))): (K_p + D(0)/zeta) alpha J1^+
+    and J1^T K_m1 alpha.  The lower levels' share of the camera noise is bounded by v_max and
+    left out; so is the encoders' position noise (d / sqrt 12 rad, through J and M only)."""
+    gm, h, se = sc.model, sc.h, sc.sensing
+    n, m1 = gm.n, P.m1
+    sv = velocity_noise(se, h, n)
+    sx = np.zeros(m1)
+    if se.noisy:
+        sx = np.asarray(se.vision_noise, float)[:m1]
+    alpha, zeta = _scalar(gains, "alpha"), _scalar(gains, "zeta")
+    Dz = np.diag(np.asarray(sc.estimates["D"], float)) / zeta
+    lim = np.asarray(sc.tau_limit_vector, float)
+    best = (-1.0, np.zeros(n), np.zeros(n), 0)
+    for k in range(len(P.t)):
+        M, J = P.M[k], P.J[k]
+        J1p = np.linalg.pinv(J[:m1])
+        Kv = M @ joint_matrix(P, k, gains, sc.estimates["D"], n)
+        Kx = alpha * ((_g(gains, "Kp") + Dz) @ J1p + J[:m1].T @ _g(gains, "Km1"))
+        enc = np.sqrt((Kv ** 2) @ (sv ** 2))
+        cam = np.sqrt((Kx ** 2) @ (sx ** 2))
+        share = float(np.max(3 * np.hypot(enc, cam) / lim))
+        if share > best[0]:
+            best = (share, enc, cam, k)
+    return best[1], best[2], best[3]
 
 
 def path_error(gm, P: Path, sc) -> tuple[float, float]:
@@ -477,6 +532,24 @@ class Finding:
         return self.h_crit / self.h if self.h > 0 else math.inf
 
     def message(self, src: str) -> str:
+        if self.loop == "sensed loop":
+            what = ("grows: unstable" if self.severity == "refuse" else
+                    f"decays by {100 * (1 - self.value):.2g} % a period only" if self.severity == "warn" else "holds")
+            return (f"{src}: sensing: with the sensing's dynamics (velocity filter, latency) and the estimates' drift "
+                    f"under its noise, the closed loop's fastest mode ({self.note} Hz, modulus {self.value:.3f} a "
+                    f"period at t = {self.t_worst:.3g} s of the run) {what}; a lower gain on the joints it moves "
+                    f"(Kp, L_dk, rho_dk), finer encoders or another velocity_cutoff_hz lower it (ramgen.sim.loopmap)")
+        if self.loop == "sensor noise":
+            lever = ("finer encoders, a lower velocity_cutoff_hz or lower K_p, K_m, D(0)" if self.note.endswith("encoders")
+                     else "a quieter camera or lower alpha, K_p, K_m1")
+            what = "above" if self.severity == "warn" else "within"
+            return (f"{src}: sensing: the predicted torque noise is {what} {100 * self.bound:g} % of a limit: "
+                    f"{self.note} ({100 * self.value:.2g} % of the limit); {lever} lower it")
+        if self.loop == "joint velocity":
+            return (f"{src}: gains.v_max = {self.value:.4g}: the {self.note} lower levels may together ask "
+                    f"{self.note} x v_max = {float(self.note) * self.value:.4g} rad/s of a joint whose velocity limit is "
+                    f"{self.bound * float(self.note):.4g} (the slowest joint, [limits] qd_max or the URDF); "
+                    f"v_max <= {self.bound:.4g} keeps them within it")
         if self.loop == "path":
             return (f"{src}: trajectory: the desired motion is not reachable: the kinematic path is "
                     f"{self.value:.3g} m from the primary task at t = {self.t_worst:.3g} s{self.note}")
@@ -597,6 +670,25 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
         out.append(Finding("filter" if not key.startswith("T_") else "time-constant", key, val, bound, hc, h,
                            _severity(hc, h, refusing=euler), None,
                            " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
+    # 9. sensor noise: the torque noise each joint receives from the encoders and the camera
+    if not sc.sensing.ideal:
+        enc, cam, k = torque_noise(sc, P, g)
+        lim = np.asarray(sc.tau_limit_vector, float)
+        share = 3 * np.hypot(enc, cam) / lim
+        j = int(np.argmax(share))
+        src = "encoders" if enc[j] >= cam[j] else "camera"
+        out.append(Finding("sensor noise", "sensing", float(share[j]), NOISE_SHARE, math.inf, h,
+                           "warn" if share[j] > NOISE_SHARE else "ok", float(times[k]),
+                           f"joint {j + 1}: 3 sigma = {3 * math.hypot(enc[j], cam[j]):.3g} N m of its {lim[j]:.4g} N m "
+                           f"limit ({100 * enc[j] ** 2 / max(enc[j] ** 2 + cam[j] ** 2, 1e-300):.0f} % of the variance "
+                           f"from the encoders' velocity, the rest from the camera); the larger: the {src}"))
+    # 8. joint velocity: the lower levels' contributions (each bounded by v_max) against the
+    # slowest joint's velocity limit (warning: the primary task's own velocity adds to them)
+    lower = len(gm.tasks) - 1
+    if "v_max" in g and lower > 0 and math.isfinite(slowest_joint(sc)):
+        v_max, bound = _scalar(g, "v_max"), slowest_joint(sc) / lower
+        out.append(Finding("joint velocity", "v_max", v_max, bound, math.inf, h,
+                           "warn" if v_max > bound else "ok", None, f"{lower}"))
     return [f for f in out if loops is None or f.loop in loops]
 
 
@@ -744,7 +836,7 @@ def table(findings) -> str:
     for f in findings:
         rows.append(" | ".join([f.loop, f.gain, f"{f.value:.4g}", bound_text(f),
                                 f"{f.h_crit:.4g}", f"{f.margin:.3g}",
-                                f"{1 / f.h_crit:.4g}" if f.h_crit > 0 else "none", f.severity]))
+                                "any" if math.isinf(f.h_crit) else f"{1 / f.h_crit:.4g}" if f.h_crit > 0 else "none", f.severity]))
     if any(math.isnan(f.bound) for f in findings):
         rows.append(f"(bound -: not searched, the loop's margin is at least {WARN_MARGIN:g} at this rate)")
     return "\n".join(rows)
@@ -780,6 +872,7 @@ def derive_gains(sc, missing) -> dict:
     put("k0_d", max(PAPER["k0_d"], 3 * float(np.linalg.norm(sc.estimates["P_d"]))))
     put("k0_k", max(PAPER["k0_k"], 3 * float(np.linalg.norm(sc.estimates["P_k"]))))
     put("alpha", min(PAPER["alpha"], 0.5 / h))
+    put("v_max", min(PAPER["v_max"], VELOCITY_SHARE * slowest_joint(sc)))
     alpha = _scalar(g, "alpha")
     put("T_v", 1 / (2 * alpha))
     # the path with the task gains now known; the inertia along it

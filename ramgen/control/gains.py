@@ -129,7 +129,8 @@ SPECS: tuple[GainSpec, ...] = (
              default=40.0, source="ramgen"),
     GainSpec("v_max", "1", "positive", "bound on each lower level's joint-velocity contribution [rad/s]",
              when=LOWER, when_doc="bounded resolution with lower levels", default=2.5,
-             source="ramgen"),
+             source="ramgen", design="min(2.5, 0.5 min_j qd_max_j), the joint velocity limits of the URDF "
+             "or [limits] qd_max"),
     GainSpec("T_v", "1", "positive", "time constant of the lower levels' contribution filters [s]",
              when=LOWER, when_doc="bounded resolution with lower levels", default=0.05,
              source="ramgen", design="1 / (2 alpha): damping 0.71"),

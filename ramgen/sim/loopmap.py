@@ -1,0 +1,182 @@
+"""The closed loop as it runs, with the sensing's dynamics: its period map linearized along a run.
+
+The sampled-loop check (``ramgen.control.gaincheck``) analyses each loop on its own, about the
+desired path, with ideal sensing.  What it cannot see is a loop that only the sensing closes:
+the velocity filter's and the camera latency's lag inside the joint loop, and the estimates'
+drift under the sensor noise, which changes the loop's gain as the run goes on (the welding
+arm's ~250 Hz wrist mode: with 2^16-count encoders and a 200 Hz velocity filter the coupling
+estimate drifts with the velocity noise, which its regressor and s_q share, and with a wide
+consistency ball, rho_dk = 0.4, that mode turns unstable after ~5 s).  This module takes the
+loop whole: one control period of the built-in plant, the scenario's sensing (the delay line of
+the camera images, the velocity filter of the sensing model or the step's own estimator) and
+the controller step, composed as the simulator composes them (``ramgen.sim.simulate.closed_loop``)
+and differentiated exactly (CasADi) in its **fast states**: q, q', the sensing's delay line and
+filter, and the controller's filter and memory states (``FAST``).  The estimates, their gains and
+the regressor filters are held: they move on the adaptation's time scale, far below the
+frequencies this looks at.
+
+The operating points are the states of the scenario's own run, with its sensing (camera noise,
+encoder rounding), every ``every`` seconds: the estimates there carry the drift the noise drove.
+The encoder rounding and the camera noise are left out of the derivative (the rounding's
+derivative is zero almost everywhere: it is noise, not dynamics).
+
+Per sample, of the eigenvalues of the fast map, the slow cluster |lambda - 1| <= SLOW (modes
+below ~16 Hz at 1 kHz: the task loops and the integrators) is set aside; the largest modulus
+of the rest is the sample's radius, its frequency |arg lambda| / (2 pi h).  A radius >= 1 is a
+mode that grows: a refusal; above WARN (it decays by less than 5 % a period), a warning.
+
+Measured (scenarios/panda_weld.toml, 2^16 counts, a 200 Hz filter, 0.3 mm camera noise, one
+period of latency, 10 s, every 0.05 s): rho_dk = 0.4: largest radius 0.90 in [0, 3) s, 1.06
+in [3, 6), 1.22 in [6, 8), 1.37 in [8, 10] s (268 Hz; the run clips 1.5 % of its periods, from
+~8 s on); rho_dk = 0.1 (shipped): 0.90, 0.97, 0.97, 0.96 (199 Hz), no period clipped.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ramgen.control.gaincheck import Finding
+from ramgen.control.layouts import state_layout
+from ramgen.scenario.sensing import Sensing
+from ramgen.sim.simulate import closed_loop, gains_vector, period_inputs_size, plant_vector
+
+FAST = ("y_d", "x_f", "tau_prev", "shape", "v_f", "s_f", "q_m", "v_q")   # the controller's fast states
+SLOW = 0.1     # |lambda - 1| at or below this: a slow mode (below ~16 Hz at 1 kHz), set aside
+WARN = 0.95    # a fast mode's modulus above this is warned about; at or above 1 refused
+EVERY = 0.05   # s between operating points
+
+
+@dataclass
+class SensedLoop:
+    t: np.ndarray          # the samples' times [s]
+    radius: np.ndarray     # the largest modulus of the fast modes at each
+    freq: np.ndarray       # that mode's frequency [Hz]
+    h: float
+    clipped: float         # the run's share of periods at a torque limit
+    diverged_at: float | None
+
+    @property
+    def worst(self) -> int:
+        return int(np.argmax(self.radius)) if len(self.radius) else -1
+
+    def finding(self, sc) -> Finding:
+        k = self.worst
+        r = float(self.radius[k]) if k >= 0 else 0.0
+        sev = "refuse" if r >= 1 else "warn" if r > WARN else "ok"
+        return Finding("sensed loop", "sensing", r, 1.0, math.inf, self.h, sev,
+                       float(self.t[k]) if k >= 0 else None, f"{self.freq[k] if k >= 0 else 0.0:.0f}")
+
+
+def linear_sensing(se: Sensing) -> Sensing:
+    """The sensing's dynamics without its noise: latency and the velocity filter, no rounding."""
+    return Sensing(vision_latency=se.vision_latency, velocity_cutoff_hz=se.velocity_cutoff_hz,
+                   velocity_in_step=se.velocity_in_step)
+
+
+def fast_indices(sc, se: Sensing) -> np.ndarray:
+    """Indices of the fast states in the loop state z = [q, qd, controller state, sensing state]."""
+    gm = sc.model
+    SL = state_layout(gm, sc.options)
+    n = gm.n
+    ns = 2 * n + SL.size
+    idx = list(range(2 * n))
+    for name in FAST:
+        if name in SL.by_name:
+            sl = SL.slice(name)
+            idx += range(2 * n + sl.start, 2 * n + sl.stop)
+    idx += range(ns, ns + se.state_size(n, gm.m))
+    return np.array(idx, dtype=int)
+
+
+def jacobian_function(sc) -> tuple[ca.Function, np.ndarray, Sensing]:
+    """(z, w, gains, plant) -> d z_next[fast] / d z[fast] of one period, the fast indices, the sensing."""
+    gm, lin = sc.model, linear_sensing(sc.sensing)
+    F, nz = closed_loop(gm, sc.options, sc.substeps, None, lin, sc.h)
+    fast = fast_indices(sc, lin)
+    z = ca.MX.sym("z", nz)
+    w = ca.MX.sym("w", period_inputs_size(gm, lin))
+    zg, zp = ca.MX.sym("gains", len(gains_vector(sc))), ca.MX.sym("plant", len(plant_vector(sc)))
+    dz = ca.MX.sym("dz", len(fast))
+    E = ca.DM(ca.Sparsity.triplet(nz, len(fast), [int(i) for i in fast], list(range(len(fast)))), 1.0)
+    z_next, _ = F(z + ca.mtimes(E, dz), w, zg, zp)
+    J = ca.jacobian(ca.mtimes(E.T, z_next), dz)
+    J = ca.substitute(J, dz, ca.DM.zeros(len(fast)))
+    return ca.Function("fast_map", [z, w, zg, zp], [J]), fast, lin
+
+
+def fast_radius(J: np.ndarray, h: float) -> tuple[float, float]:
+    """(largest modulus, its frequency [Hz]) of the eigenvalues of J outside the slow cluster."""
+    ev = np.linalg.eigvals(J)
+    fast = ev[np.abs(ev - 1) > SLOW]
+    if not len(fast):
+        return 0.0, 0.0
+    i = int(np.argmax(np.abs(fast)))
+    return float(abs(fast[i])), float(abs(np.angle(fast[i])) / (2 * math.pi * h))
+
+
+def operating_points(sc, r, lin: Sensing, every: float = EVERY):
+    """(k, z, w) along the run ``r`` every ``every`` s: the run's q, qd and controller state; the
+    sensing state as the noise-free sensing would hold it there (the images of the run's last
+    periods, the previous period's q and its velocity)."""
+    gm = sc.model
+    SL = state_layout(gm, sc.options)
+    kb = plant_vector(sc)[_plant_slice(gm)]
+    fx = gm.f("x")
+    xd, xv, xa = sc.desired(r.t)
+    stride = max(1, int(round(every / (sc.h * _save_every(r)))))
+    ok = np.isfinite(r.tau).all(axis=1)
+    for k in range(max(stride, lin.tail + 1), len(r.t), stride):
+        if not ok[k]:
+            break
+        st = SL.pack({b.name: np.asarray(r.state[b.name][k]).reshape(b.rows, b.cols) for b in SL.blocks})
+        parts = [np.asarray(fx(r.q[k - j], kb)).ravel() for j in range(lin.tail, 0, -1)] if lin.vision_latency \
+            else [np.asarray(fx(r.q[k - 1], kb)).ravel()]
+        if lin.filtered:
+            parts += [r.q[k - 1], r.qd[k - 1]]
+        z = np.concatenate([r.q[k], r.qd[k], st, *parts])
+        vis = 1.0 if (int(round(r.t[k] / sc.h)) % sc.vision_every == 0) else 0.0
+        w = np.concatenate([[r.t[k]], xd[k], xv[k], xa[k], [vis]])
+        yield k, z, w
+
+
+def _save_every(r) -> int:
+    return int(r.meta.get("save_every", 1)) if isinstance(getattr(r, "meta", None), dict) else 1
+
+
+def _plant_slice(gm):
+    from ramgen.sim.plant import plant_layout
+    return plant_layout(gm).slice("theta_kb")
+
+
+def run_with_states(sc):
+    """The scenario's run (its sensing included), controller states stored every period: the C
+    backend where a compiler is there, else the CasADi loop."""
+    try:
+        from ramgen.sim.cbackend import simulate_c
+        return simulate_c(sc)
+    except Exception:   # no compiler: the CasADi loop (same arithmetic, slower)
+        from ramgen.sim.simulate import simulate
+        return simulate(sc, progress=False)
+
+
+def sensed_loop(sc, every: float = EVERY, run=None, jac=None) -> SensedLoop:
+    """The fast map's radius along the scenario's run (module docstring).  ``run``: a run of
+    ``sc`` with states every period (default: simulated now); ``jac``: a ``jacobian_function(sc)``
+    to reuse (it depends on the robot, the variant, the sensing's dynamics and the rate, not
+    on the gains' values)."""
+    r = run if run is not None else run_with_states(sc)
+    fn, _, lin = jac or jacobian_function(sc)
+    g, p = gains_vector(sc), plant_vector(sc)
+    ts, rad, fr = [], [], []
+    for k, z, w in operating_points(sc, r, lin, every):
+        rr, f = fast_radius(np.asarray(fn(z, w, g, p)), sc.h)
+        ts.append(r.t[k]); rad.append(rr); fr.append(f)
+    lim = np.asarray(sc.tau_limit_vector, float)
+    ok = np.isfinite(r.tau).all(axis=1)
+    clipped = float(np.mean(np.any(np.abs(r.tau[ok]) >= lim * (1 - 1e-9), axis=1))) if ok.any() else 1.0
+    return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, clipped,
+                      float(r.t[np.argmin(ok)]) if not ok.all() else None)
+
