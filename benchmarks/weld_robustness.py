@@ -14,8 +14,8 @@ Each draw (``numpy.random.default_rng(SEED)``: the same draws on every machine):
 RAM (the scenario's gains) and C-H run each draw at 1 kHz, 10 s, on the C backend.  Per run: the
 verdict of ramgen.report.health (clipped fraction, joint position and velocity limits from the
 URDF), the torch tip RMS and the axis error (degrees) after 1 s, max |tau|.  ``--check`` also
-runs the sampled-loop gain check on each RAM draw, and on each draw with sensing the sensed loop
-(``ramgen.sim.loopmap``, along that draw's run; about 50 s a draw in all).  Output under ``--out``
+runs the sampled-loop gain check on each RAM draw with sensing, with its sensed loop
+(``ramgen.sim.loopmap``: the draw run again with 10 s held; about 45 s a draw in all).  Output under ``--out``
 (default results/weld_robustness/): weld_robustness.json (every run), weld_robustness.txt (the
 per-draw table) and weld_robustness.png (clipped fraction and tip RMS per draw).
 """
@@ -129,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=100, help="draws (default 100)")
     ap.add_argument("--check", action="store_true", help="also run the gain check on each RAM draw, the "
                     "sensed loop (ramgen.sim.loopmap) on each draw with sensing")
+    ap.add_argument("--draws", default=None, metavar="A:B", help="run only draws A..B-1 of the n (to split a run)")
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "panda_weld.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "weld_robustness")
     args = ap.parse_args(argv)
@@ -136,20 +137,23 @@ def main(argv=None) -> int:
     by = {"ram_sensing": [], "ram_ideal": [], "ch_sensing": []}
     t0 = time.perf_counter()
     jac = None
+    first, last = (int(x) for x in args.draws.split(":")) if args.draws else (0, args.n)
     for i, d in enumerate(draws(args.n)):
+        if not first <= i < last:
+            continue
         for key in by:
             scheme, sens = key.split("_")
             sc = scenario_for(base, d, scheme, sens == "sensing")
             r = simulate_c(sc)
             row = run_row(r)
-            if args.check and key.startswith("ram"):
+            if args.check and key == "ram_sensing":
                 from ramgen.control.gaincheck import check, problems
+                from ramgen.sim.loopmap import jacobian_function, sensed_loop
                 found = check(sc)
-                if key == "ram_sensing":
-                    from ramgen.sim.loopmap import jacobian_function, sensed_loop
-                    jac = jac or jacobian_function(sc)   # the same dynamics on every draw
-                    found.append(sensed_loop(sc, run=r, jac=jac).finding(sc))
-                    row["sensed_radius"] = found[-1].value
+                jac = jac or jacobian_function(sc)   # the same dynamics on every draw
+                found.append(sensed_loop(sc, jac=jac).finding(sc))
+                row["sensed_radius"] = found[-1].value
+                row["sensed_moving"] = found[-1].extra["moving"][0]
                 refused, warned = problems(found)
                 row["check"] = "refuse" if refused else "warn" if warned else "ok"
                 row["check_findings"] = [f"{f.loop}: {f.severity}" for f in refused + warned]
@@ -173,11 +177,12 @@ def main(argv=None) -> int:
     for k, v in summ.items():
         print(f"  {k:12s} " + ", ".join(f"{kk} {vv:.3g}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in v.items()))
     if args.check:
-        for key in ("ram_sensing", "ram_ideal"):
-            verdicts = [r["check"] for r in by[key]]
-            print(f"  gain check, {key}: " + ", ".join(f"{v} {verdicts.count(v)}" for v in ("ok", "warn", "refuse")))
+        verdicts = [r["check"] for r in by["ram_sensing"]]
+        print("  gain check on the RAM draws with sensing: " + ", ".join(f"{v} {verdicts.count(v)}" for v in ("ok", "warn", "refuse")))
         rad = [r["sensed_radius"] for r in by["ram_sensing"]]
-        print(f"  sensed loop's largest fast modulus: median {np.median(rad):.3f}, max {np.max(rad):.3f}")
+        mov = [r["sensed_moving"] for r in by["ram_sensing"]]
+        print(f"  sensed loop's largest fast modulus, end held: median {np.median(rad):.3f}, max {np.max(rad):.3f}; "
+              f"along the motion: median {np.median(mov):.3f}, max {np.max(mov):.3f}")
     print(f"wrote {args.out}/ (weld_robustness.json, weld_robustness.txt, weld_robustness.png)")
     return 0
 

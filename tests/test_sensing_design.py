@@ -69,3 +69,28 @@ def test_the_torque_noise_each_joint_receives_is_predicted_and_judged():
     assert "finer encoders" in f2.message("weld") and "the larger: the encoders" in f2.message("weld")
     ideal = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
     assert not gaincheck.check(ideal, P, loops=("sensor noise",))
+
+
+def test_the_step_estimator_cutoff_is_designed_for_the_joint_loop(tmp_path):
+    """velocity_filter = "step" without a cutoff: f_v = f_J / tan 10 deg, f_J the joint loop's
+    fastest mode along the path (the filter's lag there 10 deg), capped at 0.4/h; listed with the
+    derived gains; designed again for another rate.  The welding arm: f_J 24.8 Hz, f_v 141 Hz
+    (measured with it: tip RMS 0.84 mm, no period clipped, sensed loop 0.90, torque noise 2.5 %
+    of a limit)."""
+    import math
+    text = (ROOT / "scenarios" / "panda_weld.toml").read_text()
+    path = tmp_path / "weld_step.toml"
+    path.write_text(text + '\n[sensing]\nencoder_counts = 65536\nvelocity_filter = "step"\n')
+    sc = load_scenario(path)
+    assert "f_v" in sc.derived and sc.sensing.velocity_in_step
+    P = gaincheck.path_samples(sc)
+    f_J = gaincheck.joint_loop_frequency(P, sc.gains, sc.estimates["D"], sc.model.n)
+    assert 15.0 < f_J < 40.0
+    f_v = sc.sensing.step_cutoff_hz
+    assert math.degrees(math.atan(f_J / f_v)) == pytest.approx(gaincheck.PHASE_V, rel=1e-12)
+    slow = sc.with_overrides(rate=100.0)
+    assert slow.sensing.step_cutoff_hz == pytest.approx(0.4 * 100.0)
+    from ramgen.sim.simulate import gains_vector
+    from ramgen.control.layouts import gains_layout
+    GL = gains_layout(sc.model, sc.options)
+    assert gains_vector(sc)[GL.slice("f_v")][0] == f_v

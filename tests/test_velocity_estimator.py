@@ -136,7 +136,7 @@ def test_nonfinite_input_keeps_the_estimator_state_and_negative_f_v_is_refused(p
 
 
 @pytest.mark.parametrize("sensing, field", [
-    ('velocity_filter = "step"\n', "sensing.velocity_filter"),
+    ('velocity_filter = 3\n', "sensing.velocity_filter"),   # ("step" without a cutoff: designed)
     ('velocity_cutoff_hz = 200.0\nvelocity_filter = "drive"\n', "sensing.velocity_filter"),
 ])
 def test_bad_velocity_filter_is_one_line(tmp_path, sensing, field):

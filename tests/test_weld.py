@@ -139,44 +139,46 @@ def _clipped(weld, r, t0, t1):
 
 def test_weld_with_encoders_stays_free_of_the_wrist_oscillation(weld):
     """With encoders the coupling estimate drifts with the velocity noise (its regressor and
-    s_q carry the same noise); within rho_dk = 0.4 of the product estimate that drift drove a
-    ~250 Hz wrist oscillation at the 12 N m limits from ~8 s on (measured: 65-68 % of every 2 s
-    clipped after 10 s).  The shipped rho_dk = 0.1: over 30 s (the end held from 10 s) at most
-    1 % of the periods clipped and none after 20 s (measured: none at all), the tip RMS on
-    [1, 10] s at most 1.2 mm (measured 0.81 mm; 0.75 mm with ideal sensing), and joint 7's
-    torque small after 20 s (measured max 1.3 N m over 60 s)."""
-    r = _sensed(weld, 30.0)
+    s_q carry the same noise); within rho_dk = 0.4 of the product estimate that drift drives a
+    ~250 Hz wrist oscillation at the 12 N m limits (measured with the shipped L_dk = 0.6: 40 % of
+    [20, 30] s clipped, 65 % of every 10 s after).  The shipped rho_dk = 0.1: over 60 s (the end
+    held from 10 s) no period clipped, the tip RMS on [1, 10] s at most 1.2 mm (measured
+    0.86 mm), joint 7's torque small after 20 s (measured max 0.50 N m) and the wrist's velocity
+    content above ~50 Hz falling, not growing (measured 0.049, 0.035, 0.026, 0.022, 0.018,
+    0.020 rad/s per 10 s)."""
+    r = _sensed(weld, 60.0)
     assert not r.diverged
-    assert _clipped(weld, r, 0.0, 30.0) <= 0.01
-    assert _clipped(weld, r, 20.0, 30.0) == 0.0
+    assert _clipped(weld, r, 0.0, 60.0) == 0.0
     mk = (r.t >= 1.0) & (r.t <= 10.0)
     tip = np.sqrt(np.mean(np.sum((r.xd - r.x)[mk, :3] ** 2, axis=1)))
     assert tip <= 1.2e-3, tip
     late = r.t >= 20.0
     assert np.max(np.abs(r.tau[late, 6])) < 3.0
-    # no growth of the wrist's high-frequency velocity content with the end held
-    assert _wrist_hf(r, 20.0, 30.0) <= 1.5 * _wrist_hf(r, 1.0, 10.0)
+    hf = [_wrist_hf(r, a, a + 10.0) for a in range(0, 60, 10)]
+    assert max(hf[2:]) <= hf[1] and hf[-1] <= 0.6 * hf[0], hf
     # the same run with rho_dk = 0.4 falls into the oscillation (the check that the test sees it)
-    bad = _sensed(weld, 14.0, rho_dk=0.4)
-    assert _clipped(weld, bad, 10.0, 14.0) > 0.3
+    bad = _sensed(weld, 30.0, rho_dk=0.4)
+    assert _clipped(weld, bad, 25.0, 30.0) > 0.3
+    assert _wrist_hf(bad, 20.0, 30.0) > 10 * hf[2]
 
 
 def test_the_sensed_loop_check_sees_the_wrist_mode(weld):
-    """The closed loop with the sensing's dynamics, linearized along the run with its noise
-    (ramgen.sim.loopmap): with rho_dk = 0.4 the ~250 Hz wrist mode grows (measured: largest
-    fast modulus 1.06 in [3, 6) s, 1.22 in [6, 8) s at 0.05 s spacing): refused; the shipped
-    rho_dk = 0.1 holds (measured 0.97 at most over 10 s).  The ideal-sensing check sees neither."""
+    """The closed loop with the sensing's dynamics, linearized along the run with its noise and
+    10 s more with the seam's end held (ramgen.sim.loopmap): with rho_dk = 0.4 the ~250 Hz wrist
+    mode grows in the hold (measured with L_dk = 1.2: largest fast modulus 1.34 over its last 5 s;
+    that loop clips 35 % of [10, 20] s): refused; the shipped gains hold (measured 0.91 with
+    L_dk = 1.2, rho_dk = 0.1; over 60 s no period clipped).  The ideal-sensing loops see neither."""
     from ramgen.control import gaincheck
     from ramgen.sim.loopmap import jacobian_function, sensed_loop
-    good, bad = _sensed_scenario(weld, 8.0), _sensed_scenario(weld, 8.0, rho_dk=0.4)
+    good, bad = _sensed_scenario(weld, 10.0), _sensed_scenario(weld, 10.0, rho_dk=0.4)
     assert not gaincheck.problems(gaincheck.check(bad))[0]     # blind to it
     jac = jacobian_function(good)                              # the same dynamics, other gains
-    fb = sensed_loop(bad, every=0.1, jac=jac).finding(bad)
-    fg = sensed_loop(good, every=0.1, jac=jac).finding(good)
+    fb = sensed_loop(bad, jac=jac).finding(bad)
+    fg = sensed_loop(good, jac=jac).finding(good)
     assert fb.severity == "refuse" and fb.value > 1.05, fb.value
-    assert fg.severity != "refuse" and fg.value < 0.99, fg.value
+    assert fg.severity != "refuse" and fg.value < 0.97, fg.value
     assert 150 <= float(fb.note) <= 350                         # the wrist mode's frequency [Hz]
-    assert "grows: unstable" in fb.message("weld")
+    assert fb.t_worst >= 15.0 and "grows: unstable" in fb.message("weld")
 
 
 def test_v_max_is_designed_within_the_joint_velocity_limits(weld):

@@ -10,7 +10,7 @@
 #ifndef PANDA_GAINS_H
 #define PANDA_GAINS_H
 
-/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 6343ec2932307c04de3459768eecb2fee49e8ee736358f0d0aec83d7fc82551e),
+/* The gains and initial estimates of scenarios/panda_weld.toml (sha256 36266bdcb20c7e76f92319aa3620cd822246f7577dc9cba546e1ab950590f2fb),
  * for the C controllers of panda, exactly as ramgen's scenario loader reads them
  * (h = 1/1000.0 s, the scenario's control period; matrices column-major):
  *   <controller>_gains_default(g)   fills a gains struct;
@@ -45,7 +45,7 @@ static inline void panda_ram_gains_default(panda_ram_gains *g) {
   g->lambda_f = 2.0;
   static const double lambda_fk[6] = {20.0, 20.0, 20.0, 20.0, 20.0, 20.0};
   memcpy(g->lambda_fk, lambda_fk, sizeof lambda_fk);
-  g->L_dk = 1.2;
+  g->L_dk = 0.6;
   g->S = 0.1;
   g->L_r = 10.0;
   g->N = 0.1;
@@ -101,7 +101,7 @@ static inline void panda_ram_paper_gains_default(panda_ram_paper_gains *g) {
   g->lambda_f = 2.0;
   static const double lambda_fk[6] = {20.0, 20.0, 20.0, 20.0, 20.0, 20.0};
   memcpy(g->lambda_fk, lambda_fk, sizeof lambda_fk);
-  g->L_dk = 1.2;
+  g->L_dk = 0.6;
   g->S = 0.1;
   g->L_r = 10.0;
   g->N = 0.1;

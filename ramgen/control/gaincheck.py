@@ -106,6 +106,9 @@ the path and the rate, for every robot:
   (J M^-1 J^T)^-1 of each level;
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
+* v_max = min(2.5, VELOCITY_SHARE x the slowest joint's velocity limit);
+* f_v (the step's velocity estimator, [sensing] velocity_filter = "step" without a cutoff):
+  f_J / tan(PHASE_V), f_J the joint loop's fastest mode, at most 0.4/h (``design_velocity_cutoff``);
 * Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
   raises it (in the default law the theta_d loop's margin is set by its tracking coupling
   Y_dr P Y_dr^T through M^-1, which Rd does not lower: then Rd stays 5);
@@ -139,6 +142,7 @@ WARN_MARGIN = 2.0
 REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
 VELOCITY_SHARE = 0.5   # the designed v_max: this share of the slowest joint's velocity limit
 NOISE_SHARE = 0.1      # 3 sigma of a joint's predicted torque noise within this share of its limit
+PHASE_V = 10.0         # degrees: the designed velocity filter's lag at the joint loop's fastest mode
 DERIVE_MARGIN = 4.0
 PAPER = gain_specs.defaults()   # every gain's default (ramgen.control.gains)
 
@@ -328,6 +332,23 @@ def velocity_noise(se, h: float, n: int) -> np.ndarray:
         return np.zeros(n)
     a = se.filter_coefficient(h)
     return se.resolution() / math.sqrt(12) / h * (1 - a) * math.sqrt(2 / (1 + a))
+
+
+def joint_loop_frequency(P: Path, gains: dict, D0, n: int) -> float:
+    """The joint loop's fastest mode along the path [Hz]: max |l(A)| / (2 pi) over the samples."""
+    return max(float(np.max(np.abs(np.linalg.eigvals(joint_matrix(P, k, gains, D0, n)))))
+               for k in range(len(P.t))) / (2 * math.pi)
+
+
+def design_velocity_cutoff(sc, P: Path | None = None) -> float:
+    """The step estimator's cutoff f_v [Hz] for velocity_filter = "step" without a cutoff: as
+    much filtering of the encoders' noise as the joint loop allows, the first-order filter's lag
+    at the loop's fastest mode f_J at most PHASE_V (f_v = f_J / tan PHASE_V), and below 0.4/h
+    (the filter passes nothing it smooths beyond that).  Measured on the welding arm (f_J 24.8 Hz:
+    141 Hz) in the sensed loop (ramgen.sim.loopmap) against the 200 Hz of the sensing examples."""
+    P = P or path_samples(sc)
+    f_J = joint_loop_frequency(P, sc.gains, sc.estimates["D"], sc.model.n)
+    return float(min(f_J / math.tan(math.radians(PHASE_V)), 0.4 / sc.h))
 
 
 def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, int]:
@@ -521,6 +542,7 @@ class Finding:
     t_worst: float | None = None   # the path time of the worst sample (joint loop)
     note: str = ""
     where: str = "gains"           # the table the gain is in (estimates: P_d(0), P_k(0))
+    extra: dict = field(default_factory=dict)   # what a finding of its own kind carries (sensed loop)
 
     @property
     def lower_bound(self) -> bool:
@@ -533,12 +555,20 @@ class Finding:
 
     def message(self, src: str) -> str:
         if self.loop == "sensed loop":
-            what = ("grows: unstable" if self.severity == "refuse" else
-                    f"decays by {100 * (1 - self.value):.2g} % a period only" if self.severity == "warn" else "holds")
+            e = self.extra
+            rm, tm, fm = e.get("moving", (0.0, None, 0.0))
+            if not math.isfinite(self.value):
+                return (f"{src}: sensing: the run with the scenario's sensing diverged at t = {self.t_worst:.3g} s "
+                        f"(ramgen.sim.loopmap)")
+            what = ("grows: unstable" if self.value >= 1 else
+                    f"decays by {100 * (1 - self.value):.2g} % a period only" if self.value > 0.95 else "decays")
+            moving = (f"; along the motion the fastest mode reaches {rm:.3f} ({fm:.0f} Hz at t = {tm:.3g} s)"
+                      if tm is not None else "")
             return (f"{src}: sensing: with the sensing's dynamics (velocity filter, latency) and the estimates' drift "
-                    f"under its noise, the closed loop's fastest mode ({self.note} Hz, modulus {self.value:.3f} a "
-                    f"period at t = {self.t_worst:.3g} s of the run) {what}; a lower gain on the joints it moves "
-                    f"(Kp, L_dk, rho_dk), finer encoders or another velocity_cutoff_hz lower it (ramgen.sim.loopmap)")
+                    f"under its noise, the closed loop's fastest mode with the path's end held ({self.note} Hz, "
+                    f"modulus {self.value:.3f} a period at t = {self.t_worst:.3g} s, the scenario ends at "
+                    f"{e.get('end', 0.0):.3g} s) {what}{moving}; a lower gain on the joints it moves (Kp, L_dk, "
+                    f"rho_dk), finer encoders or another velocity_cutoff_hz lower it (ramgen.sim.loopmap)")
         if self.loop == "sensor noise":
             lever = ("finer encoders, a lower velocity_cutoff_hz or lower K_p, K_m, D(0)" if self.note.endswith("encoders")
                      else "a quieter camera or lower alpha, K_p, K_m1")

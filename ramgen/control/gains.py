@@ -140,7 +140,8 @@ SPECS: tuple[GainSpec, ...] = (
     GainSpec("f_v", "1", "nonneg", "cutoff of the step's joint-velocity estimator [Hz]: 0 uses the qd input; "
              "> 0 the backward difference of the q inputs through an exact first-order low-pass (qd read at "
              "the first step only)", role="sensing", default=0.0, source="ramgen",
-             design="[sensing] velocity_cutoff_hz with velocity_filter = \"step\", else 0"),
+             design="[sensing] velocity_cutoff_hz with velocity_filter = \"step\" (without it f_J / tan 10 deg, f_J "
+             "the joint loop's fastest mode, at most 0.4/h), else 0"),
 )
 BY_NAME = {s.name: s for s in SPECS}
 KM = BY_NAME["Km"]

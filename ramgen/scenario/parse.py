@@ -113,7 +113,11 @@ class Scenario:
             raise ScenarioError(self.source, "--duration", f"must be > 0, got {kw['duration']!r}")
         out = replace(self, options=opts, **kw)
         if out.derived and ("rate" in kw or "scheme" in kw or "law" in kw):
-            out = derive_missing(out, out.derived)   # derived for the new rate / variant
+            names = tuple(k for k in out.derived if k != "f_v")
+            if names:
+                out = derive_missing(out, names)   # derived for the new rate / variant
+            if out.sensing.designed_cutoff:
+                out = design_cutoff(out)
         if out.steps < 1:
             raise ScenarioError(self.source, "--duration", f"shorter than one control period (1/{out.rate:g} s)")
         _check_gain_set(out)
@@ -446,8 +450,20 @@ def scenario_from_dict(data: dict, src: str, model: GeneratedModel | None = None
     missing += designed if missing else ()
     if missing:
         sc = derive_missing(sc, missing)
+    sc = design_cutoff(sc)
     _check_gain_set(sc)
     return sc
+
+
+def design_cutoff(sc: Scenario) -> Scenario:
+    """velocity_filter = "step" without a cutoff: the designer's (gaincheck.design_velocity_cutoff),
+    listed with the derived gains as f_v."""
+    if not sc.sensing.designed_cutoff:
+        return sc
+    from ramgen.control.gaincheck import design_velocity_cutoff
+    f_v = design_velocity_cutoff(sc)
+    return replace(sc, sensing=replace(sc.sensing, velocity_cutoff_hz=f_v),
+                   derived=tuple(k for k in sc.derived if k != "f_v") + ("f_v",))
 
 
 def derive_missing(sc: Scenario, names) -> Scenario:
@@ -470,6 +486,8 @@ def derive_missing(sc: Scenario, names) -> Scenario:
 
 def derived_value(sc: Scenario, name: str):
     """A derived entry's value: a gain's, or estimates.P_d / P_k(0)'s."""
+    if name == "f_v":
+        return sc.sensing.step_cutoff_hz
     return sc.estimates[name] if name in ("P_d", "P_k") else sc.gains[name]
 
 

@@ -51,8 +51,9 @@ SECTIONS: dict[str, tuple[str, tuple[Field, ...]]] = {
         Field("encoder_counts", "counts/rev", "ideal", "> 0; one number or one per joint", "q quantized to 2 pi / counts"),
         Field("velocity_cutoff_hz", "Hz", "the true velocity", "> 0",
               "q_dot from the backward difference of the measured q through a first-order low-pass"),
-        Field("velocity_filter", "", "sensor", "sensor | step; step needs velocity_cutoff_hz",
-              "where that filter runs: the sensing model, or the controller step (gain f_v)"),
+        Field("velocity_filter", "", "sensor", "sensor | step",
+              "where that filter runs: the sensing model, or the controller step (gain f_v; without "
+              "velocity_cutoff_hz the designer chooses it: ramgen.control.gaincheck.design_velocity_cutoff)"),
         Field("seed", "", "0", "integer >= 0", "seed of the noise sequence"),
     )),
     "disturbance": ("tau_d = -F(qd) + bias + amplitude sin(2 pi frequency_hz t) (eq. 69; optional: none)", (

@@ -18,7 +18,9 @@ sensing, the exact arithmetic of a scenario without the section):
                      controller's qd input is the filtered velocity) or ``step`` (the
                      controller step's own estimator, gain f_v = velocity_cutoff_hz: the
                      same filter of the q inputs, state in the step's state; the qd input
-                     is read at the first step only, and the sensing passes the true one)
+                     is read at the first step only, and the sensing passes the true one);
+                     ``step`` without ``velocity_cutoff_hz``: the gain designer chooses the
+                     cutoff for the robot, its gains and the rate (``designed_cutoff``)
 ``seed``             seed of the noise sequence (default 0)
 
 Per period k the camera image is c_k = x(q_k) + n_k when k is a camera period, else
@@ -51,6 +53,7 @@ class Sensing:
     velocity_cutoff_hz: float | None = None
     seed: int = 0
     velocity_in_step: bool = False     # velocity_filter = "step": the controller filters
+    designed_cutoff: bool = False      # velocity_filter = "step" without a cutoff: the designer's
 
     @property
     def noisy(self) -> bool:
@@ -153,6 +156,5 @@ def parse_sensing(src: str, table: dict, n: int, m: int) -> tuple[Sensing, int |
     where = table.get("velocity_filter", "sensor")
     if where not in ("sensor", "step"):
         raise ScenarioError(src, "sensing.velocity_filter", f"must be \"sensor\" or \"step\", got {where!r}")
-    if where == "step" and fc is None:
-        raise ScenarioError(src, "sensing.velocity_filter", "\"step\" needs sensing.velocity_cutoff_hz (the filter's cutoff)")
-    return Sensing(noise, lat, counts, fc, seed, velocity_in_step=where == "step"), every
+    return Sensing(noise, lat, counts, fc, seed, velocity_in_step=where == "step",
+                   designed_cutoff=where == "step" and fc is None), every

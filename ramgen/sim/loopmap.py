@@ -22,16 +22,29 @@ derivative is zero almost everywhere: it is noise, not dynamics).
 
 Per sample, of the eigenvalues of the fast map, the slow cluster |lambda - 1| <= SLOW (modes
 below ~16 Hz at 1 kHz: the task loops and the integrators) is set aside; the largest modulus
-of the rest is the sample's radius, its frequency |arg lambda| / (2 pi h).  A radius >= 1 is a
-mode that grows: a refusal; above WARN (it decays by less than 5 % a period), a warning.
+of the rest is the sample's radius, its frequency |arg lambda| / (2 pi h).
 
-Measured (scenarios/panda_weld.toml, 2^16 counts, a 200 Hz filter, 0.3 mm camera noise, one
-period of latency, 10 s, every 0.05 s): rho_dk = 0.4: largest radius 0.90 in [0, 3) s, 1.06
-in [3, 6), 1.22 in [6, 8), 1.37 in [8, 10] s (268 Hz; the run clips 1.5 % of its periods, from
-~8 s on); rho_dk = 0.1 (shipped): 0.90, 0.97, 0.97, 0.96 (199 Hz), no period clipped.
+The run is the scenario's, then HOLD more seconds with the end of the desired motion held:
+the verdict is the largest radius over the second half of that hold (the loop at rest at the
+path's end, after the noise has driven the estimates for longest): >= 1, a mode that grows
+there (refusal); above WARN (it decays by less than 5 % a period), a warning.  Along the motion
+the radius moves with the pose and the velocity, and single samples at or just above 1 come
+and go without growth (the frozen-time map of a time-varying loop): their largest is reported,
+and warned about from 1 on, not refused.
+
+Measured (scenarios/panda_weld.toml with L_dk = 1.2, 2^16 counts, a 200 Hz filter, 0.3 mm
+camera noise, one period of latency; 10 s and 10 s held, every 0.1 s), against 60 s runs of the
+same loop (clipped share of every 10 s, wrist velocity content above ~50 Hz):
+
+    rho_dk   motion max   hold, last 5 s   60 s run
+    0.4      1.12         1.34             clips 35 % of [10, 20] s
+    0.2      1.02         1.07             clips 22 % of [20, 30] s, 60 % after 30 s
+    0.1      0.975        0.91             none; the wrist content falls 0.046 -> 0.034
+    0.02     1.06         0.91             none; 0.055 -> 0.011
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -46,7 +59,8 @@ from ramgen.sim.simulate import closed_loop, gains_vector, period_inputs_size, p
 FAST = ("y_d", "x_f", "tau_prev", "shape", "v_f", "s_f", "q_m", "v_q")   # the controller's fast states
 SLOW = 0.1     # |lambda - 1| at or below this: a slow mode (below ~16 Hz at 1 kHz), set aside
 WARN = 0.95    # a fast mode's modulus above this is warned about; at or above 1 refused
-EVERY = 0.05   # s between operating points
+EVERY = 0.1    # s between operating points
+HOLD = 10.0    # s the run goes on with the desired motion's end held; the verdict is on its second half
 
 
 @dataclass
@@ -55,19 +69,37 @@ class SensedLoop:
     radius: np.ndarray     # the largest modulus of the fast modes at each
     freq: np.ndarray       # that mode's frequency [Hz]
     h: float
+    end: float             # the scenario's duration: the hold after it is [end, end + hold]
+    hold: float
     clipped: float         # the run's share of periods at a torque limit
     diverged_at: float | None
 
+    def _worst(self, mask) -> int:
+        idx = np.flatnonzero(mask)
+        return int(idx[np.argmax(self.radius[idx])]) if len(idx) else -1
+
     @property
-    def worst(self) -> int:
-        return int(np.argmax(self.radius)) if len(self.radius) else -1
+    def judged(self) -> int:
+        """The sample with the largest radius over the hold's second half (-1: none)."""
+        return self._worst(self.t >= self.end + self.hold / 2)
+
+    @property
+    def moving(self) -> int:
+        """The sample with the largest radius along the motion."""
+        return self._worst(self.t < self.end)
 
     def finding(self, sc) -> Finding:
-        k = self.worst
+        k, km = self.judged, self.moving
         r = float(self.radius[k]) if k >= 0 else 0.0
-        sev = "refuse" if r >= 1 else "warn" if r > WARN else "ok"
-        return Finding("sensed loop", "sensing", r, 1.0, math.inf, self.h, sev,
-                       float(self.t[k]) if k >= 0 else None, f"{self.freq[k] if k >= 0 else 0.0:.0f}")
+        rm = float(self.radius[km]) if km >= 0 else 0.0
+        if self.diverged_at is not None:
+            sev, r, k = "refuse", math.inf, -1
+        else:
+            sev = "refuse" if r >= 1 else "warn" if r > WARN or rm >= 1 else "ok"
+        at = float(self.t[k]) if k >= 0 else (self.diverged_at if self.diverged_at is not None else None)
+        moving = (rm, float(self.t[km]) if km >= 0 else None, float(self.freq[km]) if km >= 0 else 0.0)
+        return Finding("sensed loop", "sensing", r, 1.0, math.inf, self.h, sev, at,
+                       f"{self.freq[k] if k >= 0 else 0.0:.0f}", extra={"moving": moving, "end": self.end})
 
 
 def linear_sensing(se: Sensing) -> Sensing:
@@ -157,16 +189,19 @@ def run_with_states(sc):
     try:
         from ramgen.sim.cbackend import simulate_c
         return simulate_c(sc)
-    except Exception:   # no compiler: the CasADi loop (same arithmetic, slower)
+    except (CBackendError, OSError):   # no compiler: the CasADi loop (same arithmetic, slower)
         from ramgen.sim.simulate import simulate
         return simulate(sc, progress=False)
 
 
-def sensed_loop(sc, every: float = EVERY, run=None, jac=None) -> SensedLoop:
-    """The fast map's radius along the scenario's run (module docstring).  ``run``: a run of
-    ``sc`` with states every period (default: simulated now); ``jac``: a ``jacobian_function(sc)``
-    to reuse (it depends on the robot, the variant, the sensing's dynamics and the rate, not
-    on the gains' values)."""
+def sensed_loop(sc, every: float = EVERY, hold: float = HOLD, run=None, jac=None) -> SensedLoop:
+    """The fast map's radius along the scenario's run and ``hold`` s more with the end held
+    (module docstring).  ``run``: a run of ``sc`` with its duration extended by ``hold`` and
+    states every period (default: simulated now); ``jac``: a ``jacobian_function(sc)`` to reuse
+    (it depends on the robot, the variant, the sensing's dynamics and the rate, not on the
+    gains' values)."""
+    end = sc.duration
+    sc = dataclasses.replace(sc, duration=end + hold)
     r = run if run is not None else run_with_states(sc)
     fn, _, lin = jac or jacobian_function(sc)
     g, p = gains_vector(sc), plant_vector(sc)
@@ -177,6 +212,6 @@ def sensed_loop(sc, every: float = EVERY, run=None, jac=None) -> SensedLoop:
     lim = np.asarray(sc.tau_limit_vector, float)
     ok = np.isfinite(r.tau).all(axis=1)
     clipped = float(np.mean(np.any(np.abs(r.tau[ok]) >= lim * (1 - 1e-9), axis=1))) if ok.any() else 1.0
-    return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, clipped,
+    return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, end, hold, clipped,
                       float(r.t[np.argmin(ok)]) if not ok.all() else None)
 
