@@ -77,6 +77,21 @@ def scenario_for(base, d: dict, scheme: str, sensed: bool):
     return sc.with_overrides(scheme=scheme)
 
 
+def designed(path: Path, base):
+    """The scenario with every gain the designer's, designed once for the nominal seam and the
+    class's sensing (so rho_dk 0.1), then fixed (not designed again per draw or scheme)."""
+    import tomllib
+    from ramgen.scenario.parse import scenario_from_dict
+    d = tomllib.loads(path.read_text())
+    n, m = base.model.n, base.model.m
+    d["gains"] = {}
+    d["sensing"] = {"vision_noise": 3e-4, "vision_latency": 1, "encoder_counts": 65536, "velocity_cutoff_hz": 200.0}
+    sc = scenario_from_dict(d, f"{path} (designed gains)")
+    print("designed: " + ", ".join(f"{k} = {np.round(np.asarray(sc.gains[k]).ravel()[:7], 4).tolist()}"
+                                   for k in sc.derived if k in sc.gains), file=sys.stderr)
+    return dataclasses.replace(sc, sensing=Sensing(), derived=())
+
+
 def run_row(r) -> dict:
     hv = health(r)
     mk = (r.t >= 1.0) & np.isfinite(r.x).all(axis=1)
@@ -129,11 +144,16 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=100, help="draws (default 100)")
     ap.add_argument("--check", action="store_true", help="also run the gain check on each RAM draw, the "
                     "sensed loop (ramgen.sim.loopmap) on each draw with sensing")
+    ap.add_argument("--designed", action="store_true",
+                    help="the gains of the designer (ramgen.control.gaincheck.derive_gains) for the nominal seam "
+                    "with the class's sensing, instead of the scenario's; the same on every draw")
     ap.add_argument("--draws", default=None, metavar="A:B", help="run only draws A..B-1 of the n (to split a run)")
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "panda_weld.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "weld_robustness")
     args = ap.parse_args(argv)
     base = load_scenario(args.scenario)
+    if args.designed:
+        base = designed(args.scenario, base)
     by = {"ram_sensing": [], "ram_ideal": [], "ch_sensing": []}
     t0 = time.perf_counter()
     jac = None

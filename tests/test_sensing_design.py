@@ -94,3 +94,12 @@ def test_the_step_estimator_cutoff_is_designed_for_the_joint_loop(tmp_path):
     from ramgen.control.layouts import gains_layout
     GL = gains_layout(sc.model, sc.options)
     assert gains_vector(sc)[GL.slice("f_v")][0] == f_v
+
+
+def test_rho_dk_is_designed_narrower_with_noisy_sensors():
+    """The coupling estimate's ball: 0.4 with ideal sensing, 0.1 with encoders or camera noise
+    (on the welding arm 0.4 and 0.2 let the noise-driven drift turn a wrist mode unstable within
+    10-20 s; 0.1 and 0.02 not: docs/gaincheck.md)."""
+    ideal = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
+    assert gaincheck.derive_gains(ideal, ["rho_dk"])["rho_dk"].item() == 0.4
+    assert gaincheck.derive_gains(_weld(65536.0), ["rho_dk"])["rho_dk"].item() == gaincheck.RHO_DK_NOISY == 0.1

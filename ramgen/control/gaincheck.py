@@ -107,6 +107,9 @@ the path and the rate, for every robot:
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
 * v_max = min(2.5, VELOCITY_SHARE x the slowest joint's velocity limit);
+* rho_dk = 0.4, RHO_DK_NOISY = 0.1 with encoders or camera noise in [sensing]: the noise drives
+  theta_dk across its consistency ball, and on the welding arm 0.4 and 0.2 let it turn a wrist
+  mode unstable within 10-20 s, 0.1 and 0.02 not (the sensed loop, ramgen.sim.loopmap);
 * f_v (the step's velocity estimator, [sensing] velocity_filter = "step" without a cutoff):
   f_J / tan(PHASE_V), f_J the joint loop's fastest mode, at most 0.4/h (``design_velocity_cutoff``);
 * Rd, Rk: the paper's 5 and 0.8, halved while their loop's margin is below 4 and halving
@@ -142,6 +145,7 @@ WARN_MARGIN = 2.0
 REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
 VELOCITY_SHARE = 0.5   # the designed v_max: this share of the slowest joint's velocity limit
 NOISE_SHARE = 0.1      # 3 sigma of a joint's predicted torque noise within this share of its limit
+RHO_DK_NOISY = 0.1     # the designed rho_dk with encoders or camera noise (measured, docs/gaincheck.md)
 PHASE_V = 10.0         # degrees: the designed velocity filter's lag at the joint loop's fastest mode
 DERIVE_MARGIN = 4.0
 PAPER = gain_specs.defaults()   # every gain's default (ramgen.control.gains)
@@ -903,6 +907,7 @@ def derive_gains(sc, missing) -> dict:
     put("k0_k", max(PAPER["k0_k"], 3 * float(np.linalg.norm(sc.estimates["P_k"]))))
     put("alpha", min(PAPER["alpha"], 0.5 / h))
     put("v_max", min(PAPER["v_max"], VELOCITY_SHARE * slowest_joint(sc)))
+    put("rho_dk", RHO_DK_NOISY if sc.sensing.quantized or sc.sensing.noisy else PAPER["rho_dk"])
     alpha = _scalar(g, "alpha")
     put("T_v", 1 / (2 * alpha))
     # the path with the task gains now known; the inertia along it

@@ -116,7 +116,8 @@ SPECS: tuple[GainSpec, ...] = (
              role="limit", when=RAM, when_doc="RAM", design="[limits] torque"),
     GainSpec("rho_dk", "1", "positive", "relative radius of theta_dk's consistency ball around "
              "theta_dk(theta_d, theta_k) (default law)", when=lambda v: v.scheme == "ram" and v.law == "default",
-             when_doc="RAM, default law", default=0.4, source="ramgen"),
+             when_doc="RAM, default law", default=0.4, source="ramgen",
+             design="0.4; 0.1 with encoders or camera noise in [sensing] (the noise drives theta_dk across its ball)"),
     GainSpec("T_D", "1", "positive", "time constant of the filter of s_q that drives the robust "
              "bound's adaptation [s] (default law)", when=lambda v: v.scheme == "ram" and v.law == "default",
              when_doc="RAM, default law", default=0.05, source="ramgen"),
