@@ -88,7 +88,8 @@ def test_panda_example_matches_the_c_backend(run_c, tmp_path):
 def test_weld_holds_with_derived_default_gains():
     """The welding scenario with no [gains] at all: every gain derived from the Panda's inertia
     along the seam and the rate (ramgen.control.gaincheck.derive_gains; Km_i per level); the check
-    passes and the run holds at 1 kHz (measured: tip RMS 0.48, 0.49, 0.53 mm after 1 s)."""
+    passes and the run holds at 1 kHz (measured: tip RMS 0.45, 0.45, 0.47 mm after 1 s; 0.48, 0.49,
+    0.53 before the lower levels were capped)."""
     import tomllib
     from ramgen.control import gaincheck
     from ramgen.scenario.parse import scenario_from_dict
@@ -96,7 +97,14 @@ def test_weld_holds_with_derived_default_gains():
     d["gains"] = {}
     sc = scenario_from_dict(d, "<weld, derived gains>")
     assert {"Kp", "Km1", "Km2", "Km3"} <= set(sc.derived)
-    refused, _ = gaincheck.problems(gaincheck.check(sc))
+    # the lower levels' feedback in joint space at most LOWER_SHARE of the primary's (the elbow's
+    # 37 kg apparent mass had given Km3 = 4.98, 0.93 of it): here both lower levels sit at the cap
+    P = gaincheck.path_samples(sc)
+    fb = [np.mean([np.linalg.norm(J[a:b].T @ np.atleast_2d(sc.gains[k]) @ J[a:b], 2) for J in P.J])
+          for k, (a, b) in (("Km1", (0, 3)), ("Km2", (3, 5)), ("Km3", (5, 6)))]
+    assert fb[1] / fb[0] == pytest.approx(gaincheck.LOWER_SHARE, rel=1e-9)
+    assert fb[2] / fb[0] == pytest.approx(gaincheck.LOWER_SHARE, rel=1e-9)
+    refused, _ = gaincheck.problems(gaincheck.check(sc, P))
     assert not refused
     r = simulate_c(sc)
     assert not r.diverged
@@ -164,10 +172,11 @@ def test_weld_with_encoders_stays_free_of_the_wrist_oscillation(weld):
 
 def test_the_sensed_loop_check_sees_the_wrist_mode(weld):
     """The closed loop with the sensing's dynamics, linearized along the run with its noise and
-    10 s more with the seam's end held (ramgen.sim.loopmap): with rho_dk = 0.4 the ~250 Hz wrist
-    mode grows in the hold (measured with L_dk = 1.2: largest fast modulus 1.34 over its last 5 s;
-    that loop clips 35 % of [10, 20] s): refused; the shipped gains hold (measured 0.91 with
-    L_dk = 1.2, rho_dk = 0.1; over 60 s no period clipped).  The ideal-sensing loops see neither."""
+    10 s more with the seam's end held (ramgen.sim.loopmap): with rho_dk = 0.4 the ~220 Hz wrist
+    mode passes 1 in the hold and the run's wrist velocity content above ~50 Hz grows there
+    (measured: 1.076 at 18.5 s, joint 7's content 1.35x from the hold's first half to its second;
+    that loop clips 40 % of [20, 30] s): refused; the shipped gains hold (measured 0.889, 1.01x;
+    over 60 s no period clipped).  The ideal-sensing loops see neither."""
     from ramgen.control import gaincheck
     from ramgen.sim.loopmap import jacobian_function, sensed_loop
     good, bad = _sensed_scenario(weld, 10.0), _sensed_scenario(weld, 10.0, rho_dk=0.4)
@@ -178,7 +187,8 @@ def test_the_sensed_loop_check_sees_the_wrist_mode(weld):
     assert fb.severity == "refuse" and fb.value > 1.05, fb.value
     assert fg.severity != "refuse" and fg.value < 0.97, fg.value
     assert 150 <= float(fb.note) <= 350                         # the wrist mode's frequency [Hz]
-    assert fb.t_worst >= 15.0 and "grows: unstable" in fb.message("weld")
+    assert fb.t_worst >= 15.0 and ": unstable" in fb.message("weld") and fb.extra["growth"] > 1.2
+    assert fg.extra["growth"] < 1.2 and ": unstable" not in fg.message("weld")
 
 
 def test_v_max_is_designed_within_the_joint_velocity_limits(weld):

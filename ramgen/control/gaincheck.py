@@ -102,12 +102,18 @@ the path and the rate, for every robot:
   in every direction), w_J = min(W_J, the largest w with joint-loop margin >= 4 at h);
   W_J = 5 alpha (the joint loop five times faster than the task loop);
 * Km1 = 0.025 w_J lbar1, Km_i = 0.005 w_J lbar_i for every lower level i (the paper's ratios
-  Km/Kp at its w_J), lbar the smallest eigenvalue of the mean task-space inertia
+  Km/Kp at its w_J), scaled down where a lower level's feedback in joint space, the path's mean
+  of |J_i^T Km_i J_i|_2, would exceed LOWER_SHARE = 0.1 of the primary's (the welding arm's elbow
+  height: an apparent mass of 37 kg gave Km3 = 4.98, 0.93 of the primary's feedback, and on
+  shifted, faster seams, where that level stays near its singularity, 6 of 100 runs lost the
+  seam by 2-13 mm; capped, 0.54, none of them; the family's planar chains sit at 0.002-0.082,
+  unchanged), lbar the smallest eigenvalue of the mean task-space inertia
   (J M^-1 J^T)^-1 of each level;
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
 * v_max = min(2.5, VELOCITY_SHARE x the slowest joint's velocity limit);
-* rho_dk = 0.4, RHO_DK_NOISY = 0.1 with encoders or camera noise in [sensing]: the noise drives
+* rho_dk = 0.4, LOWER_SHARE = 0.1      # a designed lower level's feedback in joint space: at most this share of the primary's
+RHO_DK_NOISY = 0.1 with encoders or camera noise in [sensing]: the noise drives
   theta_dk across its consistency ball, and on the welding arm 0.4 and 0.2 let it turn a wrist
   mode unstable within 10-20 s, 0.1 and 0.02 not (the sensed loop, ramgen.sim.loopmap);
 * f_v (the step's velocity estimator, [sensing] velocity_filter = "step" without a cutoff):
@@ -145,6 +151,7 @@ WARN_MARGIN = 2.0
 REACH_TOL = 0.01    # m: a kinematic path farther than this from the desired primary task is flagged
 VELOCITY_SHARE = 0.5   # the designed v_max: this share of the slowest joint's velocity limit
 NOISE_SHARE = 0.1      # 3 sigma of a joint's predicted torque noise within this share of its limit
+LOWER_SHARE = 0.1      # a designed lower level's feedback in joint space: at most this share of the primary's
 RHO_DK_NOISY = 0.1     # the designed rho_dk with encoders or camera noise (measured, docs/gaincheck.md)
 PHASE_V = 10.0         # degrees: the designed velocity filter's lag at the joint loop's fastest mode
 DERIVE_MARGIN = 4.0
@@ -564,8 +571,13 @@ class Finding:
             if not math.isfinite(self.value):
                 return (f"{src}: sensing: the run with the scenario's sensing diverged at t = {self.t_worst:.3g} s "
                         f"(ramgen.sim.loopmap)")
-            what = ("grows: unstable" if self.value >= 1 else
+            g, gj = e.get("growth", 0.0), e.get("growth_joint", 0)
+            what = ("is at or past 1 (the map frozen in time)" if self.value >= 1 else
                     f"decays by {100 * (1 - self.value):.2g} % a period only" if self.value > 0.95 else "decays")
+            what += (": unstable" if self.severity == "refuse" else "")
+            what += (f", and the run's velocity content above ~50 Hz grows {g:.2f}x over the hold (joint {gj})"
+                     if g > 1.2 else f"; the run's velocity content above ~50 Hz does not grow over the hold "
+                     f"({g:.2f}x at most)")
             moving = (f"; along the motion the fastest mode reaches {rm:.3f} ({fm:.0f} Hz at t = {tm:.3g} s)"
                       if tm is not None else "")
             return (f"{src}: sensing: with the sensing's dynamics (velocity filter, latency) and the estimates' drift "
@@ -923,13 +935,20 @@ def derive_gains(sc, missing) -> dict:
     km_keys = [f"Km{i + 1}" for i in range(len(dims))]
     D0 = sc.estimates["D"]
 
+    def feedback(i, K):   # the mean over the path of |J_i^T K J_i|_2: level i's feedback in joint space
+        return float(np.mean([np.linalg.norm(J[offs[i]:offs[i + 1]].T @ K @ J[offs[i]:offs[i + 1]], 2) for J in P.J]))
+
     def joint_set(w):
         gg = dict(g)
         if "Kp" in missing:
             gg["Kp"] = w * Mbar
         for i, key in enumerate(km_keys):   # Km1: 0.025 w lbar1; every lower level 0.005 w lbar_i
             if key in missing:
-                gg[key] = (0.025 if i == 0 else 0.005) * w * lam[i] * np.eye(dims[i])
+                K = (0.025 if i == 0 else 0.005) * w * lam[i] * np.eye(dims[i])
+                if i > 0:   # at most LOWER_SHARE of the primary's feedback in joint space
+                    r = feedback(i, K) / max(feedback(0, np.atleast_2d(np.asarray(gg["Km1"], float))), 1e-300)
+                    K = K * min(1.0, LOWER_SHARE / r) if r > 0 else K
+                gg[key] = K
         return gg
     if any(k in missing for k in ["Kp"] + km_keys):
         w_bw = 5 * alpha

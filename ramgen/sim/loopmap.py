@@ -24,13 +24,16 @@ Per sample, of the eigenvalues of the fast map, the slow cluster |lambda - 1| <=
 below ~16 Hz at 1 kHz: the task loops and the integrators) is set aside; the largest modulus
 of the rest is the sample's radius, its frequency |arg lambda| / (2 pi h).
 
-The run is the scenario's, then HOLD more seconds with the end of the desired motion held:
-the verdict is the largest radius over the second half of that hold (the loop at rest at the
-path's end, after the noise has driven the estimates for longest): >= 1, a mode that grows
-there (refusal); above WARN (it decays by less than 5 % a period), a warning.  Along the motion
-the radius moves with the pose and the velocity, and single samples at or just above 1 come
-and go without growth (the frozen-time map of a time-varying loop): their largest is reported,
-and warned about from 1 on, not refused.
+The run is the scenario's, then HOLD more seconds with the end of the desired motion held.
+The linear finding is the largest radius over the second half of that hold (the loop at rest
+at the path's end, after the noise has driven the estimates for longest); the run's own is the
+growth of its velocity content above ~50 Hz from the hold's first half to its second, per joint
+(``hold_growth``).  A frozen-time map of a time-varying loop can reach 1 without the loop
+growing: on 100 shifted seams with the shipped gains a quarter had hold radii of 1.005-1.17 and
+no oscillation over 60 s (their high-frequency content fell, 0.095 -> 0.039 rad/s at the
+worst).  So: a radius >= 1 and a growth above GROWTH (1.2) together are refused (a mode that
+grows, seen growing); either alone, a radius above WARN, or a radius >= 1 along the motion, is
+warned about.
 
 Measured (scenarios/panda_weld.toml with L_dk = 1.2, 2^16 counts, a 200 Hz filter, 0.3 mm
 camera noise, one period of latency; 10 s and 10 s held, every 0.1 s), against 60 s runs of the
@@ -58,7 +61,8 @@ from ramgen.sim.simulate import closed_loop, gains_vector, period_inputs_size, p
 
 FAST = ("y_d", "x_f", "tau_prev", "shape", "v_f", "s_f", "q_m", "v_q")   # the controller's fast states
 SLOW = 0.1     # |lambda - 1| at or below this: a slow mode (below ~16 Hz at 1 kHz), set aside
-WARN = 0.95    # a fast mode's modulus above this is warned about; at or above 1 refused
+WARN = 0.95    # a fast mode's modulus above this is warned about
+GROWTH = 1.2   # the run's high-frequency velocity content, second half of the hold over the first: grows
 EVERY = 0.1    # s between operating points
 HOLD = 10.0    # s the run goes on with the desired motion's end held; the verdict is on its second half
 
@@ -73,6 +77,7 @@ class SensedLoop:
     hold: float
     clipped: float         # the run's share of periods at a torque limit
     diverged_at: float | None
+    growth: np.ndarray = None   # per joint: the run's velocity content above ~50 Hz, hold's 2nd half / 1st
 
     def _worst(self, mask) -> int:
         idx = np.flatnonzero(mask)
@@ -92,14 +97,18 @@ class SensedLoop:
         k, km = self.judged, self.moving
         r = float(self.radius[k]) if k >= 0 else 0.0
         rm = float(self.radius[km]) if km >= 0 else 0.0
+        g = float(np.max(self.growth)) if self.growth is not None and len(self.growth) else 0.0
         if self.diverged_at is not None:
             sev, r, k = "refuse", math.inf, -1
-        else:
-            sev = "refuse" if r >= 1 else "warn" if r > WARN or rm >= 1 else "ok"
+        else:   # a mode at or past 1 and a growing oscillation in the run: both, refused; one, warned
+            sev = ("refuse" if r >= 1 and g > GROWTH else
+                   "warn" if r > WARN or rm >= 1 or g > GROWTH else "ok")
         at = float(self.t[k]) if k >= 0 else (self.diverged_at if self.diverged_at is not None else None)
         moving = (rm, float(self.t[km]) if km >= 0 else None, float(self.freq[km]) if km >= 0 else 0.0)
+        j = int(np.argmax(self.growth)) if self.growth is not None and len(self.growth) else 0
         return Finding("sensed loop", "sensing", r, 1.0, math.inf, self.h, sev, at,
-                       f"{self.freq[k] if k >= 0 else 0.0:.0f}", extra={"moving": moving, "end": self.end})
+                       f"{self.freq[k] if k >= 0 else 0.0:.0f}",
+                       extra={"moving": moving, "end": self.end, "growth": g, "growth_joint": j + 1})
 
 
 def linear_sensing(se: Sensing) -> Sensing:
@@ -183,6 +192,20 @@ def _plant_slice(gm):
     return plant_layout(gm).slice("theta_kb")
 
 
+def high_frequency(r, t0: float, t1: float) -> np.ndarray:
+    """RMS per joint of the velocity's change over 3 periods on [t0, t1): its content above
+    ~50 Hz at 1 kHz (the change over 3 periods passes 1/(6h) and up), where a fast mode shows."""
+    mk = (r.t >= t0) & (r.t < t1) & np.isfinite(r.qd).all(axis=1)
+    v = r.qd[mk]
+    return np.sqrt(np.mean((v[3:] - v[:-3]) ** 2, axis=0)) if len(v) > 6 else np.full(r.qd.shape[1], np.nan)
+
+
+def hold_growth(r, end: float, hold: float) -> np.ndarray:
+    """The run's high-frequency velocity content over the hold's second half against its first."""
+    a, b = high_frequency(r, end, end + hold / 2), high_frequency(r, end + hold / 2, end + hold)
+    return b / np.maximum(a, 1e-300)
+
+
 def run_with_states(sc):
     """The scenario's run (its sensing included), controller states stored every period: the C
     backend where a compiler is there, else the CasADi loop."""
@@ -213,5 +236,5 @@ def sensed_loop(sc, every: float = EVERY, hold: float = HOLD, run=None, jac=None
     ok = np.isfinite(r.tau).all(axis=1)
     clipped = float(np.mean(np.any(np.abs(r.tau[ok]) >= lim * (1 - 1e-9), axis=1))) if ok.any() else 1.0
     return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, end, hold, clipped,
-                      float(r.t[np.argmin(ok)]) if not ok.all() else None)
+                      float(r.t[np.argmin(ok)]) if not ok.all() else None, hold_growth(r, end, hold))
 
