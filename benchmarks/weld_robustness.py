@@ -83,7 +83,6 @@ def designed(path: Path, base):
     import tomllib
     from ramgen.scenario.parse import scenario_from_dict
     d = tomllib.loads(path.read_text())
-    n, m = base.model.n, base.model.m
     d["gains"] = {}
     d["sensing"] = {"vision_noise": 3e-4, "vision_latency": 1, "encoder_counts": 65536, "velocity_cutoff_hz": 200.0}
     sc = scenario_from_dict(d, f"{path} (designed gains)")
@@ -171,7 +170,7 @@ def main(argv=None) -> int:
                 from ramgen.sim.loopmap import jacobian_function, sensed_loop
                 found = check(sc)
                 jac = jac or jacobian_function(sc)   # the same dynamics on every draw
-                found.append(sensed_loop(sc, jac=jac).finding(sc))
+                found.append(sensed_loop(sc, jac=jac).finding())
                 row["sensed_radius"] = found[-1].value
                 row["sensed_moving"] = found[-1].extra["moving"][0]
                 refused, warned = problems(found)

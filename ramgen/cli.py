@@ -248,7 +248,7 @@ def cmd_check_gains(args) -> int:
     findings = check(sc)
     if not sc.sensing.ideal and not args.no_sensed:   # the loop with the sensing's dynamics, along a run
         from ramgen.sim.loopmap import sensed_loop
-        findings.append(sensed_loop(sc).finding(sc))
+        findings.append(sensed_loop(sc).finding())
     from ramgen.scenario.parse import derived_value
     if sc.derived:
         print("derived: " + ", ".join(f"{k} = {_short(derived_value(sc, k))}" for k in sc.derived))

@@ -60,9 +60,9 @@ def test_the_torque_noise_each_joint_receives_is_predicted_and_judged():
     P = gaincheck.path_samples(sc)
     f = gaincheck.check(sc, P, loops=("sensor noise",))[0]
     assert f.severity == "ok" and 0.005 < f.value < gaincheck.NOISE_SHARE
-    enc, cam, _ = gaincheck.torque_noise(sc, P, sc.gains)
+    enc, cam, _, _ = gaincheck.torque_noise(sc, P, sc.gains)
     coarse = _weld(1024.0)
-    enc2, cam2, _ = gaincheck.torque_noise(coarse, P, coarse.gains)
+    enc2, cam2, _, _ = gaincheck.torque_noise(coarse, P, coarse.gains)
     assert np.max(np.abs(enc2 / enc - 64)) < 1e-9 * 64 and np.array_equal(cam, cam2)
     f2 = gaincheck.check(coarse, P, loops=("sensor noise",))[0]
     assert f2.severity == "warn" and f2.value > gaincheck.NOISE_SHARE

@@ -135,9 +135,8 @@ def _sensed(weld, duration, **gains):
 
 def _wrist_hf(r, t0, t1):
     """RMS of joint 7's velocity above ~50 Hz (its change over 3 periods) on [t0, t1)."""
-    mk = (r.t >= t0) & (r.t < t1)
-    v = r.qd[mk, 6]
-    return float(np.sqrt(np.mean((v[3:] - v[:-3]) ** 2)))
+    from ramgen.sim.loopmap import high_frequency
+    return float(high_frequency(r, t0, t1)[6])
 
 
 def _clipped(weld, r, t0, t1):
@@ -182,8 +181,8 @@ def test_the_sensed_loop_check_sees_the_wrist_mode(weld):
     good, bad = _sensed_scenario(weld, 10.0), _sensed_scenario(weld, 10.0, rho_dk=0.4)
     assert not gaincheck.problems(gaincheck.check(bad))[0]     # blind to it
     jac = jacobian_function(good)                              # the same dynamics, other gains
-    fb = sensed_loop(bad, jac=jac).finding(bad)
-    fg = sensed_loop(good, jac=jac).finding(good)
+    fb = sensed_loop(bad, jac=jac).finding()
+    fg = sensed_loop(good, jac=jac).finding()
     assert fb.severity == "refuse" and fb.value > 1.05, fb.value
     assert fg.severity != "refuse" and fg.value < 0.97, fg.value
     assert 150 <= float(fb.note) <= 350                         # the wrist mode's frequency [Hz]

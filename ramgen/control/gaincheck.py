@@ -112,8 +112,7 @@ the path and the rate, for every robot:
 * alpha = min(10, 0.25 * 2/h) (task loop margin >= 4); T_v = 1/(2 alpha) (damping 0.71);
 * nu = 5e-5 2^j, the smallest j >= 0 with theta_dk margin >= 4;
 * v_max = min(2.5, VELOCITY_SHARE x the slowest joint's velocity limit);
-* rho_dk = 0.4, LOWER_SHARE = 0.1      # a designed lower level's feedback in joint space: at most this share of the primary's
-RHO_DK_NOISY = 0.1 with encoders or camera noise in [sensing]: the noise drives
+* rho_dk = 0.4, RHO_DK_NOISY = 0.1 with encoders or camera noise in [sensing]: the noise drives
   theta_dk across its consistency ball, and on the welding arm 0.4 and 0.2 let it turn a wrist
   mode unstable within 10-20 s, 0.1 and 0.02 not (the sensed loop, ramgen.sim.loopmap);
 * f_v (the step's velocity estimator, [sensing] velocity_filter = "step" without a cutoff):
@@ -362,9 +361,10 @@ def design_velocity_cutoff(sc, P: Path | None = None) -> float:
     return float(min(f_J / math.tan(math.radians(PHASE_V)), 0.4 / sc.h))
 
 
-def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, int]:
-    """(encoder part, camera part) of each joint's torque-noise standard deviation [N m] at the
-    path sample where the larger share of a limit is reached, and that sample.  The velocity
+def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(encoder part, camera part) of each joint's torque-noise standard deviation [N m] and
+    3 sigma of their sum as a share of each joint's limit, at the path sample where the largest
+    share is reached, and that sample.  The velocity
     noise enters through the torque's slope in q' (M A of the joint loop: K_p, the task
     feedback, D(0)/zeta, the coupling term); the camera noise n_x of the primary rows through
     the reference velocity (q'_r = J1^+ (xd' + alpha (xd - x_m))): (K_p + D(0)/zeta) alpha J1^+
@@ -379,7 +379,7 @@ def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, int]
     alpha, zeta = _scalar(gains, "alpha"), _scalar(gains, "zeta")
     Dz = np.diag(np.asarray(sc.estimates["D"], float)) / zeta
     lim = np.asarray(sc.tau_limit_vector, float)
-    best = (-1.0, np.zeros(n), np.zeros(n), 0)
+    best = None
     for k in range(len(P.t)):
         M, J = P.M[k], P.J[k]
         J1p = np.linalg.pinv(J[:m1])
@@ -387,10 +387,10 @@ def torque_noise(sc, P: Path, gains: dict) -> tuple[np.ndarray, np.ndarray, int]
         Kx = alpha * ((_g(gains, "Kp") + Dz) @ J1p + J[:m1].T @ _g(gains, "Km1"))
         enc = np.sqrt((Kv ** 2) @ (sv ** 2))
         cam = np.sqrt((Kx ** 2) @ (sx ** 2))
-        share = float(np.max(3 * np.hypot(enc, cam) / lim))
-        if share > best[0]:
-            best = (share, enc, cam, k)
-    return best[1], best[2], best[3]
+        share = 3 * np.hypot(enc, cam) / lim
+        if best is None or share.max() > best[2].max():
+            best = (enc, cam, share, k)
+    return best
 
 
 def path_error(gm, P: Path, sc) -> tuple[float, float]:
@@ -586,15 +586,17 @@ class Finding:
                     f"{e.get('end', 0.0):.3g} s) {what}{moving}; a lower gain on the joints it moves (Kp, L_dk, "
                     f"rho_dk), finer encoders or another velocity_cutoff_hz lower it (ramgen.sim.loopmap)")
         if self.loop == "sensor noise":
-            lever = ("finer encoders, a lower velocity_cutoff_hz or lower K_p, K_m, D(0)" if self.note.endswith("encoders")
+            larger = self.extra["source"]
+            lever = ("finer encoders, a lower velocity_cutoff_hz or lower K_p, K_m, D(0)" if larger == "encoders"
                      else "a quieter camera or lower alpha, K_p, K_m1")
             what = "above" if self.severity == "warn" else "within"
             return (f"{src}: sensing: the predicted torque noise is {what} {100 * self.bound:g} % of a limit: "
-                    f"{self.note} ({100 * self.value:.2g} % of the limit); {lever} lower it")
+                    f"{self.note}; the larger: the {larger} ({100 * self.value:.2g} % of the limit); {lever} lower it")
         if self.loop == "joint velocity":
-            return (f"{src}: gains.v_max = {self.value:.4g}: the {self.note} lower levels may together ask "
-                    f"{self.note} x v_max = {float(self.note) * self.value:.4g} rad/s of a joint whose velocity limit is "
-                    f"{self.bound * float(self.note):.4g} (the slowest joint, [limits] qd_max or the URDF); "
+            lower = self.extra["lower"]
+            return (f"{src}: gains.v_max = {self.value:.4g}: the {lower} lower levels may together ask "
+                    f"{lower} x v_max = {lower * self.value:.4g} rad/s of a joint whose velocity limit is "
+                    f"{self.extra['slowest']:.4g} (the slowest joint, [limits] qd_max or the URDF); "
                     f"v_max <= {self.bound:.4g} keeps them within it")
         if self.loop == "path":
             return (f"{src}: trajectory: the desired motion is not reachable: the kinematic path is "
@@ -716,25 +718,24 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
         out.append(Finding("filter" if not key.startswith("T_") else "time-constant", key, val, bound, hc, h,
                            _severity(hc, h, refusing=euler), None,
                            " (forward Euler: 2/h)" if euler else " (exact discretization: only a bandwidth above 1/h)"))
-    # 9. sensor noise: the torque noise each joint receives from the encoders and the camera
+    # 8. sensor noise: the torque noise each joint receives from the encoders and the camera
     if not sc.sensing.ideal:
-        enc, cam, k = torque_noise(sc, P, g)
+        enc, cam, share, k = torque_noise(sc, P, g)
         lim = np.asarray(sc.tau_limit_vector, float)
-        share = 3 * np.hypot(enc, cam) / lim
         j = int(np.argmax(share))
-        src = "encoders" if enc[j] >= cam[j] else "camera"
         out.append(Finding("sensor noise", "sensing", float(share[j]), NOISE_SHARE, math.inf, h,
                            "warn" if share[j] > NOISE_SHARE else "ok", float(times[k]),
                            f"joint {j + 1}: 3 sigma = {3 * math.hypot(enc[j], cam[j]):.3g} N m of its {lim[j]:.4g} N m "
                            f"limit ({100 * enc[j] ** 2 / max(enc[j] ** 2 + cam[j] ** 2, 1e-300):.0f} % of the variance "
-                           f"from the encoders' velocity, the rest from the camera); the larger: the {src}"))
-    # 8. joint velocity: the lower levels' contributions (each bounded by v_max) against the
+                           f"from the encoders' velocity, the rest from the camera)",
+                           extra={"source": "encoders" if enc[j] >= cam[j] else "camera"}))
+    # 9. joint velocity: the lower levels' contributions (each bounded by v_max) against the
     # slowest joint's velocity limit (warning: the primary task's own velocity adds to them)
-    lower = len(gm.tasks) - 1
-    if "v_max" in g and lower > 0 and math.isfinite(slowest_joint(sc)):
-        v_max, bound = _scalar(g, "v_max"), slowest_joint(sc) / lower
+    lower, slowest = len(gm.tasks) - 1, slowest_joint(sc)
+    if "v_max" in g and lower > 0 and math.isfinite(slowest):
+        v_max, bound = _scalar(g, "v_max"), slowest / lower
         out.append(Finding("joint velocity", "v_max", v_max, bound, math.inf, h,
-                           "warn" if v_max > bound else "ok", None, f"{lower}"))
+                           "warn" if v_max > bound else "ok", None, extra={"lower": lower, "slowest": slowest}))
     return [f for f in out if loops is None or f.loop in loops]
 
 

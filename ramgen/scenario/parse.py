@@ -116,8 +116,7 @@ class Scenario:
             names = tuple(k for k in out.derived if k != "f_v")
             if names:
                 out = derive_missing(out, names)   # derived for the new rate / variant
-            if out.sensing.designed_cutoff:
-                out = design_cutoff(out)
+            out = design_cutoff(out)
         if out.steps < 1:
             raise ScenarioError(self.source, "--duration", f"shorter than one control period (1/{out.rate:g} s)")
         _check_gain_set(out)

@@ -75,9 +75,8 @@ class SensedLoop:
     h: float
     end: float             # the scenario's duration: the hold after it is [end, end + hold]
     hold: float
-    clipped: float         # the run's share of periods at a torque limit
+    growth: np.ndarray     # per joint: the run's velocity content above ~50 Hz, hold's 2nd half / 1st
     diverged_at: float | None
-    growth: np.ndarray = None   # per joint: the run's velocity content above ~50 Hz, hold's 2nd half / 1st
 
     def _worst(self, mask) -> int:
         idx = np.flatnonzero(mask)
@@ -93,11 +92,11 @@ class SensedLoop:
         """The sample with the largest radius along the motion."""
         return self._worst(self.t < self.end)
 
-    def finding(self, sc) -> Finding:
+    def finding(self) -> Finding:
         k, km = self.judged, self.moving
         r = float(self.radius[k]) if k >= 0 else 0.0
         rm = float(self.radius[km]) if km >= 0 else 0.0
-        g = float(np.max(self.growth)) if self.growth is not None and len(self.growth) else 0.0
+        g = float(np.nanmax(self.growth))
         if self.diverged_at is not None:
             sev, r, k = "refuse", math.inf, -1
         else:   # a mode at or past 1 and a growing oscillation in the run: both, refused; one, warned
@@ -105,7 +104,7 @@ class SensedLoop:
                    "warn" if r > WARN or rm >= 1 or g > GROWTH else "ok")
         at = float(self.t[k]) if k >= 0 else (self.diverged_at if self.diverged_at is not None else None)
         moving = (rm, float(self.t[km]) if km >= 0 else None, float(self.freq[km]) if km >= 0 else 0.0)
-        j = int(np.argmax(self.growth)) if self.growth is not None and len(self.growth) else 0
+        j = int(np.nanargmax(self.growth))
         return Finding("sensed loop", "sensing", r, 1.0, math.inf, self.h, sev, at,
                        f"{self.freq[k] if k >= 0 else 0.0:.0f}",
                        extra={"moving": moving, "end": self.end, "growth": g, "growth_joint": j + 1})
@@ -209,8 +208,8 @@ def hold_growth(r, end: float, hold: float) -> np.ndarray:
 def run_with_states(sc):
     """The scenario's run (its sensing included), controller states stored every period: the C
     backend where a compiler is there, else the CasADi loop."""
+    from ramgen.sim.cbackend import CBackendError, simulate_c
     try:
-        from ramgen.sim.cbackend import simulate_c
         return simulate_c(sc)
     except (CBackendError, OSError):   # no compiler: the CasADi loop (same arithmetic, slower)
         from ramgen.sim.simulate import simulate
@@ -232,9 +231,7 @@ def sensed_loop(sc, every: float = EVERY, hold: float = HOLD, run=None, jac=None
     for k, z, w in operating_points(sc, r, lin, every):
         rr, f = fast_radius(np.asarray(fn(z, w, g, p)), sc.h)
         ts.append(r.t[k]); rad.append(rr); fr.append(f)
-    lim = np.asarray(sc.tau_limit_vector, float)
     ok = np.isfinite(r.tau).all(axis=1)
-    clipped = float(np.mean(np.any(np.abs(r.tau[ok]) >= lim * (1 - 1e-9), axis=1))) if ok.any() else 1.0
-    return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, end, hold, clipped,
-                      float(r.t[np.argmin(ok)]) if not ok.all() else None, hold_growth(r, end, hold))
+    return SensedLoop(np.array(ts), np.array(rad), np.array(fr), sc.h, end, hold, hold_growth(r, end, hold),
+                      float(r.t[np.argmin(ok)]) if not ok.all() else None)
 
