@@ -71,7 +71,7 @@ def urdf_model(robot, robots_dir):
         lock.append(jid)
         q0[full.joints[jid].idx_q] = v
     model = pin.buildReducedModel(full, lock, q0)
-    hand = model.frames[model.getFrameId(robot.tip)]
+    hand = model.frames[model.getFrameId(robot.tool_link)]
     fid = None
     if robot.tool is not None:
         tool = robot.tool

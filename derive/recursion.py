@@ -108,13 +108,29 @@ def const(x, exact: bool):
 
 
 class Chain:
-    """The chain's geometry as backend constants.
+    """The chain's (or tree's) geometry as backend constants.
 
-    ``joints``: sequence of objects with kind, rotation (3x3), translation, axis;
-    ``exact``: keep Fractions (True) or use floats (SX and float backends)."""
+    ``joints``: sequence of objects with kind, rotation (3x3), translation, axis, in an
+    order where every joint comes after the joint of the body it hangs from; ``exact``:
+    keep Fractions (True) or use floats (SX and float backends); ``parents``: the body
+    each joint hangs from (None: a serial chain).  A kinematic tree runs the same passes
+    with each body's predecessor its parent body instead of the previous one."""
 
-    def __init__(self, joints, exact: bool):
+    def ancestors(self, body: int) -> list:
+        """The joints on the path from the base to ``body`` (0 = the base), base first."""
+        out = []
+        while body > 0:
+            out.append(body - 1)
+            body = self.parents[body - 1]
+        return out[::-1]
+
+    def __init__(self, joints, exact: bool, parents=None):
         self.n = len(joints)
+        # parents[i]: the body joint i hangs from (0 = the base, i = body i, the body behind
+        # joint i - 1); a serial chain's is 0, 1, ..., n - 1
+        self.parents = list(range(self.n)) if parents is None else list(parents)
+        if any(not 0 <= p <= i for i, p in enumerate(self.parents)) or len(self.parents) != self.n:
+            raise ValueError(f"parents must index earlier bodies, got {self.parents}")
         self.kinds = [j.kind for j in joints]
         self.rot0 = [[[const(x, exact) for x in row] for row in j.rotation] for j in joints]
         self.trans0 = [[const(x, exact) for x in j.translation] for j in joints]
@@ -139,11 +155,11 @@ def kinematics(chain: Chain, cs, q, qd, qdd, gravity):
 
     ``cs``: per joint (cos, sin) (revolute; ignored for prismatic); ``gravity``: 3-vector
     in the base frame or None (no gravity)."""
-    w = [0, 0, 0]
-    wd = [0, 0, 0]
-    a = [0, 0, 0] if gravity is None else [neg(x) for x in gravity]
+    base = ([0, 0, 0], [0, 0, 0], [0, 0, 0] if gravity is None else [neg(x) for x in gravity])
     out = []
     for i in range(chain.n):
+        par = chain.parents[i]
+        w, wd, a = base if par == 0 else out[par - 1][2:]
         R, p = chain.joint_transform(i, cs[i][0], cs[i][1], q[i])
         k = chain.axis[i]
         a_i = matTvec(R, vadd(a, cross(wd, p), cross(w, cross(w, p))))
@@ -156,15 +172,15 @@ def kinematics(chain: Chain, cs, q, qd, qdd, gravity):
         else:
             a_i = vadd(a_i, vscale(qdd[i], k), vscale(2, cross(w_i, kqd)))
         out.append((R, p, w_i, wd_i, a_i))
-        w, wd, a = w_i, wd_i, a_i
     return out
 
 
 def velocities(chain: Chain, cs, q, qd):
     """Forward pass: per body (R, p, omega, v) with v the velocity of the frame origin."""
-    w, v = [0, 0, 0], [0, 0, 0]
     out = []
     for i in range(chain.n):
+        par = chain.parents[i]
+        w, v = ([0, 0, 0], [0, 0, 0]) if par == 0 else out[par - 1][2:]
         R, p = chain.joint_transform(i, cs[i][0], cs[i][1], q[i])
         k = chain.axis[i]
         v_i = matTvec(R, vadd(v, cross(w, p)))
@@ -174,7 +190,6 @@ def velocities(chain: Chain, cs, q, qd):
         else:
             v_i = vadd(v_i, vscale(qd[i], k))
         out.append((R, p, w_i, v_i))
-        w, v = w_i, v_i
     return out
 
 
@@ -214,13 +229,16 @@ def rnea(chain: Chain, kin, params):
     """Joint torques for the body motions ``kin`` and per-body standard parameters."""
     n_b = chain.n
     tau = [0] * n_b
-    F, N = [0, 0, 0], [0, 0, 0]
+    # per body: the wrench its child bodies transmit to it, in its own coordinates
+    acc = [([0, 0, 0], [0, 0, 0]) for _ in range(n_b + 1)]
     for i in reversed(range(n_b)):
         R, p, w, wd, a = kin[i]
         f, nn = wrench(params[i], w, wd, a)
-        F, N = vadd(f, F), vadd(nn, N)
+        F, N = vadd(f, acc[i + 1][0]), vadd(nn, acc[i + 1][1])
         tau[i] = _joint_torque(chain, i, F, N)
         F, N = _to_parent(R, p, F, N)
+        par = chain.parents[i]
+        acc[par] = (vadd(acc[par][0], F), vadd(acc[par][1], N))
     return tau
 
 
@@ -235,10 +253,13 @@ def regressor_columns(chain: Chain, kin, columns):
         R, p, w, wd, a = kin[j]
         f, nn = wrench(UNIT[c], w, wd, a)
         col = [0] * chain.n
-        for i in range(j, -1, -1):
+        i = j
+        while True:
             col[i] = _joint_torque(chain, i, f, nn)
-            if i > 0:
-                f, nn = _to_parent(kin[i][0], kin[i][1], f, nn)
+            if chain.parents[i] == 0:
+                break
+            f, nn = _to_parent(kin[i][0], kin[i][1], f, nn)
+            i = chain.parents[i] - 1
         out.append(col)
     return out
 
@@ -250,12 +271,10 @@ def energy_columns(chain: Chain, vel, columns):
 
 def poses(chain: Chain, cs, q):
     """Base-frame rotation and origin of every body: [(R0, p0)], body 0 (base) first."""
-    R0 = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
-    p0 = [0, 0, 0]
-    out = [(R0, p0)]
+    out = [([[1, 0, 0], [0, 1, 0], [0, 0, 1]], [0, 0, 0])]
     for i in range(chain.n):
+        R0, p0 = out[chain.parents[i]]
         R, p = chain.joint_transform(i, cs[i][0], cs[i][1], q[i])
         p0 = vadd(p0, matvec(R0, p))
-        R0 = matmul(R0, R)
-        out.append((R0, p0))
+        out.append((matmul(R0, R), p0))
     return out

@@ -103,7 +103,12 @@ class SpatialModel:
                          "joints": [j.name for j in r.joints], "locked": [list(x) for x in r.locked],
                          "ranges": [{"lower": j.lower, "upper": j.upper, "velocity": j.velocity, "kind": j.kind}
                                           for j in r.joints],
-                         "standard_parameters": [p.name for p in self.theta_std]}}
+                         "standard_parameters": [p.name for p in self.theta_std],
+                         **({"tips": list(r.tips), "parents": list(r.parents)} if r.is_tree else {})}}
+
+
+def _chain(robot: SpatialRobot, exact: bool) -> rc.Chain:
+    return rc.Chain(robot.joints, exact, robot.parents or None)
 
 
 def _std_symbols(n: int) -> list:
@@ -115,7 +120,7 @@ def _combination(row, syms) -> sp.Expr:
 
 
 def dynamic_reduction(robot: SpatialRobot) -> tuple[Reduction, list]:
-    chain = rc.Chain(robot.joints, exact=True)
+    chain = _chain(robot, exact=True)
     n = robot.n
     cols = [(j, c) for j in range(n) for c in range(10)]
     grav = list(robot.gravity_exact) if any(robot.gravity_exact) else None
@@ -137,19 +142,19 @@ def _task_frames(task) -> list:
 def _kin_layout(robot: SpatialRobot):
     """theta_kb entries: (name, value, kind, body, rotation, component).
 
-    kind "origin": translation of joint j's origin (in body j-1); "slide": the travel of a
-    prismatic joint j per unit q_j (its axis in body j-1, ``R_origin k``: the translation
+    kind "origin": translation of joint j's origin (in the body it hangs from; body = j);
+    "slide": the travel of a prismatic joint j per unit q_j (its axis in that body, ``R_origin k``: the translation
     is ``origin + q_j slide``); "offset": a task frame's translation in its body;
     "tool_tip": t (tip link frame); "tool_axis": a."""
-    bodies_used, frames = 0, []
+    joints_used, frames = set(), []
     for t in robot.tasks:
         for name in _task_frames(t):
-            fr = robot.frame(robot.tip if name == "tool" else name)
-            bodies_used = max(bodies_used, fr.body)
+            fr = robot.frame(robot.tool_link if name == "tool" else name)
+            joints_used.update(robot.ancestors(fr.body))
             if fr.name not in frames:
                 frames.append(fr.name)
     out = []
-    for j in range(bodies_used):
+    for j in sorted(joints_used):
         joint = robot.joints[j]
         for c in range(3):
             out.append((f"o{j + 1}{'xyz'[c]}", joint.translation[c], "origin", j, None, c))
@@ -164,7 +169,7 @@ def _kin_layout(robot: SpatialRobot):
             out.append((f"{tag}_{'xyz'[c]}", fr.translation[c], "offset", fr.body, None, c))
     frames_used = [f for t in robot.tasks for f in _task_frames(t)]
     if robot.tool is not None and "tool" in frames_used:
-        fr = robot.frame(robot.tip)
+        fr = robot.frame(robot.tool_link)
         for c in range(3):
             out.append((f"t{'xyz'[c]}", robot.tool.tip[c], "tool_tip", fr.body, fr.rotation, c))
         if any(registry.kind(t.kind).TOOL_AXIS for t in robot.tasks):
@@ -176,9 +181,9 @@ def _kin_layout(robot: SpatialRobot):
 def _frame_uses(robot, frame: str, entry) -> bool:
     """Whether the position of a frame (or the tool tip) depends on a theta_kb entry."""
     name, _, kind, body, _, _ = entry
-    fr = robot.frame(robot.tip if frame == "tool" else frame)
-    if kind in ("origin", "slide"):
-        return body < fr.body
+    fr = robot.frame(robot.tool_link if frame == "tool" else frame)
+    if kind in ("origin", "slide"):   # body: the joint's index
+        return body in robot.ancestors(fr.body)
     if kind == "offset":
         return name.startswith(fr.name.replace("-", "_") + "_")
     return kind == "tool_tip" and frame == "tool"
@@ -192,23 +197,25 @@ def _unit(c):
     return [1 if k == c else 0 for k in range(3)]
 
 
-def _entry_vector(entry, R0, w, q, qd):
+def _entry_vector(entry, R0, w, q, qd, parents):
     """(value, velocity) of one theta_kb entry's coefficient vector in the base frame: the
     entry's unit vector e rotated with its body, R0 e (velocity R0 (w x e)); a slide entry
-    of joint j moves with q_j, q_j R0 e (velocity qd_j R0 e + q_j R0 (w x e))."""
+    of joint j moves with q_j, q_j R0 e (velocity qd_j R0 e + q_j R0 (w x e)).  An origin or
+    slide entry of joint j lives in the body joint j hangs from (``parents[j]``)."""
     _, _, kind, body, rot, c = entry
-    e = _unit(c) if rot is None else [rot[r][c] for r in range(3)]  # tool vectors: tip link frame
-    x, v = rc.matvec(R0[body], e), rc.matvec(R0[body], rc.cross(w[body], e))
-    if kind == "slide":   # joint index = its parent body's index
+    e = _unit(c) if rot is None else [rot[r][c] for r in range(3)]  # tool vectors: the tool link's frame
+    b = parents[body] if kind in ("origin", "slide") else body
+    x, v = rc.matvec(R0[b], e), rc.matvec(R0[b], rc.cross(w[b], e))
+    if kind == "slide":
         return rc.vscale(q[body], x), rc.vadd(rc.vscale(qd[body], x), rc.vscale(q[body], v))
     return x, v
 
 
-def _linear_columns(uses, layout, R0, w, q, qd):
+def _linear_columns(uses, layout, R0, w, q, qd, parents):
     xs, vs = [], []
     for entry in layout:
         if uses(entry):
-            x, v = _entry_vector(entry, R0, w, q, qd)
+            x, v = _entry_vector(entry, R0, w, q, qd, parents)
         else:
             x, v = [0, 0, 0], [0, 0, 0]
         xs.append(x)
@@ -235,7 +242,7 @@ class TaskContext:
 
     def linear(self, uses):
         """(value, velocity) 3-vectors of every theta_kb entry ``uses`` selects (zero else)."""
-        return _linear_columns(uses, self.layout, self.R0, self.w, self.q, self.qd)
+        return _linear_columns(uses, self.layout, self.R0, self.w, self.q, self.qd, self.robot.parent_bodies)
 
     def joint_index(self, name: str) -> int:
         return [j.name for j in self.robot.joints].index(name)
@@ -287,7 +294,7 @@ def _kin_state(robot, chain, cs, q, qd):
 
 
 def kinematic_reduction(robot: SpatialRobot, layout, cols) -> Reduction:
-    chain = rc.Chain(robot.joints, exact=True)
+    chain = _chain(robot, exact=True)
 
     def rows(rng):
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
@@ -322,7 +329,7 @@ def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_cols, kin_red, 
     """Columns (i, j) of Ybar_dr are dM_i G Yk e_j; two columns agree for every G iff
     kron(dM_i, Yk e_j) agree as functions.  Compared exactly at rational states (a column
     is zero iff its slice is zero there); equal columns are merged."""
-    chain = rc.Chain(robot.joints, exact=True)
+    chain = _chain(robot, exact=True)
     rng = random.Random(COUPLING_SEED)
     samples = []
     for _ in range(COUPLING_SAMPLES):
@@ -420,7 +427,7 @@ class SpatialSX:
         robot = model.robot
         n = self.n = model.n
         S = self.S = build_symbols(model)
-        chain = self.chain = rc.Chain(robot.joints, exact=False)
+        chain = self.chain = _chain(robot, exact=False)
         q, qd = S["q"], S["qd"]
         self.cs = [(ca.cos(q[i]), ca.sin(q[i])) for i in range(n)]
         qv = [q[i] for i in range(n)]

@@ -1,21 +1,27 @@
-"""Spatial robots described by a URDF: load, validate, and freeze the kinematic chain.
+"""Spatial robots described by a URDF: load, validate, and freeze the kinematic chain or tree.
 
 A robot TOML file names a URDF (path relative to the TOML file), the ``base`` and ``tip``
-links of the chain, joints to lock at given values, the gravity vector (3-D, base
-frame) and an optional rigid tool on the tip link.  The URDF is read with the standard
+links of a chain (or the ``tips`` of a tree: the sub-tree the base and the tips span, one
+tip per branch, e.g. a torso's two hands), joints to lock at given values, the gravity
+vector (3-D, base frame) and an optional rigid tool on the tip link (``tool.link``: on any
+link).  A tree's joints are numbered depth first, children in the URDF's order; each
+records the body it hangs from (``SpatialRobot.parents``); a chain is the tree whose
+joints each hang from the one before.  The URDF is read with the standard
 library's XML parser: only ``<link>/<inertial>`` and ``<joint>`` (origin, axis, type,
 parent, child, and a moving joint's ``<limit>`` range, kept for the tasks that read it)
 are used; meshes, visuals, collisions and dynamics tags are ignored.  Revolute (and
 continuous) and prismatic joints move; fixed joints, and the joints listed under
 ``[robot.lock]``, are rigid, and the bodies behind them are merged
 into the moving body they hang from (off-chain branches included, e.g. a gripper's
-fingers); a movable joint off the chain that is not locked is an error.
+fingers); a movable joint off the chain that is not locked is an error, and so is a
+locked joint on the path from the base to a tip.
 
 Every number is kept as an exact rational: decimal strings convert exactly, rotations
 by multiples of 90 degrees are exact, and any other rotation is represented by the
 rational point of the unit circle ``((1 - t^2)/(1 + t^2), 2t/(1 + t^2))`` with ``t``
 the tangent of the half angle rounded to 24 significant digits (an exactly orthogonal
-rotation within 1e-24 of the written one); a joint axis that is not a coordinate axis is
+rotation within 1e-24 of the written one; ``[robot] rpy_snap``, default 1e-4 rad, is how
+close to a multiple of pi/2 an angle is taken as that multiple); a joint axis that is not a coordinate axis is
 likewise the rational point of the unit sphere nearest the written direction.  Exact
 geometry is what lets the base parameters be found by exact row reduction
 (``derive/baseparams.py``), identically on every machine.
@@ -74,10 +80,11 @@ class Frame:
 @dataclass(frozen=True)
 class SpatialTool:
     mass: Fraction
-    com: Vec          # in the tip link frame [m]
-    inertia: Mat      # about the tool's COM, tip link axes [kg m^2]
-    tip: Vec          # tool tip offset t in the tip link frame [m]
-    axis: Vec         # tool axis a in the tip link frame (unit)
+    com: Vec          # in the tool link's frame [m]
+    inertia: Mat      # about the tool's COM, the tool link's axes [kg m^2]
+    tip: Vec          # tool tip offset t in the tool link's frame [m]
+    axis: Vec         # tool axis a in the tool link's frame (unit)
+    link: str = ""    # the link that holds it ("": the tip link)
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,9 @@ class SpatialRobot:
     tool: SpatialTool | None
     tasks: tuple[SpatialTask, ...]
     locked: tuple[tuple[str, float], ...]
+    tips: tuple[str, ...] = ()         # a tree's task links, one per branch (empty: the chain's tip)
+    parents: tuple[int, ...] = ()      # per joint, the body it hangs from (0 = base; empty: serial)
+    rpy_snap: float = 1e-4             # rad: rpy angles this close to a multiple of pi/2 are that multiple
     source_hash: str = field(default="", compare=False)   # of the robot file
     urdf_hash: str = field(default="", compare=False)     # of the URDF it names
     notes: tuple = field(default=(), compare=False)       # warnings of the reading (rpy snaps)
@@ -101,6 +111,28 @@ class SpatialRobot:
     @property
     def n(self) -> int:
         return len(self.joints)
+
+    @property
+    def parent_bodies(self) -> tuple[int, ...]:
+        """Per joint, the body it hangs from (0 = the base, i = the body behind joint i - 1)."""
+        return self.parents or tuple(range(self.n))
+
+    @property
+    def is_tree(self) -> bool:
+        return self.parent_bodies != tuple(range(self.n))
+
+    @property
+    def tool_link(self) -> str:
+        """The link that holds the tool (the frame "tool" names its tip)."""
+        return (self.tool.link or self.tip) if self.tool is not None else self.tip
+
+    def ancestors(self, body: int) -> tuple[int, ...]:
+        """The joints (indices) on the path from the base to a body, base first."""
+        out, par = [], self.parent_bodies
+        while body > 0:
+            out.append(body - 1)
+            body = par[body - 1]
+        return tuple(out[::-1])
 
     def frame(self, name: str) -> Frame:
         for f in self.frames:
@@ -187,12 +219,12 @@ def axis_rotation(axis: Vec, c: Fraction, s: Fraction) -> Mat:
                  for i in range(3))
 
 
-def rpy_rotation(rpy: Vec) -> Mat:
+def rpy_rotation(rpy: Vec, snap: float = SNAP_TOL) -> Mat:
     """URDF's roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     X, Y, Z = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
     R = IDENTITY
     for ax, ang in ((Z, rpy[2]), (Y, rpy[1]), (X, rpy[0])):
-        c, s = unit_circle(ang, SNAP_TOL)
+        c, s = unit_circle(ang, max(snap, 1e-12))
         R = mat_mul(R, axis_rotation(tuple(Fraction(a) for a in ax), c, s))
     return R
 
@@ -210,8 +242,8 @@ def _floats(src, where, text, k=3) -> Vec:
     return vals
 
 
-def _origin(src, where, el, notes: list | None = None) -> tuple[Mat, Vec]:
-    """An element's <origin> (rotation, translation); rpy angles within SNAP_TOL of a multiple
+def _origin(src, where, el, notes: list | None = None, snap: float = SNAP_TOL) -> tuple[Mat, Vec]:
+    """An element's <origin> (rotation, translation); rpy angles within ``snap`` of a multiple
     of pi/2 are taken as that multiple, each such snap beyond rounding added to ``notes``."""
     o = el.find("origin")
     if o is None:
@@ -220,11 +252,11 @@ def _origin(src, where, el, notes: list | None = None) -> tuple[Mat, Vec]:
     rpy = _floats(src, f"{where}/origin@rpy", o.get("rpy", "0 0 0"))
     if notes is not None:
         for ang in rpy:
-            snap = quarter_turns(ang, SNAP_TOL)
-            if snap is not None and snap[1] >= 1e-12:
-                notes.append(f"{src}: {where}/origin@rpy: {float(ang)!r} taken as {snap[0]} pi/2 "
-                             f"({snap[1]:.2g} rad off, within {SNAP_TOL:g})")
-    return rpy_rotation(rpy), xyz
+            near = quarter_turns(ang, max(snap, 1e-12))
+            if near is not None and near[1] >= 1e-12:
+                notes.append(f"{src}: {where}/origin@rpy: {float(ang)!r} taken as {near[0]} pi/2 "
+                             f"({near[1]:.2g} rad off, within {snap:g})")
+    return rpy_rotation(rpy, snap), xyz
 
 
 def _std_params(mass: Fraction, com: Vec, inertia_c: Mat) -> tuple:
@@ -273,13 +305,13 @@ def _check_inertia(src, where, mass: Fraction, I: Mat):
                                f"moments {a:.6g} + {b:.6g} < {c:.6g})")
 
 
-def _inertial(src, link, notes: list | None = None) -> tuple:
+def _inertial(src, link, notes: list | None = None, snap: float = SNAP_TOL) -> tuple:
     name = link.get("name")
     where = f"link[{name}]/inertial"
     el = link.find("inertial")
     if el is None:
         return (Fraction(0),) * 10
-    R, com = _origin(src, where, el, notes)
+    R, com = _origin(src, where, el, notes, snap)
     mel = el.find("mass")
     if mel is None:
         raise DescriptionError(src, f"{where}/mass", "missing")
@@ -356,8 +388,9 @@ def _limits(src, where, j, kind):
     return tuple(out)
 
 
-def parse_urdf(path: Path, src_name: str, notes: list | None = None):
-    """Links (name -> element) and joints (child link -> _UJoint) of a URDF file."""
+def parse_urdf(path: Path, src_name: str, notes: list | None = None, snap: float = SNAP_TOL):
+    """Links (name -> element) and joints (child link -> _UJoint) of a URDF file; ``snap``:
+    the rpy angles' tolerance to a multiple of pi/2 (``[robot] rpy_snap``)."""
     src = src_name
     try:
         root = ET.parse(path).getroot()
@@ -400,7 +433,7 @@ def parse_urdf(path: Path, src_name: str, notes: list | None = None):
                 raise DescriptionError(src, f"{where}/{key}", f"unknown link {ln!r}")
         if child in joints:
             raise DescriptionError(src, where, f"link {child!r} has two parent joints")
-        R, t = _origin(src, where, j, notes)
+        R, t = _origin(src, where, j, notes, snap)
         axis = (Fraction(1), Fraction(0), Fraction(0))
         if kind != "fixed":
             ae = j.find("axis")
@@ -426,18 +459,46 @@ def _vector(src, where, v, k=3) -> Vec:
     return tuple(Fraction(repr(_number(src, where, x))) for x in v)
 
 
-def _chain(src, links, joints, base, tip):
+def _chain(src, links, joints, base, tip, key="robot.tip"):
     """Joints from base to tip (outermost last)."""
-    for key, ln in (("robot.base", base), ("robot.tip", tip)):
+    for k, ln in (("robot.base", base), (key, tip)):
         if not isinstance(ln, str) or ln not in links:
-            raise DescriptionError(src, key, f"no link {ln!r} in the URDF")
+            raise DescriptionError(src, k, f"no link {ln!r} in the URDF")
     path, cur = [], tip
     while cur != base:
         if cur not in joints:
-            raise DescriptionError(src, "robot.tip", f"the chain does not connect base {base!r} to tip {tip!r}")
+            raise DescriptionError(src, key, f"the chain does not connect base {base!r} to tip {tip!r}")
         path.append(joints[cur])
         cur = joints[cur].parent
     return path[::-1]
+
+
+def _tips(src, head) -> tuple[list, str]:
+    """The task links: ``tip`` (a chain) or ``tips`` (a tree, one per branch), and the
+    field they came from."""
+    if "tip" in head and "tips" in head:
+        raise DescriptionError(src, "robot.tips", "give either tip (a chain) or tips (a tree), not both")
+    if "tips" not in head:
+        return [head.get("tip")], "robot.tip"
+    tips = head["tips"]
+    if (not isinstance(tips, list) or not tips or not all(isinstance(t, str) for t in tips)
+            or len(set(tips)) != len(tips)):
+        raise DescriptionError(src, "robot.tips", f"must be distinct link names, got {tips!r}")
+    return tips, "robot.tips"
+
+
+def _subtree(src, links, joints, base, tips, key):
+    """The joints of the sub-tree spanned by the base and the tips: per tip its path, and
+    the set of links on some path.  Two tips on one branch (one on the other's path) are
+    refused: the outer one's path already holds the inner one's."""
+    paths = [_chain(src, links, joints, base, t, key if key == "robot.tip" else f"{key}[{i}]")
+             for i, t in enumerate(tips)]
+    for i, (ti, pi) in enumerate(zip(tips, paths)):
+        for k, (tk, pk) in enumerate(zip(tips, paths)):
+            if k != i and ti in {j.child for j in pk}:
+                raise DescriptionError(src, f"{key}[{i}]", f"{ti!r} lies on the path to tip {tk!r}: "
+                                       "tips must end different branches")
+    return paths, {base} | {j.child for p in paths for j in p}
 
 
 def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str) -> SpatialRobot:
@@ -445,7 +506,8 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     head = data["robot"]
     if not isinstance(head, dict):
         raise DescriptionError(src, "robot", "must be a table")
-    _unknown(src, "robot", head, ("name", "description", "urdf", "base", "tip", "gravity", "lock"))
+    _unknown(src, "robot", head, ("name", "description", "urdf", "base", "tip", "tips", "gravity", "lock",
+                                  "rpy_snap"))
     name, desc = name_and_description(src, head)
     urdf = head.get("urdf")
     if not isinstance(urdf, str):
@@ -458,7 +520,12 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         raise DescriptionError(src, "robot.lock", "must be a table {joint name = value}")
 
     notes = []
-    links, joints = parse_urdf(upath, usrc, notes)
+    snap = SNAP_TOL
+    if "rpy_snap" in head:
+        snap = _number(src, "robot.rpy_snap", head["rpy_snap"])
+        if not 0 <= snap < 0.1:
+            raise DescriptionError(src, "robot.rpy_snap", f"must be in [0, 0.1) rad, got {snap!r}")
+    links, joints = parse_urdf(upath, usrc, notes, snap)
     by_name = {j.name: j for j in joints.values()}
     locked = {}
     for jn, v in lock.items():
@@ -467,7 +534,13 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         if by_name[jn].kind == "fixed":
             raise DescriptionError(src, f"robot.lock.{jn}", "is a fixed joint")
         locked[jn] = _number(src, f"robot.lock.{jn}", v)
-    chain = _chain(src, links, joints, head.get("base"), head.get("tip"))
+    tips, tips_key = _tips(src, head)
+    paths, tree_links = _subtree(src, links, joints, head.get("base"), tips, tips_key)
+    for i, path in enumerate(paths):
+        for j in path:
+            if j.name in locked:
+                raise DescriptionError(src, f"robot.lock.{j.name}", f"is on the path {head['base']} -> "
+                                       f"{tips[i]}: a task path's joint cannot be locked")
 
     def rigid(j: _UJoint) -> tuple[Mat, Vec]:
         """Transform of a fixed or locked joint, parent frame -> child frame."""
@@ -482,41 +555,48 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     children: dict = {}
     for j in joints.values():
         children.setdefault(j.parent, []).append(j)
-    chain_links = {head["base"]} | {j.child for j in chain}
 
-    moving = [j for j in chain if j.kind != "fixed" and j.name not in locked]
-    body_of, frames_out, bodies = {}, [], [(Fraction(0),) * 10 for _ in moving]
-    # Walk the chain: each link gets (body index, transform from that body's frame).
-    R, t, b = IDENTITY, (Fraction(0),) * 3, 0
-    frames_out.append(Frame(head["base"], 0, R, t))
-    jout = []
-    for j in chain:
-        if j.kind != "fixed" and j.name not in locked:
-            # the joint's origin, expressed from the current body's frame
-            Rj = mat_mul(R, j.rotation)
-            tj = tuple(t[i] + mat_vec(R, j.translation)[i] for i in range(3))
-            jout.append(Joint(j.name, j.kind, Rj, tj, j.axis, j.lower, j.upper, j.velocity))
-            b += 1
-            R, t = IDENTITY, (Fraction(0),) * 3
-        else:
-            Rr, tr = rigid(j)
-            t = tuple(t[i] + mat_vec(R, tr)[i] for i in range(3))
-            R = mat_mul(R, Rr)
-        frames_out.append(Frame(j.child, b, R, t))
-        body_of[j.child] = (b, R, t)
+    # Walk the sub-tree depth first, children in the URDF's order (a chain: base to tip):
+    # each link gets (body index, transform from that body's frame); a moving joint starts
+    # a body, numbered in the order met, and records the body it hangs from.
+    body_of, frames_out, jout, parents = {}, [], [], []
+    frames_out.append(Frame(head["base"], 0, IDENTITY, (Fraction(0),) * 3))
+
+    def walk(link, b, R, t):
+        for j in children.get(link, []):
+            if j.child not in tree_links:
+                continue
+            if j.kind != "fixed":
+                # the joint's origin, expressed from the current body's frame
+                Rj = mat_mul(R, j.rotation)
+                tj = tuple(t[i] + mat_vec(R, j.translation)[i] for i in range(3))
+                jout.append(Joint(j.name, j.kind, Rj, tj, j.axis, j.lower, j.upper, j.velocity))
+                parents.append(b)
+                nb, R2, t2 = len(jout), IDENTITY, (Fraction(0),) * 3
+            else:
+                Rr, tr = rigid(j)
+                nb, R2 = b, mat_mul(R, Rr)
+                t2 = tuple(t[i] + mat_vec(R, tr)[i] for i in range(3))
+            frames_out.append(Frame(j.child, nb, R2, t2))
+            body_of[j.child] = (nb, R2, t2)
+            walk(j.child, nb, R2, t2)
+
+    walk(head["base"], 0, IDENTITY, (Fraction(0),) * 3)
+    bodies = [(Fraction(0),) * 10 for _ in jout]
+    tree_order = [f.name for f in frames_out[1:]]
 
     def merge(link_name, b, R, t):
         """Add a link's inertia, and that of every rigid branch behind it, to body b."""
-        params = _inertial(usrc, links[link_name], notes)  # validated even where it does not move
-        if b == 0:
-            return  # the base and what is rigidly fixed to it do not move
-        bodies[b - 1] = _add(bodies[b - 1], transform_params(params, R, t))
+        params = _inertial(usrc, links[link_name], notes, snap)  # validated even where it does not move
+        if b > 0:   # the base and what is rigidly fixed to it do not move
+            bodies[b - 1] = _add(bodies[b - 1], transform_params(params, R, t))
         for cj in children.get(link_name, []):
-            if cj.child in chain_links:
+            if cj.child in tree_links:
                 continue
             if cj.kind != "fixed" and cj.name not in locked:
                 raise DescriptionError(src, "robot.lock", f"joint {cj.name!r} moves and is not on the "
-                                       f"chain {head['base']} -> {head['tip']}: lock it")
+                                       f"{'chain' if len(tips) == 1 else 'tree'} {head['base']} -> "
+                                       f"{', '.join(tips)}: lock it")
             Rr, tr = rigid(cj)
             t2 = tuple(t[i] + mat_vec(R, tr)[i] for i in range(3))
             R2 = mat_mul(R, Rr)
@@ -525,19 +605,22 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
             merge(cj.child, b, R2, t2)
 
     merge(head["base"], 0, IDENTITY, (Fraction(0),) * 3)
-    for j in chain:
-        bb, Rb, tb = body_of[j.child]
-        merge(j.child, bb, Rb, tb)
-    if not moving:
-        raise DescriptionError(src, "robot.tip", "the chain has no moving joint")
+    for link_name in tree_order:
+        bb, Rb, tb = body_of[link_name]
+        merge(link_name, bb, Rb, tb)
+    if not jout:
+        raise DescriptionError(src, tips_key, "the chain has no moving joint")
 
-    tip_frame = next(f for f in frames_out if f.name == head["tip"])
     tool = None
     if "tool" in data:
         tt = data["tool"]
         if not isinstance(tt, dict):
             raise DescriptionError(src, "tool", "must be a table")
-        _unknown(src, "tool", tt, ("mass", "com", "inertia", "tip", "axis"))
+        _unknown(src, "tool", tt, ("mass", "com", "inertia", "tip", "axis", "link"))
+        link = tt.get("link", tips[0])
+        if not isinstance(link, str) or link not in body_of:
+            raise DescriptionError(src, "tool.link", f"must be a link of the {'tree' if len(tips) > 1 else 'chain'} "
+                                   f"({', '.join(tree_order)}), got {link!r}")
         for k in ("mass", "com", "inertia", "tip", "axis"):
             if k not in tt:
                 raise DescriptionError(src, f"tool.{k}", "missing")
@@ -551,33 +634,39 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         axis = _vector(src, "tool.axis", tt["axis"])
         if all(a == 0 for a in axis):
             raise DescriptionError(src, "tool.axis", "zero axis")
-        tool = SpatialTool(mass, com, Ic, _vector(src, "tool.tip", tt["tip"]), unit_vector(axis))
-        tb = tip_frame.body
+        tool = SpatialTool(mass, com, Ic, _vector(src, "tool.tip", tt["tip"]), unit_vector(axis),
+                           "" if "link" not in tt else link)
+        tool_frame = next(f for f in frames_out if f.name == link)
+        tb = tool_frame.body
         if tb == 0:
-            raise DescriptionError(src, "robot.tip", "the tool must sit on a moving link")
+            raise DescriptionError(src, "tool.link" if "link" in tt else tips_key, "the tool must sit on a moving link")
         bodies[tb - 1] = _add(bodies[tb - 1], transform_params(_std_params(mass, com, Ic),
-                                                               tip_frame.rotation, tip_frame.translation))
+                                                               tool_frame.rotation, tool_frame.translation))
 
     frame_names = [f.name for f in frames_out] + (["tool"] if tool else [])
 
+    tool_link = (tool.link or tips[0]) if tool is not None else tips[0]
+
     def robot_frame_body(name):
-        return next(f.body for f in frames_out if f.name == (head["tip"] if name == "tool" else name))
+        return next(f.body for f in frames_out if f.name == (tool_link if name == "tool" else name))
     raw_tasks = data.get("tasks")
     if not isinstance(raw_tasks, list) or not raw_tasks:
         raise DescriptionError(src, "tasks", "must be a non-empty array of tables")
     tasks = []
-    ctx = SpatialContext(src, tuple(frame_names), tuple(jout), tool, head["tip"], robot_frame_body)
+    ctx = SpatialContext(src, tuple(frame_names), tuple(jout), tool, tool_link, robot_frame_body)
     allowed = registry.fields("spatial")
     for i, tk in enumerate(raw_tasks):
         where = f"tasks[{i}]"
         tk, tname, kind = task_header(src, where, tk, tasks, allowed, SPATIAL_TASK_KINDS)
         tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "spatial"))
-    if sum(t.dim for t in tasks) > len(moving):
-        raise DescriptionError(src, "tasks", f"total task dimension exceeds the {len(moving)} joints")
+    if sum(t.dim for t in tasks) > len(jout):
+        raise DescriptionError(src, "tasks", f"total task dimension exceeds the {len(jout)} joints")
     return SpatialRobot(name=name, description=desc, urdf=urdf,
                         gravity=tuple(float(g) for g in gravity), gravity_exact=gravity,
                         joints=tuple(jout), bodies=tuple(bodies), frames=tuple(frames_out),
-                        tip=head["tip"], tool=tool, tasks=tuple(tasks),
+                        tip=tips[0], tool=tool, tasks=tuple(tasks),
                         locked=tuple(sorted(locked.items())),
+                        tips=tuple(tips) if tips_key == "robot.tips" else (),
+                        parents=tuple(parents) if parents != list(range(len(jout))) else (), rpy_snap=snap,
                         source_hash=source_hash, urdf_hash=hashlib.sha256(upath.read_bytes()).hexdigest(),
                         notes=tuple(dict.fromkeys(notes)))

@@ -158,7 +158,7 @@ def spatial_mjcf(robot_file: Path, substep: float, tau_limit=None) -> str:
     import tomllib
     head = tomllib.loads(Path(robot_file).read_text(encoding="utf-8"))["robot"]
     upath = Path(robot_file).parent / head["urdf"]
-    links, joints = parse_urdf(upath, str(upath))
+    links, joints = parse_urdf(upath, str(upath), snap=robot.rpy_snap)
     locked = dict(robot.locked)
     moving = [j.name for j in robot.joints]
     children: dict = {}
@@ -168,7 +168,7 @@ def spatial_mjcf(robot_file: Path, substep: float, tau_limit=None) -> str:
     lines.append("  <worldbody>")
 
     def inertial(link_name, ind):
-        p = _inertial(str(upath), links[link_name])   # standard parameters about the link origin
+        p = _inertial(str(upath), links[link_name], snap=robot.rpy_snap)   # standard parameters about the link origin
         m = float(p[0])
         if m == 0:
             return []
@@ -181,7 +181,7 @@ def spatial_mjcf(robot_file: Path, substep: float, tau_limit=None) -> str:
     def body(link_name, ind):
         out = [f'{ind}<site name={quoteattr(link_name)} pos="0 0 0"/>']
         out += inertial(link_name, ind)
-        if link_name == robot.tip and robot.tool is not None:
+        if link_name == robot.tool_link and robot.tool is not None:
             tl = robot.tool
             out += [f'{ind}<body name="tool" pos="0 0 0">',
                     f'{ind}  <inertial pos="{_v(tl.com)}" mass="{_f(tl.mass)}" fullinertia="{_full(_mat(tl.inertia))}"/>',
