@@ -233,9 +233,10 @@ class TaskContext:
 
     ops = rc
 
-    def __init__(self, robot: SpatialRobot, layout, R0=None, w=None, q=None, theta_kb=None, qd=None):
+    def __init__(self, robot: SpatialRobot, layout, R0=None, w=None, q=None, theta_kb=None, qd=None, exact=False):
         self.robot, self.layout, self.R0, self.w, self.q, self.theta_kb = robot, layout, R0, w, q, theta_kb
         self.qd = qd
+        self.exact = exact   # exact rationals (the reductions) or floats / SX (the graphs)
 
     def frame_uses(self, frame: str, entry) -> bool:
         return _frame_uses(self.robot, frame, entry)
@@ -275,10 +276,10 @@ def kin_columns(robot: SpatialRobot, layout) -> list:
     return cols
 
 
-def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w, q, qd):
+def kinematic_rows(robot: SpatialRobot, layout, cols, R0, w, q, qd, exact=False):
     """Rows of the kinematic regressor over ``cols`` (xdot = rows . columns' values)."""
     index = {c: k for k, c in enumerate(cols)}
-    ctx = TaskContext(robot, layout, R0, w, q, qd=qd)
+    ctx = TaskContext(robot, layout, R0, w, q, qd=qd, exact=exact)
     V = []
     for task in robot.tasks:
         V += registry.kind(task.kind).regressor_rows(task, ctx, cols, index)
@@ -299,7 +300,7 @@ def kinematic_reduction(robot: SpatialRobot, layout, cols) -> Reduction:
     def rows(rng):
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        return kinematic_rows(robot, layout, cols, R0, w, q, qd)
+        return kinematic_rows(robot, layout, cols, R0, w, q, qd, exact=True)
 
     return reduce_columns(rows, len(cols), KIN_SEED)
 
@@ -336,7 +337,7 @@ def coupling_structure(robot, dyn_cols, theta_d, kin_layout, kin_cols, kin_red, 
         cs, q, qd, _ = rational_state(rng, robot.n, chain.kinds)
         dM = _exact_mass_matrix(chain, cs, q, dyn_cols)
         R0, w = _kin_state(robot, chain, cs, q, qd)
-        V = kinematic_rows(robot, kin_layout, kin_cols, R0, w, q, qd)
+        V = kinematic_rows(robot, kin_layout, kin_cols, R0, w, q, qd, exact=True)
         Yk = [[row[p] for p in kin_red.pivots] for row in V]
         samples.append((dM, Yk))
     n = robot.n

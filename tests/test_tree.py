@@ -148,13 +148,13 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
     worst = {"x": 0.0, "J": 0.0, "Yk": 0.0}
     seen = 0
     unknown = [r for t, r0 in zip(robot.tasks, np.cumsum([0] + [t.dim for t in robot.tasks]))
-               if t.kind != "orientation" for r in range(r0, r0 + t.dim)]
+               if not t.kind.endswith("orientation") for r in range(r0, r0 + t.dim)]
     for q, qd, _ in states(N_STATES):
         pin.forwardKinematics(pm, pd, q)
         pin.updateFramePlacements(pm, pd)
         want_x, want_J, near_flip = [], [], False
         for t in robot.tasks:
-            f = tool_tip if t.frame == "tool" else pm.getFrameId(t.frame)
+            f = tool_tip if t.frame == "tool" else pm.getFrameId(t.frame)   # orientation: the tool link
             if t.kind == "axis":   # the tool axis turns with the tool link
                 f = pm.getFrameId(robot.tool_link)
             oMf = pd.oMf[f]
@@ -166,6 +166,24 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
                 d = oMf.rotation @ a
                 want_x.append(d[list(t.rows)])
                 want_J.append((-pin.skew(d) @ Jf[3:])[list(t.rows)])
+            elif t.kind == "relative_position":
+                oMb = pd.oMf[pm.getFrameId(t.frame_from)]
+                Jb = pin.computeFrameJacobian(pm, pd, q, pm.getFrameId(t.frame_from), pin.LOCAL_WORLD_ALIGNED)
+                d = oMf.translation - oMb.translation
+                RB = oMb.rotation
+                want_x.append((RB.T @ d)[list(t.rows)])
+                # d/dt R_B^T d = R_B^T (v_A - v_B - w_B x d)
+                want_J.append((RB.T @ (Jf[:3] - Jb[:3] + pin.skew(d) @ Jb[3:]))[list(t.rows)])
+            elif t.kind == "relative_orientation":
+                oMb = pd.oMf[pm.getFrameId(t.frame_from)]
+                Jb = pin.computeFrameJacobian(pm, pd, q, pm.getFrameId(t.frame_from), pin.LOCAL_WORLD_ALIGNED)
+                RB = oMb.rotation
+                x, w = _quaternion_error(RB.T @ oMf.rotation, t.params)
+                near_flip |= w < 0.05
+                Rref = pin.Quaternion(*t.params).toRotationMatrix()
+                want_x.append(x)
+                # relative angular velocity in B's axes: R_B^T (w_A - w_B)
+                want_J.append(0.5 * (w * np.eye(3) - pin.skew(x)) @ Rref.T @ RB.T @ (Jf[3:] - Jb[3:]))
             elif t.kind == "orientation":
                 x, w = _quaternion_error(oMf.rotation, t.params)
                 near_flip |= w < 0.05   # the scalar part's sign flips at the half turn

@@ -41,6 +41,8 @@ from ramgen.tasks import (  # noqa: F401  KINDS: the kinds, in the order the rob
     joint,
     orientation,
     joint_limits,
+    relative_position,
+    relative_orientation,
 )
 
 _MODULES = {m.NAME: m for m in list(globals().values()) if isinstance(m, ModuleType) and hasattr(m, "ROBOTS")}

@@ -1,0 +1,100 @@
+"""``relative_position`` (spatial arms and trees): the position of a frame A (any link, or
+the tool tip with ``frame = "tool"``, the default with a tool) in the coordinates of a
+frame B (``relative_to``, a link on another body: e.g. the work piece held by the other
+hand), a selection of its x, y, z rows [m]:
+
+    p_rel(q) = R_B(q)^T (p_A(q) - p_B(q)).
+
+Linear in the kinematic parameters on the two paths (B's orientation is known, as every
+link's): the joint-origin translations that only one of the two paths passes through,
+both frames' offsets, the tool tip.  An entry on both paths (a shared waist's origins)
+enters A and B alike and cancels.  Its velocity, in B's coordinates,
+
+    d/dt p_rel = R_B^T (v_A - v_B) - w_B x p_rel      (w_B: B's angular velocity, B's axes)
+
+is linear in the same parameters: its Y_k rows are that expression per entry."""
+from __future__ import annotations
+
+
+from ramgen.tasks.base import (SpatialTask, default_frame, fail, frame_field, rows_field, selected_rows,
+                               selected_value)
+
+NAME = "relative_position"
+ROBOTS = ("spatial",)
+FIELDS = ("frame", "relative_to", "rows")
+KNOWN = False
+AXES = True          # its rows are components of a 3-vector (x, y, z of frame B)
+TOOL_AXIS = False
+PLOT = ("mm", 1e3)
+PLANE_PATH = False
+
+
+def relative_frame(ctx, where, tk, frame) -> str:
+    """The frame B of a relative task: a link frame on another body than A."""
+    b = frame_field(ctx, where, tk, "relative_to", None)
+    if b == "tool":
+        fail(ctx, where, "relative_to", "must name a link frame (the tool has no axes of its own)")
+    if ctx.body(b) == ctx.body(frame):
+        fail(ctx, where, "relative_to", f"{frame} and {b} are on one rigid body: the relative pose is constant, "
+             "not a task")
+    return b
+
+
+def parse_spatial(ctx, where, name, tk) -> SpatialTask:
+    frame = frame_field(ctx, where, tk, "frame", default_frame(ctx))
+    return SpatialTask(name, NAME, frame, rows_field(ctx, where, tk, ["x", "y", "z"]),
+                       frame_from=relative_frame(ctx, where, tk, frame))
+
+
+def rows(t):
+    axes = t.get("axes") or "xyz"
+    return [(f"{t['name']}_{a}" if int(t["dim"]) > 1 else t["name"], "m",
+             f"position of {t['frame_to']} in {t['frame_from']}, {a} ({t['frame_from']} axes)") for a in axes]
+
+
+def frames(task):
+    return [task.frame, task.frame_from]
+
+
+def frame_rotation(kin, name):
+    """(rotation of a link frame in the base frame, its angular velocity in its own axes)."""
+    ops = kin.ops
+    fr = kin.robot.frame(name)
+    Rf = [[ops.const(x, kin.exact) for x in row] for row in fr.rotation]
+    return ops.matmul(kin.R0[fr.body], Rf), ops.matTvec(Rf, kin.w[fr.body])
+
+
+def columns(task, kin):
+    """(value, velocity) columns over theta_kb, in B's axes."""
+    ops = kin.ops
+    xa, va = kin.linear(lambda e: kin.frame_uses(task.frame, e))
+    xb, vb = kin.linear(lambda e: kin.frame_uses(task.frame_from, e))
+    RB, wB = frame_rotation(kin, task.frame_from)
+    xs, vs = [], []
+    for a, b, da, db in zip(xa, xb, va, vb):
+        x = ops.matTvec(RB, ops.vadd(a, ops.vscale(-1, b)))
+        v = ops.vadd(ops.matTvec(RB, ops.vadd(da, ops.vscale(-1, db))), ops.vscale(-1, ops.cross(wB, x)))
+        xs.append(x)
+        vs.append(v)
+    return xs, vs
+
+
+def extra_columns(task, kin):
+    return []
+
+
+def regressor_rows(task, kin, cols, index):
+    return selected_rows(task, columns(task, kin)[1], cols, index)
+
+
+def value(task, kin):
+    return selected_value(task, kin, columns(task, kin)[0])
+
+
+def mujoco_spatial(task, joint_names):
+    return (task.frame, task.frame_from), task.rows
+
+
+def mujoco_read(d, sites, rows):
+    R = d.site_xmat[sites[1]].reshape(3, 3)
+    return (R.T @ (d.site_xpos[sites[0]] - d.site_xpos[sites[1]]))[list(rows)]
