@@ -205,6 +205,38 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
     assert max(worst.values()) < REL_TOL, worst
 
 
+def test_mujoco_model_of_the_tree(derived):
+    """The MJCF written for the MuJoCo plant (``ramgen.sim.mjcf``: every URDF link a body, the
+    locked legs rigid, the tool a body on the right hand) has the tree's M and C qd + g, and
+    its sites read the task rows the derivation computes (20 random states)."""
+    mujoco = pytest.importorskip("mujoco")
+    from ramgen import tasks as registry
+    from ramgen.sim.mjcf import spatial_mjcf
+    model, ev = derived
+    robot = model.robot
+    mm = mujoco.MjModel.from_xml_string(spatial_mjcf(G1, 0.001))
+    md = mujoco.MjData(mm)
+    assert [mm.joint(i).name for i in range(mm.njnt)] == [j.name for j in robot.joints]
+    th = np.array([p.value for p in model.theta_d])
+    kb = np.array([p.value for p in model.kin_base])
+    names = [j.name for j in robot.joints]
+    worst = 0.0
+    for q, qd, _ in states(20, seed=11):
+        md.qpos[:], md.qvel[:] = q, qd
+        mujoco.mj_forward(mm, md)
+        M = np.zeros((robot.n, robot.n))
+        mujoco.mj_fullM(mm, md, M)
+        worst = max(worst, rel_err(ev["M"](q, th), M), rel_err(ev["nle"](q, qd, th), md.qfrc_bias))
+        rows = []
+        for t in robot.tasks:
+            kind = registry.kind(t.kind)
+            sites, arg = kind.mujoco_spatial(t, names)
+            rows.append(kind.mujoco_read(md, [mm.site(s).id for s in sites], arg))
+        x = ev["x"](q, kb)
+        worst = max(worst, rel_err(x, np.concatenate(rows)))
+    assert worst < 1e-12, worst
+
+
 def test_kinematic_parameters_are_identifiable(derived):
     """The kinematic regressor (both branches) has full column rank over random states."""
     model, ev = derived
