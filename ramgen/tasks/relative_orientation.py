@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ramgen.tasks import orientation
+import ramgen.tasks.orientation as orientation
 from ramgen.tasks.base import SpatialTask, default_frame, frame_field, zero_rows
 from ramgen.tasks.relative_position import frame_rotation, relative_frame
 
