@@ -535,9 +535,11 @@ def section_model(tab: Table, tmp: Path, gm, q, qd, qdd, reps: dict):
     cpp_compare(tab, tmp, gm, model, q, qd, qdd, th, reps, ROBOT)
 
 
-def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, robot: str, rows: bool = True):
+def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, robot: str, rows: bool = True,
+                obj: Path | None = None):
     """Generated M, nle, Y_dr (C) against Pinocchio's crba, rnea, regressor (C++), one loop;
-    returns the median seconds per call by key (None when it cannot be built)."""
+    returns the median seconds per call by key (None when it cannot be built).  ``obj``: the
+    model's object file, already compiled with CFLAGS (else compiled here)."""
     import pinocchio as pin
     import pin_arm
     keys = ["gen_M", "pin_crba", "gen_nle", "pin_rnea", "gen_Ydr", "pin_regressor"]
@@ -560,8 +562,11 @@ def cpp_compare(tab: Table, tmp: Path, gm, model, q, qd, qdd, th, reps: dict, ro
     if why is None:
         log(f"section 2: compiling model_bench.cpp against {prefix} (Eigen: {eigen}) ...")
         t0 = time.perf_counter()
-        obj = tmp / f"{robot}_model.o"
-        p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{robot}_model.c"])
+        if obj is None:
+            obj = tmp / f"{robot}_model.o"
+            p = run_cmd([CC, *CFLAGS, "-c", "-I", gm.folder, "-o", obj, gm.folder / f"{robot}_model.c"])
+        else:
+            p = subprocess.CompletedProcess([], 0, "", "")
         if p.returncode == 0:
             exe = tmp / f"model_bench_{robot}"
             which = [f"-DBENCH_ROBOT={robot}", f"-DBENCH_ROBOT_UPPER={robot.upper()}",
@@ -744,6 +749,61 @@ def section_spatial(tab: Table, tmp: Path, reps: dict):
     cpp_compare(tab, tmp, gm, model, q, qd, qdd, np.ascontiguousarray(gm.theta_d), reps, "panda")
 
 
+def section_tree(tab: Table, tmp: Path, reps: dict):
+    """The G1's upper body (robots/trees/g1_upper.toml, a kinematic tree of 17 DOF):
+    generation cost, C size, gcc -O2 of the model and the RAM controller (the two compiled
+    side by side, one per core), and its model functions against Pinocchio C++."""
+    tab.title("4c. kinematic tree: robots/trees/g1_upper.toml (waist 3 + arms 2 x 7 DOF, URDF)")
+    out = tmp / "gen_tree"
+    code, err, gen_s, rss_gb = measured_child([sys.executable, "-m", "ramgen.derive", "--out", out,
+                                               ROOT / "robots" / "trees" / "g1_upper.toml"],
+                                              env=dict(os.environ, PYTHONHASHSEED="0"))
+    if code != 0:
+        tab.note(f"SKIPPED: generation failed: {err.strip()[:160]}")
+        return
+    folder = out / "g1_upper"
+    gm = load_model("g1_upper", out)
+    sizes = {f.name: f.stat().st_size for f in sorted(folder.glob("*.c"))}
+    tab.note(f"theta_d {len(gm.theta_d)}, theta_k {len(gm.theta_k)}, theta_dk {len(gm.manifest['coupling'])}; "
+             "C files " + ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in sizes.items()))
+    tab.target("tree generation (wall; peak RSS)", f"{gen_s:.1f} s ({rss_gb:.2f} GB)", "<= 180 s, <= 4 GB",
+               gen_s <= 180 and rss_gb <= 4)
+    total = sum(sizes.values())
+    tab.target("tree generated C (all files)", f"{total / 1e6:.1f} MB", "<= 6 MB", total <= 6e6)
+    timer = shutil.which("time") or "/usr/bin/time"
+    log("section 4c: gcc -O2 of g1_upper_model.c and g1_upper_ram.c, side by side (minutes) ...")
+    procs = {}
+    for stem in ("model", "ram"):
+        src = folder / f"g1_upper_{stem}.c"
+        procs[stem] = subprocess.Popen([timer, "-f", "%e %M", CC, *CFLAGS, "-c", "-I", folder, "-o",
+                                        tmp / f"g1_upper_{stem}.o", src], stderr=subprocess.PIPE, text=True)
+    cc = {}
+    for stem, p in procs.items():
+        err = p.stderr.read()
+        p.wait()
+        last = err.strip().splitlines()[-1].split() if err.strip() else ["nan", "0"]
+        cc[stem] = (p.returncode, float(last[0]), int(last[1]) / 1e6)
+    for stem, (rc_, sec, gb) in cc.items():
+        tab.note(f"gcc {' '.join(CFLAGS)} g1_upper_{stem}.c: {sec:.0f} s, {gb:.2f} GB{'' if rc_ == 0 else ' (FAILED)'}")
+    worst = max(c[1] for c in cc.values())
+    tab.target("gcc -O2 of the tree's model + RAM controller (each on its own core; the slower)",
+               f"{worst:.0f} s", "<= 120 s total", worst <= 120 and all(c[0] == 0 for c in cc.values()))
+    if cc["model"][0] != 0:
+        return
+    try:
+        import pin_arm
+    except ImportError as e:
+        tab.note(f"SKIPPED: Pinocchio's Python bindings cannot be imported ({e})")
+        return
+    robot = load_robot(ROOT / "robots" / "trees" / "g1_upper.toml")
+    model = pin_arm.urdf_model(robot, ROOT / "robots" / "trees")[0]
+    rng = np.random.default_rng(1)
+    q, qd, qdd = (rng.uniform(-1, 1, gm.n) for _ in range(3))
+    tab.note("4d. C and C++ in one compiled loop (model_bench.cpp): generated C vs Pinocchio C++, G1 upper body")
+    cpp_compare(tab, tmp, gm, model, q, qd, qdd, np.ascontiguousarray(gm.theta_d), reps, "g1_upper",
+                obj=tmp / "g1_upper_model.o")
+
+
 # ----------------------------------------------------------------------------- section 3
 
 def section_sim(tab: Table, sc, reps: dict, results: dict):
@@ -798,6 +858,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a short smoke run (fewer repetitions)")
     ap.add_argument("--only-scaling", action="store_true", help="section 5 (scaling) alone")
     ap.add_argument("--only-wcet", action="store_true", help="section 1c (worst-case step times) alone")
+    ap.add_argument("--only-tree", action="store_true", help="section 4c (the kinematic tree) alone")
     args = ap.parse_args(argv)
     reps = dict(step_rounds=11, c_batches=20, c_calls=1000, ctypes_batches=8,
                 casadi_batches=10, casadi_calls=200, numpy_batches=8, numpy_calls=30,
@@ -816,6 +877,12 @@ def main(argv=None) -> int:
         tab.note(f"bench.py --only-scaling total {time.perf_counter() - t_start:.0f} s, load avg "
                  f"{load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end")
         print(tab.render([f"ramgen benchmarks, section 5 alone; {os.cpu_count()} CPUs; {platform.platform()}"]))
+        return 0
+    if args.only_tree:
+        tab = Table()
+        with tempfile.TemporaryDirectory(prefix="ramgen-bench-") as td:
+            section_tree(tab, Path(td), reps)
+        print(tab.render([f"ramgen benchmarks, section 4c alone; {os.cpu_count()} CPUs; {platform.platform()}"]))
         return 0
     if args.only_wcet:
         tab, results = Table(), {}
@@ -838,6 +905,7 @@ def main(argv=None) -> int:
         section_model(tab, tmp, gm, rec["q"], rec["qd"], rec["qdd"], reps)
         section_sim(tab, sc, reps, results)
         section_spatial(tab, tmp, reps)
+        section_tree(tab, tmp, reps)
         section_scaling(tab, tmp, reps, max_n=5 if args.quick else 9)
 
     c_us = results["step_c"] * 1e6

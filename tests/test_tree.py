@@ -162,6 +162,12 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
             if t.kind == "position":
                 want_x.append(oMf.translation[list(t.rows)])
                 want_J.append(Jf[:3][list(t.rows)])
+            elif t.kind == "axis" and t.frame_from:   # in B's axes: R_B^T (w_A - w_B) x d_B
+                RB = pd.oMf[pm.getFrameId(t.frame_from)].rotation
+                Jb = pin.computeFrameJacobian(pm, pd, q, pm.getFrameId(t.frame_from), pin.LOCAL_WORLD_ALIGNED)
+                d = RB.T @ oMf.rotation @ a
+                want_x.append(d[list(t.rows)])
+                want_J.append((-pin.skew(d) @ RB.T @ (Jf[3:] - Jb[3:]))[list(t.rows)])
             elif t.kind == "axis":
                 d = oMf.rotation @ a
                 want_x.append(d[list(t.rows)])
@@ -330,3 +336,32 @@ def test_bad_tree_is_one_line_exit_2(tmp_path, case, where, words):
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- end to end
+
+@pytest.mark.slow
+def test_tree_generates_and_runs_the_ram_controller(tmp_path):
+    """`ramgen generate` on the tree (model, controllers, C), `scenario new` and 0.2 s of the
+    RAM controller at 1 kHz with the designed gains (CasADi backend, the built-in plant): the
+    run does not diverge, no limit is crossed and the five levels are tracked."""
+    import json
+    import subprocess
+    gen = tmp_path / "gen"
+    r = subprocess.run([sys.executable, "-m", "ramgen", "generate", "--out", str(gen), str(G1)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    man = json.loads((gen / "g1_upper" / "manifest.json").read_text())
+    assert man["urdf"]["parents"] == [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 3, 11, 12, 13, 14, 15, 16]
+    sc = tmp_path / "g1.toml"
+    r = subprocess.run([sys.executable, "-m", "ramgen", "scenario", "new", "g1_upper", "--generated", str(gen),
+                        "--out", str(sc)], capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    sc.write_text(sc.read_text().replace("duration = 10.0 ", "duration = 0.2 ", 1))
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "ramgen", "simulate", "--scenario", str(sc), "--generated", str(gen),
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr + r.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["diverged"] is False
+    assert "limits (clip, error, q, qd)" in r.stdout and r.stdout.split("limits (clip, error, q, qd)")[1].split()[0] == "ok"

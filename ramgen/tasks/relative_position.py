@@ -64,19 +64,26 @@ def frame_rotation(kin, name):
     return ops.matmul(kin.R0[fr.body], Rf), ops.matTvec(Rf, kin.w[fr.body])
 
 
+def in_frame(kin, name, xs, vs):
+    """Columns of a base-frame vector and of its velocity (one 3-vector per theta_kb entry)
+    in the axes of link frame ``name``: R_B^T x and R_B^T v - w_B x (R_B^T x)."""
+    ops = kin.ops
+    RB, wB = frame_rotation(kin, name)
+    out_x, out_v = [], []
+    for x, v in zip(xs, vs):
+        xb = ops.matTvec(RB, x)
+        out_x.append(xb)
+        out_v.append(ops.vadd(ops.matTvec(RB, v), ops.vscale(-1, ops.cross(wB, xb))))
+    return out_x, out_v
+
+
 def columns(task, kin):
     """(value, velocity) columns over theta_kb, in B's axes."""
     ops = kin.ops
     xa, va = kin.linear(lambda e: kin.frame_uses(task.frame, e))
     xb, vb = kin.linear(lambda e: kin.frame_uses(task.frame_from, e))
-    RB, wB = frame_rotation(kin, task.frame_from)
-    xs, vs = [], []
-    for a, b, da, db in zip(xa, xb, va, vb):
-        x = ops.matTvec(RB, ops.vadd(a, ops.vscale(-1, b)))
-        v = ops.vadd(ops.matTvec(RB, ops.vadd(da, ops.vscale(-1, db))), ops.vscale(-1, ops.cross(wB, x)))
-        xs.append(x)
-        vs.append(v)
-    return xs, vs
+    return in_frame(kin, task.frame_from, [ops.vadd(a, ops.vscale(-1, b)) for a, b in zip(xa, xb)],
+                    [ops.vadd(a, ops.vscale(-1, b)) for a, b in zip(va, vb)])
 
 
 def extra_columns(task, kin):
