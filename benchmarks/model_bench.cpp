@@ -10,7 +10,8 @@
 //
 // DATA (text, written by bench.py from the Python-built Pinocchio model, so both sides use
 // the very same model): nj; per joint: parent, placement rotation (9, row-major),
-// translation (3), mass, lever (3), rotational inertia at the COM (9, row-major); gravity (3);
+// translation (3), mass, lever (3), rotational inertia at the COM (9, row-major), axis (0, 1,
+// 2: revolute about x, y, z); gravity (3);
 // q, qd, qdd (nj each); p_d and theta_d (p_d).  Each round times one batch of CALLS calls of
 // every function, in an order rotated from round to round; prints "<name> <ns per call>" per
 // batch, then the largest absolute differences of the three pairs.
@@ -88,8 +89,13 @@ int main(int argc, char **argv) {
     f >> mass;
     for (int a = 0; a < 3; ++a) f >> c(a);
     for (int a = 0; a < 9; ++a) f >> I(a / 3, a % 3);
+    int axis = 2;
+    f >> axis;
+    const std::string name = "joint" + std::to_string(j + 1);
     pin::JointIndex jid =
-        model.addJoint(pin::JointIndex(parent), pin::JointModelRZ(), pin::SE3(R, t), "joint" + std::to_string(j + 1));
+        axis == 0 ? model.addJoint(pin::JointIndex(parent), pin::JointModelRX(), pin::SE3(R, t), name)
+        : axis == 1 ? model.addJoint(pin::JointIndex(parent), pin::JointModelRY(), pin::SE3(R, t), name)
+                    : model.addJoint(pin::JointIndex(parent), pin::JointModelRZ(), pin::SE3(R, t), name);
     model.appendBodyToJoint(jid, pin::Inertia(mass, c, pin::Symmetric3(I)), pin::SE3::Identity());
   }
   Eigen::Vector3d grav;

@@ -47,12 +47,20 @@ def dynamic_parameters(model: pin.Model) -> np.ndarray:
     return np.concatenate([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
 
 
+AXIS_CODES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+
+
 def model_text(model: pin.Model) -> str:
-    """The model as the text benchmarks/model_bench.cpp reads (joints, merged inertias, gravity)."""
+    """The model as the text benchmarks/model_bench.cpp reads (joints with their parent and
+    axis, merged inertias, gravity)."""
     out = [str(model.njoints - 1)]
     for j in range(1, model.njoints):
         pl, Y = model.jointPlacements[j], model.inertias[j]
-        vals = [model.parents[j], *pl.rotation.ravel(), *pl.translation, Y.mass, *Y.lever, *Y.inertia.ravel()]
+        kind = model.joints[j].shortname()
+        if kind not in AXIS_CODES:
+            raise ValueError(f"model_bench.cpp builds revolute joints about x, y or z, not {kind}")
+        vals = [model.parents[j], *pl.rotation.ravel(), *pl.translation, Y.mass, *Y.lever, *Y.inertia.ravel(),
+                AXIS_CODES[kind]]
         out.append(" ".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in vals))
     out.append(" ".join(repr(float(v)) for v in model.gravity.linear))
     return "\n".join(out)
