@@ -828,6 +828,25 @@ class Graph:
 
 # --------------------------------------------------------------------------- SX
 
+# Straight-line functions longer than this many instructions are compiled without GCC's
+# tree-PRE and code hoisting (one pass, on at -O2): its time grows faster than linearly
+# in a function's length and it finds nothing in code CasADi has already CSE'd.  Measured
+# on the dM-slice products of the 17-DOF tree (96.7 k instructions, one function): gcc 12
+# -O2 spends 244 of 269 s in that pass; -O2 -fno-tree-pre -fno-code-hoisting takes 22.5 s
+# (-fno-tree-pre alone: the hoisting keeps it over 160 s).  Every function of the shipped
+# chains is below the limit, so their C is unchanged.
+NO_PRE_INSTRUCTIONS = 20000
+NO_PRE_BEGIN = ("#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC push_options\n"
+                "#pragma GCC optimize (\"no-tree-pre\", \"no-code-hoisting\")\n#endif\n")
+NO_PRE_END = "#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC pop_options\n#endif\n"
+
+
+def without_pre(text: str, instructions: int) -> str:
+    """``text`` (C definitions) compiled without tree-PRE where ``instructions`` exceeds
+    NO_PRE_INSTRUCTIONS (GCC only; other compilers see the code unchanged)."""
+    return NO_PRE_BEGIN + text + NO_PRE_END if instructions > NO_PRE_INSTRUCTIONS else text
+
+
 def sx_function(f: ca.Function, cname: str, static: bool) -> tuple[str, int, set]:
     """Straight-line C of an SX Function, one assignment per instruction; returns the text,
     the number of scalars it declares and the helpers it uses."""
@@ -856,7 +875,7 @@ def sx_function(f: ca.Function, cname: str, static: bool) -> tuple[str, int, set
     head = (f"/* {f.name()} */\n{'static RAMGEN_NOINLINE ' if static else ''}int {cname}(const casadi_real** arg, casadi_real** res, "
             f"casadi_int* iw, casadi_real* w, int mem) {{\n")
     text = head + "\n".join(decl + ["  (void)arg; (void)res; (void)iw; (void)w; (void)mem;"] + lines) + "\n  return 0;\n}\n"
-    return text, nw, helpers
+    return without_pre(text, f.n_instructions()), nw, helpers
 
 
 # --------------------------------------------------------------------------- files

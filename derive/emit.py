@@ -19,7 +19,7 @@ import sympy
 
 from ramgen.paths import TEMPLATES
 
-from .cgraph import CCode, graph_c
+from .cgraph import CCode, graph_c, without_pre
 from .functions import FunctionSpec
 
 DERIVE = Path(__file__).resolve().parent
@@ -110,7 +110,8 @@ def casadi_c(prefix: str, functions: list[ca.Function]) -> str:
     for f in functions:
         cg.add(f)
     code = CCode("#pragma GCC diagnostic push\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n"
-                 + cg.dump() + "#pragma GCC diagnostic pop\n")
+                 + without_pre(cg.dump(), max(f.n_instructions() for f in functions))
+                 + "#pragma GCC diagnostic pop\n")
     code.scalars = max(f.sz_w() for f in functions)
     return code
 

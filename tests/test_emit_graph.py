@@ -215,3 +215,60 @@ def test_random_mx_functions_are_casadi_bit_for_bit(tmp_path):
             assert np.array_equal(c.view(np.uint64), want.view(np.uint64)), (z.f.name(), i, c, want)
             compared += want.size
     assert compared > 5000
+
+
+class _Long:
+    """An MX Function calling one SX Function longer than cgraph.NO_PRE_INSTRUCTIONS, and a
+    short one."""
+
+    def __init__(self):
+        x, y = ca.SX.sym("x", 4), ca.SX.sym("y", 4)
+        acc, outs = x, []
+        for _ in range(cgraph.NO_PRE_INSTRUCTIONS // 20):   # ~ 30 instructions each
+            acc = ca.sin(acc) * y + acc / (1 + acc * acc)
+            outs.append(ca.sum1(acc))
+        self.long = ca.Function("long_sx", [x, y], [ca.vertcat(*outs)])
+        assert self.long.n_instructions() > cgraph.NO_PRE_INSTRUCTIONS
+        self.short = ca.Function("short_sx", [x, y], [x * y])
+        X, Y = ca.MX.sym("X", 4), ca.MX.sym("Y", 4)
+        self.f = ca.Function("fz_long", [X, Y], [self.long(X, Y), self.short(X, Y) * 2])
+        self.ins = [X, Y]
+
+
+@pytest.mark.skipif(CC is None, reason="gcc not installed")
+def test_long_straight_line_functions_skip_tree_pre(tmp_path):
+    """A straight-line SX function longer than NO_PRE_INSTRUCTIONS is emitted between GCC's
+    push_options / optimize ("no-tree-pre", "no-code-hoisting") / pop_options (guarded for GCC alone), a short
+    one is not; the C compiles with the strict flags under gcc (and clang where installed)
+    and equals CasADi bit for bit."""
+    z = _Long()
+    code = cgraph.graph_c("fz_long: C99 (derive/cgraph.py)", [z.f])
+    assert code.count('#pragma GCC optimize ("no-tree-pre", "no-code-hoisting")') == 1
+    begin = code.index(cgraph.NO_PRE_BEGIN)
+    body = code[begin:code.index(cgraph.NO_PRE_END, begin)]
+    assert "/* long_sx */" in body and "/* short_sx */" not in body
+    from ramgen.derive.emit import casadi_c
+    assert cgraph.NO_PRE_BEGIN in casadi_c("m", [z.long]) and cgraph.NO_PRE_BEGIN not in casadi_c("m", [z.short])
+    (tmp_path / "fz.c").write_text(code)
+    (tmp_path / "main.c").write_text(_driver([z]))
+    rng = np.random.default_rng(5)
+    vals = [rng.normal(size=4), rng.normal(size=4)]
+    np.concatenate(vals).astype("<f8").tofile(tmp_path / "inputs.bin")
+    if shutil.which("clang"):   # the guarded pragmas are nothing to clang (-O0: the warnings are the point)
+        p = subprocess.run(["clang", *STRICT, "-O0", "-c", "-o", str(tmp_path / "fz.o"), str(tmp_path / "fz.c")],
+                           capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr[-3000:]
+    exe = tmp_path / "fz"
+    p = subprocess.run([CC, *STRICT, "-O2", "-o", str(exe), str(tmp_path / "main.c"), str(tmp_path / "fz.c"), "-lm"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = subprocess.run([str(exe), str(tmp_path / "inputs.bin")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = {}
+    for line in r.stdout.splitlines():
+        name, i, *xs = line.split(" ")
+        got[name, int(i)] = np.array([float.fromhex(x) for x in xs])
+    ref = z.f(*[ca.DM(v) for v in vals])
+    for i, y in enumerate(ref):
+        want = np.array(ca.DM(y).nonzeros())
+        assert np.array_equal(got["fz_long", i].view(np.uint64), want.view(np.uint64)), i
