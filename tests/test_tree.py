@@ -30,7 +30,7 @@ import pin_arm  # noqa: E402  (the same construction the benchmark uses)
 ROOT = Path(__file__).resolve().parent.parent
 G1 = ROOT / "robots" / "trees" / "g1_upper.toml"
 # max |derived - Pinocchio| / max(1, max |Pinocchio|): both sides evaluate exact recursions
-# in double precision (the geometry is the URDF's to 1e-24); measured differences ~1e-14.
+# in double precision (the geometry is the URDF's to 1e-24); measured 1e-15 (dynamics) to 1.5e-13 (Jacobians).
 REL_TOL = 1e-12
 N_STATES = 200
 
