@@ -116,14 +116,6 @@ class Chain:
     each joint hangs from (None: a serial chain).  A kinematic tree runs the same passes
     with each body's predecessor its parent body instead of the previous one."""
 
-    def ancestors(self, body: int) -> list:
-        """The joints on the path from the base to ``body`` (0 = the base), base first."""
-        out = []
-        while body > 0:
-            out.append(body - 1)
-            body = self.parents[body - 1]
-        return out[::-1]
-
     def __init__(self, joints, exact: bool, parents=None):
         self.n = len(joints)
         # parents[i]: the body joint i hangs from (0 = the base, i = body i, the body behind

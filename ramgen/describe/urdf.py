@@ -611,7 +611,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
     if not jout:
         raise DescriptionError(src, tips_key, "the chain has no moving joint")
 
-    tool = None
+    tool, tool_link = None, tips[0]
     if "tool" in data:
         tt = data["tool"]
         if not isinstance(tt, dict):
@@ -636,16 +636,13 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
             raise DescriptionError(src, "tool.axis", "zero axis")
         tool = SpatialTool(mass, com, Ic, _vector(src, "tool.tip", tt["tip"]), unit_vector(axis),
                            "" if "link" not in tt else link)
-        tool_frame = next(f for f in frames_out if f.name == link)
-        tb = tool_frame.body
+        tb, Rt, ttr = body_of[link]
         if tb == 0:
             raise DescriptionError(src, "tool.link" if "link" in tt else tips_key, "the tool must sit on a moving link")
-        bodies[tb - 1] = _add(bodies[tb - 1], transform_params(_std_params(mass, com, Ic),
-                                                               tool_frame.rotation, tool_frame.translation))
+        bodies[tb - 1] = _add(bodies[tb - 1], transform_params(_std_params(mass, com, Ic), Rt, ttr))
+        tool_link = link
 
     frame_names = [f.name for f in frames_out] + (["tool"] if tool else [])
-
-    tool_link = (tool.link or tips[0]) if tool is not None else tips[0]
 
     def robot_frame_body(name):
         return next(f.body for f in frames_out if f.name == (tool_link if name == "tool" else name))

@@ -62,6 +62,15 @@ class SpatialContext:
     body: Callable            # frame name ("tool" included) -> moving body index
 
 
+def frame_rotation(kin, name: str):
+    """(rotation of a link frame in the base frame, its angular velocity in its own axes),
+    over the derivation's scalar operations (``kin``: its task context)."""
+    ops = kin.ops
+    fr = kin.robot.frame(name)
+    Rf = [[ops.const(x, kin.exact) for x in row] for row in fr.rotation]
+    return ops.matmul(kin.R0[fr.body], Rf), ops.matTvec(Rf, kin.w[fr.body])
+
+
 def fail(ctx, where: str, key: str, msg: str):
     raise DescriptionError(ctx.src, f"{where}.{key}", msg)
 

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ramgen.tasks.base import SpatialTask, default_frame, fail, frame_field, named_rows, zero_rows
+from ramgen.tasks.base import SpatialTask, default_frame, fail, frame_field, frame_rotation, named_rows, zero_rows
 
 NAME = "orientation"
 ROBOTS = ("spatial",)
@@ -33,9 +33,8 @@ PLOT = ("deg", 360 / math.pi)   # 2 asin|x| ~ 2 |x| rad for a small error
 PLANE_PATH = False
 
 
-def parse_spatial(ctx, where, name, tk) -> SpatialTask:
-    frame = frame_field(ctx, where, tk, "frame", default_frame(ctx))
-    frame = ctx.tip if frame == "tool" else frame   # the tool has the tip link's axes
+def reference_field(ctx, where, tk) -> tuple:
+    """A task's ``reference`` quaternion [w, x, y, z] (default the identity), normalized."""
     ref = tk.get("reference", [1.0, 0.0, 0.0, 0.0])
     if (not isinstance(ref, list) or len(ref) != 4
             or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in ref)):
@@ -43,7 +42,13 @@ def parse_spatial(ctx, where, name, tk) -> SpatialTask:
     norm = math.sqrt(sum(float(v) ** 2 for v in ref))
     if norm < 1e-9:
         fail(ctx, where, "reference", "a zero quaternion is no orientation")
-    return SpatialTask(name, NAME, frame, (0, 1, 2), params=tuple(float(v) / norm for v in ref))
+    return tuple(float(v) / norm for v in ref)
+
+
+def parse_spatial(ctx, where, name, tk) -> SpatialTask:
+    frame = frame_field(ctx, where, tk, "frame", default_frame(ctx))
+    frame = ctx.tip if frame == "tool" else frame   # the tool has the tip link's axes
+    return SpatialTask(name, NAME, frame, (0, 1, 2), params=reference_field(ctx, where, tk))
 
 
 def rows(t):
@@ -78,10 +83,8 @@ def regressor_rows(task, kin, cols, index):
 
 
 def value(task, kin):
-    ops, robot = kin.ops, kin.robot
-    fr = robot.frame(task.frame)
-    Rf = [[ops.const(x, False) for x in row] for row in fr.rotation]
-    R = ops.matmul(kin.R0[fr.body], Rf)
+    ops = kin.ops
+    R, _ = frame_rotation(kin, task.frame)
     ref = rotation(task.params)
     refT = [[ops.const(ref[j][i], False) for j in range(3)] for i in range(3)]
     return error_vector(ops.matmul(refT, R), kin.sqrt)

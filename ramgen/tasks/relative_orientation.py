@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 import ramgen.tasks.orientation as orientation
-from ramgen.tasks.base import SpatialTask, default_frame, frame_field, zero_rows
-from ramgen.tasks.relative_position import frame_rotation, relative_frame
+from ramgen.tasks.base import SpatialTask, default_frame, frame_field, frame_rotation, zero_rows
+from ramgen.tasks.relative_position import relative_frame
 
 NAME = "relative_orientation"
 ROBOTS = ("spatial",)
@@ -32,9 +32,7 @@ def parse_spatial(ctx, where, name, tk) -> SpatialTask:
     frame = frame_field(ctx, where, tk, "frame", default_frame(ctx))
     frame = ctx.tip if frame == "tool" else frame   # the tool has its link's axes
     b = relative_frame(ctx, where, tk, frame)
-    ref = orientation.parse_spatial(ctx, where, name, {k: v for k, v in tk.items() if k == "reference"} |
-                                    {"frame": frame}).params
-    return SpatialTask(name, NAME, frame, (0, 1, 2), frame_from=b, params=ref)
+    return SpatialTask(name, NAME, frame, (0, 1, 2), frame_from=b, params=orientation.reference_field(ctx, where, tk))
 
 
 def rows(t):

@@ -16,8 +16,8 @@ is linear in the same parameters: its Y_k rows are that expression per entry."""
 from __future__ import annotations
 
 
-from ramgen.tasks.base import (SpatialTask, default_frame, fail, frame_field, rows_field, selected_rows,
-                               selected_value)
+from ramgen.tasks.base import (SpatialTask, default_frame, fail, frame_field, frame_rotation, rows_field,
+                               selected_rows, selected_value)
 
 NAME = "relative_position"
 ROBOTS = ("spatial",)
@@ -54,14 +54,6 @@ def rows(t):
 
 def frames(task):
     return [task.frame, task.frame_from]
-
-
-def frame_rotation(kin, name):
-    """(rotation of a link frame in the base frame, its angular velocity in its own axes)."""
-    ops = kin.ops
-    fr = kin.robot.frame(name)
-    Rf = [[ops.const(x, kin.exact) for x in row] for row in fr.rotation]
-    return ops.matmul(kin.R0[fr.body], Rf), ops.matTvec(Rf, kin.w[fr.body])
 
 
 def in_frame(kin, name, xs, vs):
