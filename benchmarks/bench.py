@@ -350,7 +350,7 @@ def section_panda_step(tab: Table, tmp: Path, reps: dict, results: dict):
     sc = load_scenario(ROOT / "scenarios" / "panda_weld.toml")
     gm = sc.model
     rec = mid_run(sc)
-    tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.tasks)} levels), welding scenario, "
+    tab.title(f"1b. controller step: panda RAM default (structured, {len(gm.levels)} levels), welding scenario, "
               f"t = {T_MID:g} s")
     plain, native = CFLAGS[0], " ".join(NATIVE)
     builds = {plain: build_step_bench(tmp, gm, rec, "panda")}

@@ -76,9 +76,12 @@ def build_context(model: Model, robot_file: Path, gen_hash: str):
     kernels = [emit.kernel_copy(s.function, f"{prefix}_{s.quantity}_kernel") for s in specs]
     records = [emit.function_record(s, k.name()) for s, k in zip(specs, kernels)]
     row, tasks = 0, []
+    grouped = any(t.level != i + 1 for i, t in enumerate(model.robot.tasks))   # a level of several tasks
     for t, tm in zip(model.robot.tasks, model.tasks):
         entry = {"name": t.name, "kind": t.kind, "frame_from": t.frame_from,
                  "frame_to": t.frame_to, "dim": tm.dim, "row": row}
+        if grouped:
+            entry["level"] = t.level
         if getattr(task_kind(t.kind), "AXES", False):   # rows of a 3-vector in the base frame: x, y, z
             entry["axes"] = "".join("xyz"[r] for r in t.rows)
         extra = getattr(task_kind(t.kind), "manifest_entry", None)   # a kind's own fields (joint: unit)
@@ -182,9 +185,14 @@ def render_gains(gm: GeneratedModel, dest: Path, base: dict, env, c_out: dict) -
     path = default_scenario(gm.name)
     if path is None or not c_out:
         return None
+    from ramgen.errors import DescriptionError
     from ramgen.scenario.parse import load_scenario
     from ramgen.sim.simulate import gains_vector
-    sc = load_scenario(path, model=gm)
+    try:
+        sc = load_scenario(path, model=gm)
+    except DescriptionError as exc:   # a scenario written for the robot's previous task stack, say
+        print(f"note: no {gm.name}_gains.h: {exc}", file=sys.stderr)
+        return None
     est = sc.estimates
     flat = {"theta_d0": est["theta_d"], "theta_k0": est["theta_k"], "theta_dk0": est["theta_dk"],
             "D0": est["D"], "P_d0": np.asarray(est["P_d"]).flatten(order="F"),
@@ -332,7 +340,7 @@ def render_c_runtime(gm: GeneratedModel, dest: Path, base: dict, env, steps: dic
 def variants(gm: GeneratedModel) -> list[LawOptions]:
     """The controller variants serialized for a robot (others are built on demand)."""
     out = [LawOptions("ram", "default"), LawOptions("ram", "paper")]
-    if len(gm.tasks) == 2:
+    if len(gm.levels) == 2:
         out += [LawOptions("ram", "default", "gaussian"), LawOptions("ram", "default", "exact"),
                 LawOptions("ram", "default", "alternative")]
     out.append(LawOptions("ch"))

@@ -160,7 +160,7 @@ def save_result(r, folder: Path, prefix: str = ""):
     with open(folder / f"{prefix}results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         lv = r.diag["sigma"].shape[1]
-        w.writerow(csv_header(n, rows, lv, first=1 if len(r.scenario.model.tasks) == 1 else 2))
+        w.writerow(csv_header(n, rows, lv, first=1 if len(r.scenario.model.levels) == 1 else 2))
         for k in range(len(r.t)):
             w.writerow([f"{r.t[k]:.10g}"] + [f"{v:.9g}" for v in r.q[k]] + [f"{v:.9g}" for v in r.x[k]]
                        + [f"{v:.9g}" for v in r.xd[k]] + [f"{v:.9g}" for v in r.tau[k]]

@@ -200,7 +200,7 @@ def plant_theta_d(sc) -> np.ndarray:
 def path_samples(sc, count: int = SAMPLES) -> Path:
     """q, qd, qdd along the desired motion (module docstring) and M, J, Y_d, Y_k there."""
     gm = sc.model
-    m1 = gm.tasks[0]["dim"]
+    m1 = gm.level_rows()[0]
     th_d, th_k, th_kb = plant_theta_d(sc), gm.theta_k, gm.theta_kb
     span = min(sc.duration, PATH_SPAN)
     dt = min(2e-3, span / 2000)
@@ -731,7 +731,7 @@ def check(sc, P: Path | None = None, loops=None) -> list[Finding]:
                            extra={"source": "encoders" if enc[j] >= cam[j] else "camera"}))
     # 9. joint velocity: the lower levels' contributions (each bounded by v_max) against the
     # slowest joint's velocity limit (warning: the primary task's own velocity adds to them)
-    lower, slowest = len(gm.tasks) - 1, slowest_joint(sc)
+    lower, slowest = len(gm.levels) - 1, slowest_joint(sc)
     if "v_max" in g and lower > 0 and math.isfinite(slowest):
         v_max, bound = _scalar(g, "v_max"), slowest / lower
         out.append(Finding("joint velocity", "v_max", v_max, bound, math.inf, h,
@@ -930,7 +930,7 @@ def derive_gains(sc, missing) -> dict:
     Mbar = np.mean(P.M, axis=0)
     Mbar = (Mbar + Mbar.T) / 2
     # each level's rows and the smallest eigenvalue of its mean task-space inertia
-    dims = [int(t["dim"]) for t in gm.tasks]
+    dims = gm.level_rows()
     offs = np.cumsum([0] + dims)
     lam = [_mean_task_inertia_min(P, slice(offs[i], offs[i + 1])) for i in range(len(dims))]
     km_keys = [f"Km{i + 1}" for i in range(len(dims))]

@@ -84,13 +84,15 @@ def controller_support(gm: GeneratedModel) -> str | None:
 
 
 def _split_tasks(gm: GeneratedModel) -> list[int]:
-    """Rows per priority level: each task of the robot file one level, in priority order."""
-    rows = [int(t["dim"]) for t in gm.tasks]
+    """Rows per priority level, in priority order: each level the rows of its tasks (the
+    robot file's ``level``; a task without it is a level of its own)."""
+    rows = gm.level_rows()
     if not rows:
         raise ValueError(f"{gm.name}: the controllers need at least one task")
     big = next((i for i, r in enumerate(rows) if r > MAX_LEVEL_ROWS), None)
     if big is not None:
-        raise ValueError(f"{gm.name}: task {gm.tasks[big]['name']!r} has {rows[big]} rows "
+        names = ", ".join(repr(t["name"]) for t in gm.levels[big])
+        raise ValueError(f"{gm.name}: level {big + 1} ({names}) has {rows[big]} rows "
                          f"(a priority level takes {MAX_LEVEL_ROWS} at most)")
     if sum(rows) > gm.n:
         raise ValueError(f"{gm.name}: the task stack has {sum(rows)} rows, more than the {gm.n} joints")
@@ -98,7 +100,7 @@ def _split_tasks(gm: GeneratedModel) -> list[int]:
 
 
 def levels(gm: GeneratedModel) -> int:
-    """Number of priority levels k (the robot file's tasks)."""
+    """Number of priority levels k (the robot file's tasks, grouped by their ``level``)."""
     return len(_split_tasks(gm))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 from ramgen import tasks as registry
 from ramgen.errors import DescriptionError
@@ -66,8 +67,31 @@ def parse_task(ctx, where: str, name: str, kind: str, tk: dict, allowed: tuple, 
     """A task table's kind-specific fields, checked by its kind (ramgen.tasks): a field
     another kind uses is refused, then the kind's parser builds the task record."""
     mod = registry.kind(kind)
-    for key in allowed[2:]:
+    for key in allowed[3:]:
         if key in tk and key not in mod.FIELDS:
             used = f" ({', '.join(mod.FIELDS)})" if mod.FIELDS else ""
             raise DescriptionError(ctx.src, f"{where}.{key}", f"not used by {kind}{used}")
     return getattr(mod, f"parse_{robots}")(ctx, where, name, tk)
+
+
+def with_levels(src: str, raw_tasks: list, tasks: list) -> tuple:
+    """The tasks with their priority levels: a task's ``level`` (an integer) joins it to the
+    level of the task before it (the same number) or opens the next one (one more); a task
+    without it opens the next level.  Level 1 is the first task's; the rows of one level are
+    the rows of its tasks, in the file's order."""
+    out, level = [], 0
+    for i, (tk, t) in enumerate(zip(raw_tasks, tasks)):
+        if "level" not in tk:
+            level += 1
+        else:
+            lv = tk["level"]
+            if isinstance(lv, bool) or not isinstance(lv, int):
+                raise DescriptionError(src, f"tasks[{i}].level", f"must be an integer, got {lv!r}")
+            want = (1,) if i == 0 else (level, level + 1)
+            if lv not in want:
+                ok = " or ".join(str(w) for w in dict.fromkeys(want))
+                raise DescriptionError(src, f"tasks[{i}].level",
+                                       f"must be {ok} (a level's tasks stand together, levels in order), got {lv}")
+            level = lv
+        out.append(replace(t, level=level))
+    return tuple(out)

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 from ramgen.errors import DescriptionError  # noqa: F401  (one class for generator and runtime)
-from ramgen.describe.common import _number, _table, _unknown_keys, name_and_description, parse_task, task_header  # noqa: F401
+from ramgen.describe.common import _number, _table, _unknown_keys, name_and_description, parse_task, task_header, with_levels  # noqa: F401
 from ramgen import tasks as registry
 from ramgen.tasks.base import PlanarContext, Task  # noqa: F401  (the task record, ramgen.tasks)
 
@@ -128,6 +128,7 @@ def robot_from_dict(data: dict, src: str = "<robot>", source_hash: str = "") -> 
         where = f"tasks[{i}]"
         tk, tname, kind = task_header(src, where, tk, tasks, allowed, TASK_KINDS)
         tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "planar"))
+    tasks = list(with_levels(src, raw_tasks, tasks))
     if sum(_task_dim(t) for t in tasks) > n:
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {n} joints")
     for i, t in enumerate(tasks):

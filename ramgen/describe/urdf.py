@@ -38,7 +38,7 @@ from pathlib import Path
 import mpmath
 
 from ramgen import tasks as registry
-from ramgen.describe.common import _unknown_keys as _unknown, name_and_description, parse_task, task_header
+from ramgen.describe.common import _unknown_keys as _unknown, name_and_description, parse_task, task_header, with_levels
 from ramgen.errors import DescriptionError
 from ramgen.tasks.base import SpatialContext, SpatialTask  # noqa: F401  (the task record)
 
@@ -656,6 +656,7 @@ def robot_from_urdf_dict(data: dict, toml_path: Path, src: str, source_hash: str
         where = f"tasks[{i}]"
         tk, tname, kind = task_header(src, where, tk, tasks, allowed, SPATIAL_TASK_KINDS)
         tasks.append(parse_task(ctx, where, tname, kind, tk, allowed, "spatial"))
+    tasks = list(with_levels(src, raw_tasks, tasks))
     if sum(t.dim for t in tasks) > len(jout):
         raise DescriptionError(src, "tasks", f"total task dimension exceeds the {len(jout)} joints")
     return SpatialRobot(name=name, description=desc, urdf=urdf,

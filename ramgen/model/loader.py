@@ -62,6 +62,22 @@ class GeneratedModel:
     def tasks(self) -> list[dict]:
         return self.manifest["tasks"]
 
+    @property
+    def levels(self) -> list[list[dict]]:
+        """The priority levels, in order, each the list of its tasks (a task's ``level`` in the
+        manifest; without it each task is a level of its own)."""
+        out: list[list[dict]] = []
+        for i, t in enumerate(self.tasks):
+            lv = int(t.get("level", i + 1))
+            if lv > len(out):
+                out.append([])
+            out[lv - 1].append(t)
+        return out
+
+    def level_rows(self) -> list[int]:
+        """Rows of each priority level (its tasks' rows together, contiguous in x)."""
+        return [sum(int(t["dim"]) for t in lv) for lv in self.levels]
+
     def names(self, vector: str) -> list[str]:
         return [p["name"] for p in self.manifest[vector]]
 

@@ -74,7 +74,7 @@ def health(r) -> dict:
                                        f"(limit {100 * clip_max:g} %, [limits] clip_fraction; joint {worst + 1} "
                                        f"the most, {100 * np.mean(at[:, worst]):.1f} %)"})
     # primary task error after settling
-    m1 = int(gm.tasks[0]["dim"])
+    m1 = gm.level_rows()[0]
     late = ok & (r.t >= settle_time(sc))
     if late.any():
         e = np.linalg.norm(r.x[late, :m1] - r.xd[late, :m1], axis=1)

@@ -97,7 +97,7 @@ def windows(r: Result) -> tuple:
     T = sc.duration
     t1 = min(1.0, T / 2)
     out = [(0.0, T), (t1, T)]
-    if len(sc.model.tasks) > 1:
+    if len(sc.model.levels) > 1:
         w = main_singular_window(r, float(sc.gains["eps"][0, 0]))
         if w is not None:
             s0, s1 = round(w[0], 3), round(min(w[1], T), 3)
@@ -149,7 +149,7 @@ def compute_metrics(r: Result) -> dict:
     per_level = [{"level": c + 2, "singular_windows": singular_windows(r, eps, level=c),
                   "main_singular_window": main_singular_window(r, eps, level=c),
                   "mu": _mu_stats(r.diag["mu"][:, c])}
-                 for c in range(r.diag["mu"].shape[1])] if len(gm.tasks) > 1 else []
+                 for c in range(r.diag["mu"].shape[1])] if len(gm.levels) > 1 else []
     tau = r.tau[np.isfinite(r.tau).all(axis=1)]
     every = int(r.meta.get("save_every", 1))
     th_d = r.state["theta_d"]

@@ -33,7 +33,7 @@ def _label(r: Result) -> str:
 
 def _sigma_name(r: Result, level: int = 0) -> str:
     """What sigma is the singular value of, for this run (lower level level + 2)."""
-    if len(r.scenario.model.tasks) == 1:
+    if len(r.scenario.model.levels) == 1:
         return "Ĵ1"
     i = level + 2
     return f"Ĵ{i}" if r.scenario.options.resolution == "alternative" else f"Ĵ{i}N̂{i - 1}"

@@ -69,7 +69,7 @@ def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
     (module docstring)."""
     rng = np.random.default_rng(SEED)
     lo, hi = _limits(gm)
-    m1 = int(gm.tasks[0]["dim"])
+    m1 = gm.level_rows()[0]
     planar = "urdf" not in gm.manifest
     best, score = None, -1.0
     for _ in range(DRAWS):
@@ -86,7 +86,7 @@ def well_conditioned_q0(gm: GeneratedModel) -> np.ndarray:
 def _rows(gm, x0, path: str, scale: float) -> list[tuple[float, list]]:
     """(offset, [(amplitude, frequency, phase_deg)]) per row, starting at x0."""
     rows = task_rows(gm.tasks)
-    m1 = int(gm.tasks[0]["dim"])
+    m1 = gm.level_rows()[0]
     out = [(float(x0[i]), []) for i in range(len(rows))]
     moving = [i for i in range(m1) if rows[i].unit in SIZE]
     if path == "circle" and len(moving) >= 2:

@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -65,8 +66,16 @@ def library(gm: GeneratedModel, cc: str | None = None) -> ctypes.CDLL:
             raise CBackendError(f"C compiler {cc!r} not found (set CC)")
         with tempfile.TemporaryDirectory(dir=out.parent) as td:
             tmp = Path(td) / out.name
-            cmd = [cc, *CFLAGS, "-I", str(gm.folder), "-o", str(tmp), *map(str, srcs), "-lm"]
-            p = subprocess.run(cmd, capture_output=True, text=True)
+            objs = [Path(td) / f"{s.stem}.o" for s in srcs]
+            compile_ = [cc, *(f for f in CFLAGS if f != "-shared"), "-c", "-I", str(gm.folder)]
+            # one compiler per source, side by side (a kinematic tree's sources take minutes each)
+            with ThreadPoolExecutor(max_workers=max(1, min(len(srcs), os.cpu_count() or 1))) as pool:
+                runs = list(pool.map(lambda so: subprocess.run([*compile_, "-o", str(so[1]), str(so[0])],
+                                                               capture_output=True, text=True), zip(srcs, objs)))
+            runs.append(subprocess.run([cc, *CFLAGS, "-o", str(tmp), *map(str, objs), "-lm"],
+                                       capture_output=True, text=True) if all(r.returncode == 0 for r in runs)
+                        else next(r for r in runs if r.returncode != 0))
+            p = runs[-1]
             if p.returncode != 0:
                 raise CBackendError(f"compiling the generated C failed: {p.stderr.strip().splitlines()[:1]}")
             os.replace(tmp, out)

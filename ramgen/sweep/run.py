@@ -528,7 +528,7 @@ def _quant(v) -> dict:
 
 def summarize(p: Plan, rows: list[dict], out: Path, max_rms: float | None = None) -> dict:
     gm = _model(p.data["scenario"]["robot"])
-    prim = list(range(int(gm.tasks[0]["dim"])))
+    prim = list(range(gm.level_rows()[0]))
     summ = {"identity": p.identity(), "samples": p.samples, "rows": len(rows), "schemes": {}}
     if not rows:
         (out / "summary.json").write_text(json.dumps(summ, indent=2, sort_keys=True) + "\n")

@@ -60,8 +60,8 @@ def kinds(robots: str) -> tuple:
 
 
 def fields(robots: str) -> tuple[str, ...]:
-    """Every key a task table of that robot type may hold: name, kind, then each kind's."""
-    out = ["name", "kind"]
+    """Every key a task table of that robot type may hold: name, kind, level, then each kind's."""
+    out = ["name", "kind", "level"]
     for m in kinds(robots):
         out += [f for f in m.FIELDS if f not in out]
     return tuple(out)

@@ -19,6 +19,7 @@ class Task:
     kind: str
     frame_from: str = ""
     frame_to: str = ""
+    level: int = 0            # its priority level (1 = primary; the robot file's ``level``, else its own)
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,7 @@ class SpatialTask:
     rows: tuple[int, ...]     # rows of the kind's vector (squared_distance: (0,), one row)
     frame_from: str = ""      # squared_distance: the "from" frame
     params: tuple = ()        # kind-specific constants (e.g. a reference orientation)
+    level: int = 0            # its priority level (1 = primary; the robot file's ``level``, else its own)
 
     @property
     def dim(self) -> int:
