@@ -40,9 +40,30 @@ def rel_err(a, b) -> float:
     return float(np.abs(a - b).max() / max(1.0, np.abs(b).max()))
 
 
+# one task more than the robot file's stack: the torch's orientation relative to the work
+# piece, so that every relative kind meets Pinocchio (17 rows in all, n)
+TORCH_ROT = """
+[[tasks]]
+name = "torch_rot"
+kind = "relative_orientation"
+frame = "tool"
+relative_to = "left_rubber_hand"
+reference = [0.0, 0.0, 0.0, 1.0]
+"""
+
+
 @pytest.fixture(scope="module")
-def robot():
-    return load_robot(G1)
+def robot(tmp_path_factory):
+    """The robot file's tree and its stack, its joint-limit level replaced by TORCH_ROT."""
+    text = G1.read_text()
+    urdf = 'urdf = "../g1/g1_29dof.urdf"'
+    assert urdf in text
+    path = tmp_path_factory.mktemp("g1") / G1.name
+    limits = '\n[[tasks]]\nname = "limits"\nkind = "joint_limits"\n'
+    assert text.endswith(limits)            # the stack's last level, in place of which TORCH_ROT goes
+    text = text[:-len(limits)]
+    path.write_text(text.replace(urdf, f'urdf = "{(G1.parent / "../g1/g1_29dof.urdf").resolve()}"') + TORCH_ROT)
+    return load_robot(path)
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +169,7 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
     worst = {"x": 0.0, "J": 0.0, "Yk": 0.0}
     seen = 0
     unknown = [r for t, r0 in zip(robot.tasks, np.cumsum([0] + [t.dim for t in robot.tasks]))
-               if not t.kind.endswith("orientation") for r in range(r0, r0 + t.dim)]
+               if not t.kind.endswith("orientation") and t.kind != "joint" for r in range(r0, r0 + t.dim)]
     for q, qd, _ in states(N_STATES):
         pin.forwardKinematics(pm, pd, q)
         pin.updateFramePlacements(pm, pd)
@@ -196,6 +217,10 @@ def test_task_maps_and_jacobians_match_pinocchio(robot, derived, pin_tree):
                 Rref = pin.Quaternion(*t.params).toRotationMatrix()
                 want_x.append(x)
                 want_J.append(0.5 * (w * np.eye(3) - pin.skew(x)) @ Rref.T @ Jf[3:])
+            elif t.kind == "joint":
+                j = pm.joints[pm.getJointId(t.frame)].idx_q
+                want_x.append(q[[j]])
+                want_J.append(np.eye(len(q))[[j]])
             else:
                 raise AssertionError(f"no Pinocchio reference for task kind {t.kind}")
         J = ev["J"](q, tk)
@@ -365,3 +390,21 @@ def test_tree_generates_and_runs_the_ram_controller(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["diverged"] is False
     assert "limits (clip, error, q, qd)" in r.stdout and r.stdout.split("limits (clip, error, q, qd)")[1].split()[0] == "ok"
+    # the shipped welding scenario is what examples/humanoid_weld/make_scenario.py writes from
+    # the generated model (its q(0), rows, estimates and limits computed, not typed in), and
+    # its first 0.3 s run: the five rows of level 1 within 5 mm / 0.05 of their references (the C
+    # backend's run: 3.2 mm, 0.018)
+    made = tmp_path / "humanoid_weld.toml"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "humanoid_weld" / "make_scenario.py"),
+                        "--generated", str(gen), "--out", str(made)], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert made.read_text() == (ROOT / "scenarios" / "humanoid_weld.toml").read_text()
+    from ramgen.model.loader import load_model
+    from ramgen.scenario.parse import load_scenario
+    from ramgen.sim.simulate import simulate
+    sc = load_scenario(made, model=load_model("g1_upper", gen)).with_overrides(duration=0.3)
+    res = simulate(sc, progress=False)
+    assert not res.diverged
+    err = np.abs(res.x - res.xd)
+    assert err[:, :3].max() < 5e-3 and err[:, 3:5].max() < 0.05, (err[:, :3].max(), err[:, 3:5].max())

@@ -891,8 +891,15 @@ def table(findings) -> str:
 
 # ---------------------------------------------------------------------------- derived defaults
 
-def _mean_task_inertia_min(P: Path, rows: slice) -> float:
-    L = np.mean([np.linalg.inv(J[rows] @ np.linalg.solve(M, J[rows].T)) for M, J in zip(P.M, P.J)], axis=0)
+def _mean_task_inertia_min(P: Path, rows: slice) -> float | None:
+    """The smallest eigenvalue of the level's task-space inertia (J M^-1 J^T)^-1, averaged over
+    the samples where the level moves (J M^-1 J^T invertible); None where it moves at none
+    (a joint_limits level inside its safe bands all along the path: J = 0)."""
+    lams = [J[rows] @ np.linalg.solve(M, J[rows].T) for M, J in zip(P.M, P.J)]
+    regular = [A for A in lams if np.linalg.svd(A, compute_uv=False).min() > 1e-12 * max(1.0, np.abs(A).max())]
+    if not regular:
+        return None
+    L = np.mean([np.linalg.inv(A) for A in regular], axis=0)
     return float(np.linalg.eigvalsh((L + L.T) / 2).min())
 
 
@@ -933,6 +940,9 @@ def derive_gains(sc, missing) -> dict:
     dims = gm.level_rows()
     offs = np.cumsum([0] + dims)
     lam = [_mean_task_inertia_min(P, slice(offs[i], offs[i + 1])) for i in range(len(dims))]
+    # a level that does not move along the path (None) takes the smallest of the others'
+    known = [v for v in lam if v is not None]
+    lam = [v if v is not None else (min(known) if known else 1.0) for v in lam]
     km_keys = [f"Km{i + 1}" for i in range(len(dims))]
     D0 = sc.estimates["D"]
 
