@@ -25,6 +25,7 @@ import pytest
 from ramgen.control.laws import _split_tasks, levels
 from ramgen.control.resolution import LAMBDA_B_C
 from ramgen.control.priority import JACOBI_SWEEPS, LAMBDA_P_C, MAX_LEVEL_ROWS, Config, resolve, sym_eig
+from ramgen.model.loader import GeneratedModel
 
 GAINS = {"lambda_max": 0.1, "eps": 0.04, "Delta": 2e-3, "b_max": 25.0, "v_max": 2.5, "sigma_r": 0.01, "b_1": 40.0}
 STACKS = [(2, 1), (2, 1, 1), (3, 2, 1), (1, 1, 1, 1), (2, 2), (3, 2), (2, 3, 1), (1, 6)]
@@ -327,9 +328,14 @@ def test_stacked_projector_is_bounded_at_rank_loss():
 
 
 class _Stub:
+    """The manifest's task list of a generated model (its levels as GeneratedModel reads them)."""
+
     def __init__(self, dims, n):
         self.name, self.n = "stub", n
         self.tasks = [{"name": f"x{i + 1}", "dim": d, "kind": "position", "row": 0} for i, d in enumerate(dims)]
+
+    levels = GeneratedModel.levels
+    level_rows = GeneratedModel.level_rows
 
 
 def test_task_stack_limits():

@@ -97,7 +97,7 @@ def test_sweep_grid_cells_that_never_ran_say_so():
 def _fake_run(t, sigma, eps=0.04, save_every=1, scheme="ram"):
     """What the figure helpers read of a Result: times, per-level sigma, the scenario's eps."""
     from types import SimpleNamespace as NS
-    sc = NS(gains={"eps": np.array([[eps]])}, h=float(t[1] - t[0]), model=NS(tasks=[{}, {}]),
+    sc = NS(gains={"eps": np.array([[eps]])}, h=float(t[1] - t[0]), model=NS(tasks=[{}, {}], levels=[[{}], [{}]]),
             options=NS(scheme=scheme, resolution="bounded"))
     return NS(t=t, diag={"sigma": np.asarray(sigma, float).reshape(len(t), -1)}, scenario=sc, diverged=False,
               diverged_at=None, meta={"save_every": save_every})
